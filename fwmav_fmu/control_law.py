@@ -1,0 +1,158 @@
+"""The gain-scheduled controller's law (paper Eq. 17), shared by the FMU and in-process runs.
+
+Every half wingbeat (when psi passes a multiple of pi) the controls are updated and held:
+
+    u_k = u_trim(U_ref) - K(U_ref) (x_k - x_trim(U_ref)) - S_k
+    S_k = S_(k-1) + K_I(U_ref) dt_k e_k
+
+x_k is the state (u, w, q, chi) averaged over the last full wingbeat, x_trim the trim orbit's
+wingbeat mean, e_k = (vx_mean - U_ref, vz_mean, chi_mean - chi_ref) the output error of the
+wingbeat means (the nonlinear counterpart of y = C x, Eq. 13) and dt_k the time since the
+previous half-wingbeat instant. S is accumulated with the gains of each update, so a
+changing K_I stays bumpless (paper, text after Eq. 17).
+"""
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScheduleError
+from .trim import chi_reference
+
+__all__ = ["GainSchedule", "ScheduledController"]
+
+
+class GainSchedule:
+    """Trim and gain tables vs reference speed, linearly interpolated (clamped at the ends).
+
+    Parameters
+    ----------
+    points : list of dicts as in ``gain_schedule.json``'s ``points``
+    source : where they came from, for messages
+    """
+
+    def __init__(self, points, source="<schedule>"):
+        if not points:
+            raise ScheduleError(f"{source}: the schedule has no points")
+        try:
+            points = sorted(points, key=lambda p: p["speed"])
+            self.speeds = np.array([p["speed"] for p in points], float)
+            self.controls = np.array([[p["trim"]["f"], p["trim"]["phi0"], p["trim"]["alpha0"]]
+                                      for p in points], float)
+            self.mean_states = np.array([[p["trim"]["mean"][k] for k in ("u", "w", "q", "chi")]
+                                         for p in points], float)
+            self.K = np.array([p["K"] for p in points], float)
+            self.K_I = np.array([p["K_I"] for p in points], float)
+        except KeyError as exc:
+            raise ScheduleError(f"{source}: a point lacks the key {exc}") from None
+        if self.K.shape[1:] != (3, 4) or self.K_I.shape[1:] != (3, 3):
+            raise ScheduleError(f"{source}: K must be 3x4 and K_I 3x3, got {self.K.shape[1:]}, "
+                                f"{self.K_I.shape[1:]}")
+        if np.any(np.diff(self.speeds) <= 0):
+            raise ScheduleError(f"{source}: speeds must be distinct, got {self.speeds.tolist()}")
+        self.source = source
+        self._warned = False
+
+    @classmethod
+    def from_json(cls, path):
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ScheduleError(f"{path}: gain schedule not found (run `python build.py`)") from None
+        except json.JSONDecodeError as exc:
+            raise ScheduleError(f"{path}: not valid JSON: {exc}") from None
+        if "points" not in data:
+            raise ScheduleError(f"{path}: missing key 'points'")
+        return cls(data["points"], source=str(path))
+
+    def restricted_to(self, speed):
+        """A schedule holding the gains of the node nearest ``speed`` at every speed (the
+        trims stay scheduled): the 'fixed gain' controller."""
+        new = object.__new__(GainSchedule)
+        new.__dict__.update(self.__dict__)
+        i = int(np.argmin(np.abs(self.speeds - speed)))
+        new.K = np.repeat(self.K[i:i + 1], len(self.speeds), axis=0)
+        new.K_I = np.repeat(self.K_I[i:i + 1], len(self.speeds), axis=0)
+        return new
+
+    def _weights(self, speed):
+        s = self.speeds
+        if (speed < s[0] or speed > s[-1]) and not self._warned:
+            warnings.warn(f"{self.source}: reference speed {speed:g} m/s outside the schedule "
+                          f"[{s[0]:g}, {s[-1]:g}] m/s; clamped", stacklevel=3)
+            self._warned = True
+        if len(s) == 1 or speed <= s[0]:
+            return 0, 0, 0.0
+        if speed >= s[-1]:
+            return len(s) - 1, len(s) - 1, 0.0
+        i = int(np.searchsorted(s, speed, side="right")) - 1
+        return i, i + 1, (speed - s[i]) / (s[i + 1] - s[i])
+
+    def at(self, speed):
+        """(controls, mean_state, K, K_I) interpolated linearly at reference speed (m/s)."""
+        i, j, t = self._weights(speed)
+
+        def lerp(a):
+            return (1 - t) * a[i] + t * a[j]
+        return lerp(self.controls), lerp(self.mean_states), lerp(self.K), lerp(self.K_I)
+
+
+class ScheduledController:
+    """Paper Eq. 17 with half-wingbeat updates, driven by the plant's phase psi.
+
+    Parameters
+    ----------
+    schedule : the trim and gain tables
+    feedback : False holds the scheduled trim controls (the open-loop 'trim controller')
+    """
+
+    def __init__(self, schedule: GainSchedule, feedback: bool = True):
+        self.schedule = schedule
+        self.feedback = feedback
+        self.reset(0.0, 0.0, 0.0)
+
+    def reset(self, time, psi, vx_ref):
+        """Start at ``time`` with phase ``psi``: controls = trim at ``vx_ref``, S = 0."""
+        self.controls = self.schedule.at(vx_ref)[0].copy()
+        self.integral_term = np.zeros(3)
+        self.psi_start = psi
+        self.last_half = math.floor(psi / math.pi)
+        self.last_time = time
+        self.updates = 0
+
+    def step(self, time, psi, means, vx_ref):
+        """Called at every communication point; updates once if psi passed a multiple of pi.
+
+        means : (u, w, q, chi, vx, vz) over the last completed wingbeat
+        Returns True if the controls were updated.
+        """
+        half = math.floor(psi / math.pi)
+        if half <= self.last_half:
+            return False
+        dt = time - self.last_time
+        self.last_half, self.last_time = half, time
+        if psi - self.psi_start < 2 * math.pi - 1e-9:
+            return False     # no full wingbeat mean yet: hold the trim
+        controls, x_trim, K, K_I = self.schedule.at(vx_ref)
+        if not self.feedback:
+            self.controls = controls
+            return True
+        means = np.asarray(means, float)
+        error = np.array([means[4] - vx_ref, means[5], means[3] - chi_reference(vx_ref)])
+        self.integral_term = self.integral_term + K_I @ (dt * error)
+        self.controls = controls - K @ (means[:4] - x_trim) - self.integral_term
+        self.updates += 1
+        return True
+
+    def get_state(self):
+        return (self.controls.copy(), self.integral_term.copy(), self.psi_start,
+                self.last_half, self.last_time, self.updates)
+
+    def set_state(self, state):
+        c, s, self.psi_start, self.last_half, self.last_time, self.updates = state
+        self.controls, self.integral_term = c.copy(), s.copy()

@@ -1,0 +1,134 @@
+"""The plant as a stateful integrator: what the FMU slave and in-process runs step.
+
+It holds the state vector of :mod:`dynamics`, integrates it over any interval at constant
+controls and wind, and keeps the means over the last completed wingbeat (psi from
+(k-2) pi to k pi), renewed each time psi passes a multiple of pi (INTERFACE.md). Until a
+full wingbeat has been flown the means are those since the start (the instantaneous state
+at the very start).
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from .aero import wing_loads
+from .dynamics import MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance, global_velocity
+from .errors import FwmavError
+from .params import Model
+from .trim import DEFAULT_STEPS_PER_BEAT
+
+__all__ = ["Plant"]
+
+
+class Plant:
+    """Integrates the vehicle; ``advance(t_end)`` at the held controls and wind.
+
+    Parameters
+    ----------
+    model : vehicle, coefficient table, quadrature
+    steps_per_beat : RK4 steps a wingbeat (even); 100 gives a wingbeat-mean error of about
+        1e-7 m/s (see tests/test_dynamics.py and bench/)
+    """
+
+    def __init__(self, model: Model, steps_per_beat: int = DEFAULT_STEPS_PER_BEAT):
+        if steps_per_beat < 2 or steps_per_beat % 2:
+            raise FwmavError(f"steps_per_beat = {steps_per_beat!r}: must be an even integer >= 2")
+        self.model = model
+        self.arrays = model.arrays()
+        self.steps_per_beat = int(steps_per_beat)
+        self.controls = np.array([25.0, 0.0, math.pi / 2])
+        self.wind = np.zeros(2)
+        self._crossings = np.zeros((8, N_CROSSING_COLUMNS))
+        self.reset(np.array([0.0, 0.0, 0.0, math.radians(70.0), 0.0, 0.0, 0.0]))
+
+    def reset(self, state7, time=0.0):
+        """Start from (u, w, q, chi, x, z, psi) at ``time``."""
+        self.y = np.zeros(N_STATE)
+        self.y[:7] = state7
+        self.time = float(time)
+        self.start_time = self.time
+        # rows (t, psi, integrals) at the last crossings of a multiple of pi
+        self.history = []
+        u, w, q, chi = self.y[:4]
+        self.means = np.array([u, w, q, chi, *global_velocity(u, w, chi)])
+        self._clamp_warned = False
+
+    def set_model(self, model: Model):
+        self.model = model
+        self.arrays = model.arrays()
+
+    def advance(self, t_end):
+        """Integrate to ``t_end`` (> time) at the held controls and wind."""
+        f, phi0, alpha0 = self.controls
+        if not (f > 0 and math.isfinite(f)):
+            raise FwmavError(f"f = {f!r} Hz: the stroke frequency must be finite and > 0")
+        for name, value in (("phi0", phi0), ("alpha0", alpha0), ("wind_x", self.wind[0]),
+                            ("wind_z", self.wind[1])):
+            if not math.isfinite(value):
+                raise FwmavError(f"{name} = {value!r}: must be finite")
+        dt = t_end - self.time
+        if dt <= 0:
+            return
+        need = int(2 * f * dt) + 3
+        if self._crossings.shape[0] < need:
+            self._crossings = np.zeros((need, N_CROSSING_COLUMNS))
+        n = advance(self.y, self.time, t_end, f, phi0, alpha0, self.wind[0], self.wind[1],
+                    self.steps_per_beat, *self.arrays, self._crossings)
+        self.time = float(t_end)
+        if n:
+            self.history.extend(self._crossings[:n].copy())
+            self.history = self.history[-3:]
+            self._update_means()
+        elif not self.history:
+            self._running_means()
+        if not np.all(np.isfinite(self.y)):
+            raise FwmavError(f"the state became non-finite at t = {self.time:g} s "
+                             f"(u, w, q, chi = {self.y[:4].tolist()})")
+
+    def _update_means(self):
+        if len(self.history) >= 3:
+            old, new = self.history[-3], self.history[-1]
+            self.means = (new[2:] - old[2:]) / (new[0] - old[0])
+        else:
+            new = self.history[-1]
+            if new[0] > self.start_time:
+                self.means = new[2:] / (new[0] - self.start_time)
+
+    def _running_means(self):
+        if self.time > self.start_time:
+            self.means = self.y[7:13] / (self.time - self.start_time)
+
+    # ---- outputs
+    @property
+    def state(self):
+        """(u, w, q, chi, x, z, psi)."""
+        return self.y[:7]
+
+    def velocity(self):
+        return global_velocity(self.y[0], self.y[1], self.y[3])
+
+    def loads(self):
+        """Instantaneous X, Z, M (body axes) and J at the current state and inputs."""
+        u, w, q, chi, _, _, psi = self.y[:7]
+        X, Z, M, J = wing_loads(u, w, q, chi, psi, *self.controls, *self.wind, *self.arrays)
+        table_J = self.model.table.J
+        if not self._clamp_warned and not table_J[0] <= J <= table_J[-1]:
+            warnings.warn(f"advance ratio J = {J:.3g} outside the coefficient table's range "
+                          f"[{table_J[0]:g}, {table_J[-1]:g}]: coefficients clamped", stacklevel=2)
+            self._clamp_warned = True
+        return X, Z, M, J
+
+    def mean_dict(self):
+        return dict(zip(MEAN_NAMES, self.means.tolist()))
+
+    # ---- state save / restore (FMI get/set FMU state)
+    def get_state(self):
+        return (self.y.copy(), self.time, self.start_time, [h.copy() for h in self.history],
+                self.means.copy(), self.controls.copy(), self.wind.copy())
+
+    def set_state(self, state):
+        y, self.time, self.start_time, history, means, controls, wind = state
+        self.y, self.history, self.means = y.copy(), [h.copy() for h in history], means.copy()
+        self.controls, self.wind = controls.copy(), wind.copy()
