@@ -1,0 +1,126 @@
+#!/usr/bin/env python
+"""Build everything the simulations need, in two stages.
+
+  1. design: trim sweep, cycle-averaged linearisation and LQR at each speed ->
+     fmus/design/gain_schedule.json and the design figures (PNG).
+  2. fmus:   package the FMUs (plant, controllers, speed reference) into fmus/.
+
+    python build.py                      # both stages
+    python build.py design --speeds 0:1:0.1 --vehicle my_vehicle.toml
+    python build.py fmus                 # FMUs from an existing design
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+FMU_DIR = ROOT / "fmus"
+DESIGN_DIR = FMU_DIR / "design"
+
+
+def parse_speeds(text: str):
+    """'0:1:0.1' (start:stop:step, stop included) or '0,0.5,1'."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if step <= 0:
+                raise ValueError
+            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            return [round(start + i * step, 10) for i in range(n)]
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--speeds {text!r}: expected start:stop:step (step > 0) or a comma list of m/s") from None
+
+
+def parse_floats(text: str):
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers") from None
+
+
+def run_design(args) -> Path:
+    from fwmav_fmu.design import design_schedule, plot_design, write_schedule
+    from fwmav_fmu.errors import DataFileError
+    from fwmav_fmu.params import load_model
+    try:
+        model = load_model(args.vehicle, args.coefficients, n_nodes=args.nodes)
+    except DataFileError as exc:
+        sys.exit(f"build.py design: {exc}")
+    print(f"design: vehicle {model.vehicle.source}\n        coefficients {model.table.source}"
+          + ("  [STAND-IN]" if model.table.stand_in else ""))
+    design = design_schedule(model, speeds=args.speeds, Q=args.Q, R=args.R,
+                             steps_per_beat=args.steps_per_beat, progress=not args.quiet)
+    for failure in design.failures:
+        print(f"design: WARNING trim failed at U = {failure.speed:g} m/s "
+              f"(residual {failure.residual:.3g}): {failure.reason}; left out of the schedule")
+    if not design.points:
+        sys.exit("build.py design: no speed could be trimmed; nothing written")
+    path = write_schedule(design, args.out / "gain_schedule.json")
+    figures = plot_design(design, args.out)
+    hover = design.points[0].trim
+    print(f"design: {len(design.points)} speeds trimmed in {design.seconds:.2f} s; "
+          f"first point U = {hover.speed:g}: f = {hover.f:.4f} Hz, "
+          f"phi0 = {math.degrees(hover.phi0):.3f} deg, alpha0 = {math.degrees(hover.alpha0):.3f} deg")
+    env = design.envelope.get("contiguous_from_hover")
+    if env:
+        print(f"design: trim envelope (probed {design.envelope['probed'][0]:g}.."
+              f"{design.envelope['probed'][-1]:g} m/s): trims from {env[0]:g} to {env[1]:g} m/s")
+    print(f"design: wrote {path}")
+    for fig in figures:
+        print(f"        {fig}")
+    return path
+
+
+def run_fmus(args):
+    from fwmav_fmu.slaves.packaging import build_all_fmus
+    schedule = args.out / "gain_schedule.json"
+    if not schedule.exists():
+        sys.exit(f"build.py fmus: {schedule} not found: run `python build.py design` first")
+    for path in build_all_fmus(schedule, FMU_DIR, vehicle=args.vehicle,
+                               coefficients=args.coefficients, quiet=args.quiet):
+        print(f"fmus: wrote {path}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stage", nargs="?", default="all", choices=["all", "design", "fmus"],
+                        help="what to build (default: all)")
+    parser.add_argument("--vehicle", type=Path, default=None,
+                        help="vehicle TOML file (default: fwmav_fmu/data/hawkmoth.toml, stand-in)")
+    parser.add_argument("--coefficients", type=Path, default=None,
+                        help="K(J) CSV table (default: fwmav_fmu/data/coefficients_standin.csv)")
+    parser.add_argument("--speeds", type=parse_speeds, default=parse_speeds("0:1:0.1"),
+                        help="schedule speeds in m/s, start:stop:step or a comma list (default 0:1:0.1)")
+    parser.add_argument("--Q", type=parse_floats, default=None,
+                        help="LQR state weights, 7 comma-separated diagonal entries "
+                             "(default 1,1,1e-4,0.01,10,10,20)")
+    parser.add_argument("--R", type=parse_floats, default=None,
+                        help="LQR input weights, 3 entries (default 100,100,100)")
+    parser.add_argument("--steps-per-beat", type=int, default=100,
+                        help="RK4 steps per wingbeat in the trim search (even, default 100)")
+    parser.add_argument("--nodes", type=int, default=16, help="spanwise quadrature nodes (default 16)")
+    parser.add_argument("--out", type=Path, default=DESIGN_DIR,
+                        help=f"design output folder (default {DESIGN_DIR.relative_to(ROOT)})")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    from fwmav_fmu.design import DEFAULT_Q, DEFAULT_R
+    args.Q = args.Q or list(DEFAULT_Q)
+    args.R = args.R or list(DEFAULT_R)
+    if len(args.Q) != 7 or len(args.R) != 3:
+        parser.error(f"--Q needs 7 entries (got {len(args.Q)}), --R needs 3 (got {len(args.R)})")
+    if args.steps_per_beat < 2 or args.steps_per_beat % 2:
+        parser.error(f"--steps-per-beat {args.steps_per_beat}: must be an even integer >= 2")
+    if args.stage in ("all", "design"):
+        run_design(args)
+    if args.stage in ("all", "fmus"):
+        run_fmus(args)
+
+
+if __name__ == "__main__":
+    main()

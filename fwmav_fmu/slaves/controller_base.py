@@ -1,0 +1,48 @@
+"""The controller FMUs' shared adapter over :class:`fwmav_fmu.control_law.ScheduledController`."""
+from fwmav_fmu.slaves.base import ThinSlave
+from fwmav_fmu.slaves.interface import CONTROLLER
+
+INPUTS = ("vx_ref", "u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean", "psi")
+MEANS = ("u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean")
+
+
+class ControllerSlave(ThinSlave):
+    """Subclasses choose the law with ``make_controller(schedule)``."""
+
+    def __init__(self, **kwargs):
+        super().__init__(CONTROLLER, **kwargs)
+        self.controller = None
+
+    def make_controller(self, schedule):
+        raise NotImplementedError
+
+    def initialize(self):
+        from fwmav_fmu.control_law import GainSchedule
+        from fwmav_fmu.errors import FwmavError
+        from fwmav_fmu.trim import chi_reference
+        self.require_finite(INPUTS)
+        try:
+            schedule = GainSchedule.from_json(self.resources_dir / self.config["schedule"])
+        except FwmavError as exc:
+            self.fail(str(exc))
+        self.controller = self.make_controller(schedule)
+        self.controller.reset(0.0, self.psi, self.vx_ref)
+        self.f, self.phi0, self.alpha0 = self.controller.controls.tolist()
+        self.chi_ref = chi_reference(self.vx_ref)
+        self._chi_reference = chi_reference
+
+    def advance(self, t, h):
+        self.require_finite(INPUTS)
+        if not self.started:
+            self.controller.reset(t, self.psi, self.vx_ref)
+            self.started = True
+        self.controller.step(t, self.psi, [getattr(self, n) for n in MEANS], self.vx_ref)
+        self.f, self.phi0, self.alpha0 = self.controller.controls.tolist()
+        self.chi_ref = self._chi_reference(self.vx_ref)
+
+    def _core_state(self):
+        return self.controller.get_state() if self.controller else None
+
+    def _set_core_state(self, state):
+        if state is not None:
+            self.controller.set_state(state)

@@ -1,0 +1,193 @@
+"""Package the slaves into FMI 2.0 Co-Simulation FMUs (pythonfmu), then complete each
+modelDescription: units and their definitions, ModelStructure (outputs and initial
+unknowns with their dependencies), a default experiment.
+
+Each FMU carries in its resources: its slave script, ``fwmav_boot.py``, a copy of the
+``fwmav_fmu`` package (stamped with a hash of its content), its data files and
+``fwmav_config.json`` (start values, file names).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, VEHICLE_FIELDS, load_vehicle
+from . import interface
+
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+SLAVES_DIR = Path(__file__).resolve().parent
+
+CONTROLLERS = ("FwmavController", "TrimController", "FixedGainController")
+DEFAULT_PROFILE = "0:0, 2:0, 6:1, 10:1, 14:0, 18:0"
+
+
+def package_stamp() -> str:
+    """Hash of the package's sources and data: names the stable import folder."""
+    digest = hashlib.sha256()
+    for path in sorted(PACKAGE_DIR.rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".toml", ".csv", ".json"):
+            digest.update(str(path.relative_to(PACKAGE_DIR)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _stage_package(staging: Path, stamp: str) -> Path:
+    target = staging / "fwmav_fmu"
+    shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    (target / "_stamp.txt").write_text(stamp + "\n")
+    return target
+
+
+def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.0, step=1e-3):
+    from pythonfmu.builder import FmuBuilder
+    (staging / "fwmav_config.json").write_text(json.dumps(config, indent=1))
+    shutil.copy2(SLAVES_DIR / "fwmav_boot.py", staging / "fwmav_boot.py")
+    script = staging / f"{name}.py"
+    shutil.copy2(SLAVES_DIR / f"{name}.py", script)
+    project = [staging / "fwmav_fmu", staging / "fwmav_boot.py", staging / "fwmav_config.json",
+               *extra_files]
+    dest.mkdir(parents=True, exist_ok=True)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
+                                    canGetAndSetFMUstate=True))
+    complete_model_description(fmu, xml_fixer, default_stop, step)
+    return fmu
+
+
+def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quiet=False):
+    """Build FwmavPlant, the three controllers and SpeedReference into ``out_dir``."""
+    schedule_path = Path(schedule_path)
+    schedule = json.loads(schedule_path.read_text())
+    hover = min(schedule["points"], key=lambda p: abs(p["speed"]))
+    vehicle_path = Path(vehicle or DEFAULT_VEHICLE)
+    coefficients_path = Path(coefficients or DEFAULT_COEFFICIENTS)
+    vehicle_data = load_vehicle(vehicle_path)
+    stamp = package_stamp()
+    trim = hover["trim"]
+    written = []
+    with tempfile.TemporaryDirectory(prefix="fwmav_fmu_build_") as tmp:
+        tmp = Path(tmp)
+        # plant: starts on the hover trim orbit; vehicle parameters from the vehicle file
+        stage = tmp / "plant"
+        stage.mkdir()
+        _stage_package(stage, stamp)
+        shutil.copy2(vehicle_path, stage / "vehicle.toml")
+        shutil.copy2(coefficients_path, stage / "coefficients.csv")
+        start = {"u_start": trim["u"], "w_start": trim["w"], "q_start": trim["q"],
+                 "chi_start": trim["chi"], "x_start": 0.0, "z_start": 0.0, "psi_start": 0.0,
+                 "f": trim["f"], "phi0": trim["phi0"], "alpha0": trim["alpha0"],
+                 "aero_scale": 1.0, "steps_per_beat": 100}
+        start.update({k: getattr(vehicle_data, k) for k in
+                      ("phi_amp", "alpha_amp", "C_alpha", "mass", "Iyy", "x_hinge", "z_hinge")})
+        config = {"vehicle": "vehicle.toml", "coefficients": "coefficients.csv", "start": start}
+        written.append(_build("FwmavPlant", stage, config,
+                              [stage / "vehicle.toml", stage / "coefficients.csv"], Path(out_dir),
+                              _plant_structure))
+        for name in CONTROLLERS:
+            stage = tmp / name
+            stage.mkdir()
+            _stage_package(stage, stamp)
+            shutil.copy2(schedule_path, stage / "gain_schedule.json")
+            config = {"schedule": "gain_schedule.json",
+                      "start": {"f": trim["f"], "phi0": trim["phi0"], "alpha0": trim["alpha0"],
+                                "chi_ref": hover["chi_ref"], "chi_mean": trim["mean"]["chi"],
+                                "u_mean": trim["mean"]["u"], "w_mean": trim["mean"]["w"]}}
+            written.append(_build(name, stage, config, [stage / "gain_schedule.json"],
+                                  Path(out_dir), _no_feedthrough))
+        stage = tmp / "reference"
+        stage.mkdir()
+        _stage_package(stage, stamp)
+        written.append(_build("SpeedReference", stage, {"profile": DEFAULT_PROFILE},
+                              [], Path(out_dir), _reference_structure))
+    return written
+
+
+# ---- modelDescription completion -------------------------------------------------------
+
+def _unit_of(name, tables):
+    for table in tables:
+        for entry in table:
+            if entry[0] == name:
+                return entry[2]
+    return None
+
+
+def _plant_structure(variables):
+    """Plant outputs depend on no input; initial outputs on the start parameters."""
+    start_params = [i for i, v in variables if v.get("causality") == "parameter"]
+    return {"output_deps": [], "initial_deps": start_params}
+
+
+def _no_feedthrough(variables):
+    return {"output_deps": [], "initial_deps": None}
+
+
+def _reference_structure(variables):
+    params = [i for i, v in variables if v.get("causality") == "parameter"]
+    return {"output_deps": [], "initial_deps": params}
+
+
+def complete_model_description(fmu: Path, structure, stop_time: float, step: float):
+    """Rewrite ``modelDescription.xml`` inside ``fmu`` with units, ModelStructure and a
+    DefaultExperiment."""
+    with zipfile.ZipFile(fmu) as zin:
+        entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    tables = [interface.PLANT, [interface.PLANT_STEPS_PER_BEAT], interface.CONTROLLER,
+              interface.REFERENCE]
+    model_variables = root.find("ModelVariables")
+    used_units = []
+    indexed = []
+    for index, sv in enumerate(model_variables.findall("ScalarVariable"), start=1):
+        indexed.append((index, sv.attrib))
+        real = sv.find("Real")
+        unit = _unit_of(sv.get("name"), tables)
+        if real is not None and unit is not None:
+            real.set("unit", unit)
+            if unit not in used_units:
+                used_units.append(unit)
+        if sv.get("causality") == "output":
+            sv.set("initial", "calculated") if sv.get("initial") is None else None
+    # UnitDefinitions must come before ModelVariables (after CoSimulation / LogCategories)
+    for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + \
+            root.findall("ModelStructure"):
+        root.remove(old)
+    units = ET.Element("UnitDefinitions")
+    for unit in used_units:
+        u = ET.SubElement(units, "Unit", name=unit)
+        exps = interface.UNITS[unit]
+        if exps:
+            ET.SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
+    # schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories,
+    # DefaultExperiment, VendorAnnotations, ModelVariables, ModelStructure
+    root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
+    root.insert(list(root).index(model_variables),
+                ET.Element("DefaultExperiment", startTime="0.0", stopTime=repr(stop_time),
+                           stepSize=repr(step)))
+    spec = structure(indexed)
+    ms = ET.SubElement(root, "ModelStructure")
+    outputs = ET.SubElement(ms, "Outputs")
+    initial = ET.SubElement(ms, "InitialUnknowns")
+    for index, attrib in indexed:
+        if attrib.get("causality") != "output":
+            continue
+        deps = spec["output_deps"]
+        ET.SubElement(outputs, "Unknown", index=str(index),
+                      dependencies=" ".join(map(str, deps)))
+        init_deps = spec["initial_deps"]
+        kw = {"index": str(index)}
+        if init_deps is not None:
+            kw["dependencies"] = " ".join(map(str, init_deps))
+        ET.SubElement(initial, "Unknown", kw)
+    ET.indent(root)
+    entries["modelDescription.xml"] = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+    tmp = fmu.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+        for name, data in entries.items():
+            zout.writestr(name, data)
+    tmp.replace(fmu)
