@@ -15,7 +15,11 @@ class DataFileError(FwmavError, ValueError):
 
 
 class TrimError(FwmavError, RuntimeError):
-    """The periodic-orbit trim search did not converge."""
+    """The periodic-orbit trim search did not converge; ``residual`` is the best reached."""
+
+    def __init__(self, message, residual=float("nan")):
+        super().__init__(message)
+        self.residual = residual
 
 
 class ScheduleError(FwmavError, ValueError):

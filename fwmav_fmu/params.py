@@ -110,7 +110,8 @@ def quadrature_nodes(span: float, mean_chord: float, n: int):
     -------
     r : (n,) radii, m
     chord_weights : (n,) weights w_i such that sum w_i g(r_i) = int_0^R c(r) g(r) dr
-    chord2_weights : (n,) weights for int_0^R c(r)^2 g(r) dr
+    chord2_weights : (n,) weights for int_0^R c(r)^2 g(r) dr (algebraic convergence only:
+        c^2 is not of the weight's form; it serves only the K_PM, K_VM feathering moment)
     """
     from scipy.special import roots_jacobi
     if int(n) != n or n < 1:

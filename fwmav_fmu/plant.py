@@ -61,11 +61,12 @@ class Plant:
 
     def advance(self, t_end):
         """Integrate to ``t_end`` (> time) at the held controls and wind."""
-        f, phi0, alpha0 = self.controls
+        f, phi0, alpha0 = self.controls.tolist()
         if not (f > 0 and math.isfinite(f)):
             raise FwmavError(f"f = {f!r} Hz: the stroke frequency must be finite and > 0")
-        for name, value in (("phi0", phi0), ("alpha0", alpha0), ("wind_x", self.wind[0]),
-                            ("wind_z", self.wind[1])):
+        wind_x, wind_z = self.wind.tolist()
+        for name, value in (("phi0", phi0), ("alpha0", alpha0), ("wind_x", wind_x),
+                            ("wind_z", wind_z)):
             if not math.isfinite(value):
                 raise FwmavError(f"{name} = {value!r}: must be finite")
         dt = t_end - self.time

@@ -138,11 +138,11 @@ def trim_at(model: Model, speed: float, guess=None, steps_per_beat=DEFAULT_STEPS
             jac[:, j] = (_residual(z + dz, speed, chi_ref, arrays, steps_per_beat)
                          - _residual(z - dz, speed, chi_ref, arrays, steps_per_beat)) / (2 * dz[j])
         if not np.all(np.isfinite(jac)):
-            raise TrimError(f"U = {speed:g} m/s: non-finite Jacobian (residual {norm:.3g})")
+            raise TrimError(f"U = {speed:g} m/s: non-finite Jacobian (residual {norm:.3g})", residual=norm)
         try:
             step = np.linalg.solve(jac, -r)
         except np.linalg.LinAlgError:
-            raise TrimError(f"U = {speed:g} m/s: singular Jacobian (residual {norm:.3g})") from None
+            raise TrimError(f"U = {speed:g} m/s: singular Jacobian (residual {norm:.3g})", residual=norm) from None
         lam = 1.0
         while lam > 1e-4:
             z_new = z + lam * step
@@ -153,14 +153,14 @@ def trim_at(model: Model, speed: float, guess=None, steps_per_beat=DEFAULT_STEPS
             lam *= 0.5
         else:
             raise TrimError(f"U = {speed:g} m/s: Newton stalled at residual {norm:.3g} "
-                            f"after {iteration} iterations")
+                            f"after {iteration} iterations", residual=norm)
         z, r, norm = z_new, r_new, norm_new
         _check_controls(z, speed, norm)
     else:
         raise TrimError(f"U = {speed:g} m/s: no convergence in {max_iter} iterations "
-                        f"(residual {norm:.3g} > {tol:g})")
+                        f"(residual {norm:.3g} > {tol:g})", residual=norm)
     if norm >= tol:
-        raise TrimError(f"U = {speed:g} m/s: residual {norm:.3g} > {tol:g}")
+        raise TrimError(f"U = {speed:g} m/s: residual {norm:.3g} > {tol:g}", residual=norm)
     _, means = simulate_wingbeat(arrays, z[:4], z[4:], steps_per_beat)
     return TrimPoint(speed=float(speed), chi_ref=chi_ref, f=z[4], phi0=z[5], alpha0=z[6],
                      u=z[0], w=z[1], q=z[2], chi=z[3],
@@ -171,11 +171,13 @@ def trim_at(model: Model, speed: float, guess=None, steps_per_beat=DEFAULT_STEPS
 def _check_controls(z, speed, norm):
     f, phi0, alpha0 = z[4:]
     if not f > 0:
-        raise TrimError(f"U = {speed:g} m/s: frequency went to f = {f:.3g} Hz <= 0 (residual {norm:.3g})")
+        raise TrimError(f"U = {speed:g} m/s: frequency went to f = {f:.3g} Hz <= 0", residual=norm)
     if not abs(phi0) < math.pi / 2:
-        raise TrimError(f"U = {speed:g} m/s: phi0 = {math.degrees(phi0):.1f} deg beyond +-90 deg")
+        raise TrimError(f"U = {speed:g} m/s: phi0 = {math.degrees(phi0):.1f} deg beyond +-90 deg",
+                        residual=norm)
     if not 0 < alpha0 < math.pi:
-        raise TrimError(f"U = {speed:g} m/s: alpha0 = {math.degrees(alpha0):.1f} deg outside (0, 180) deg")
+        raise TrimError(f"U = {speed:g} m/s: alpha0 = {math.degrees(alpha0):.1f} deg outside (0, 180) deg",
+                        residual=norm)
 
 
 def trim_sweep(model: Model, speeds, steps_per_beat=DEFAULT_STEPS_PER_BEAT, progress=None):
@@ -187,35 +189,27 @@ def trim_sweep(model: Model, speeds, steps_per_beat=DEFAULT_STEPS_PER_BEAT, prog
     progress : optional callable(speed, result) called after each speed
     """
     points, failures = [], []
-    guess = None
     for speed in speeds:
+        guess = None
+        if points:
+            # continuation from the last success: its phase-0 state turned to the new chi_ref
+            last = points[-1]
+            shift = speed - last.speed
+            guess = np.concatenate([last.state0, last.controls])
+            guess[3] += chi_reference(speed) - chi_reference(last.speed)
+            guess[0] += shift * math.cos(chi_reference(speed))
+            guess[1] += shift * math.sin(chi_reference(speed))
         try:
-            if guess is not None:
-                # continuation: rotate the last trim's phase-0 velocity to the new chi_ref
-                guess = guess.copy()
-                guess[3] += chi_reference(speed) - chi_reference(points[-1].speed)
-                guess[0] += (speed - points[-1].speed) * math.cos(chi_reference(speed))
-                guess[1] += (speed - points[-1].speed) * math.sin(chi_reference(speed))
             point = trim_at(model, speed, guess=guess, steps_per_beat=steps_per_beat)
         except TrimError as exc:
-            residual = _parse_residual(str(exc))
-            failure = TrimFailure(speed=float(speed), residual=residual, reason=str(exc))
+            failure = TrimFailure(speed=float(speed), residual=exc.residual, reason=str(exc))
             failures.append(failure)
             warnings.warn(f"trim failed and is left out of the schedule: {exc}", stacklevel=2)
             if progress:
                 progress(speed, failure)
             continue
         points.append(point)
-        guess = np.concatenate([point.state0, point.controls])
         if progress:
             progress(speed, point)
     return points, failures
 
-
-def _parse_residual(message: str) -> float:
-    import re
-    found = re.findall(r"residual ([0-9.eE+-]+|inf|nan)", message)
-    try:
-        return float(found[-1]) if found else math.nan
-    except ValueError:
-        return math.nan

@@ -1,0 +1,38 @@
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from fwmav_fmu.params import load_model  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="session")
+def hover_trim(model):
+    from fwmav_fmu.trim import trim_at
+    return trim_at(model, 0.0)
+
+
+@pytest.fixture(scope="session")
+def small_design(model):
+    """A three-speed design (0, 0.5, 1 m/s) with the default weights."""
+    from fwmav_fmu.design import design_schedule
+    return design_schedule(model, speeds=[0.0, 0.5, 1.0], envelope_speeds=None, progress=False)
+
+
+def rad(deg):
+    return math.radians(deg)
+
+
+def vec(*xs):
+    return np.array(xs, float)
