@@ -15,14 +15,13 @@ The element at radius r sits on the feathering axis, p = hinge + r e_span.
 """
 import math
 
-import numpy as np
-
 from ._jit import njit
 from .kinematics import feathering_angle, stroke_angle, stroke_rate
 from .params import (P_ALPHAAMP, P_AEROSCALE, P_BETA, P_CALPHA, P_PHIAMP, P_RHO, P_SPAN,
                      P_XH, P_ZH)
 
-__all__ = ["advance_ratio", "interpolate_k", "force_coefficients", "wing_loads"]
+__all__ = ["advance_ratio", "interpolate_k", "force_coefficients", "force_coefficients_sc",
+           "wing_loads"]
 
 
 @njit
@@ -32,34 +31,37 @@ def advance_ratio(vx, wind_x, f, phi_amp, span):
 
 
 @njit
-def interpolate_k(J, J_table, K_table, out):
+def interpolate_k(J, J_table, K_table):
     """Linear interpolation of the six K columns at J, clamped to the table's J range.
 
-    Writes K_PL, K_VL, K_PD, K_VD, K_PM, K_VM into ``out``; returns True if J was clamped.
+    Returns ((K_PL, K_VL, K_PD, K_VD, K_PM, K_VM), clamped).
     """
     n = J_table.shape[0]
     if n == 1 or J <= J_table[0]:
-        for k in range(6):
-            out[k] = K_table[0, k]
-        return J < J_table[0]
-    if J >= J_table[n - 1]:
-        for k in range(6):
-            out[k] = K_table[n - 1, k]
-        return J > J_table[n - 1]
-    i = 0
-    while J_table[i + 1] < J:
-        i += 1
-    s = (J - J_table[i]) / (J_table[i + 1] - J_table[i])
-    for k in range(6):
-        out[k] = (1.0 - s) * K_table[i, k] + s * K_table[i + 1, k]
-    return False
+        i, s, clamped = 0, 0.0, J < J_table[0]
+    elif J >= J_table[n - 1]:
+        i, s, clamped = n - 2, 1.0, J > J_table[n - 1]
+    else:
+        i = 0
+        while J_table[i + 1] < J:
+            i += 1
+        s, clamped = (J - J_table[i]) / (J_table[i + 1] - J_table[i]), False
+    j = min(i + 1, n - 1)
+    a, b = K_table[i], K_table[j]
+    K = ((1 - s) * a[0] + s * b[0], (1 - s) * a[1] + s * b[1], (1 - s) * a[2] + s * b[2],
+         (1 - s) * a[3] + s * b[3], (1 - s) * a[4] + s * b[4], (1 - s) * a[5] + s * b[5])
+    return K, clamped
 
 
 @njit
 def force_coefficients(a, K):
     """C_L, C_D, C_M at angle of attack a in [0, pi/2], paper Eq. 2."""
-    sa = math.sin(a)
-    ca = math.cos(a)
+    return force_coefficients_sc(math.sin(a), math.cos(a), K)
+
+
+@njit
+def force_coefficients_sc(sa, ca, K):
+    """Paper Eq. 2 from sin(a) and cos(a) (the blade loop has them without trigonometry)."""
     c_lift = K[0] * sa * ca * ca + K[1] * sa * sa * ca
     c_drag = K[2] * sa * sa * ca + K[3] * sa * sa * sa
     c_moment = K[4] * sa * sa * ca + K[5] * sa * sa
@@ -99,11 +101,9 @@ def wing_loads(u, w, q, chi, psi, f, phi0, alpha0, wind_x, wind_z,
     wb_z = wind_x * sc + wind_z * cc
     vx = u * cc + w * sc
     J = advance_ratio(vx, wind_x, f, phi_amp, p[P_SPAN])
-    K = np.empty(6)
-    interpolate_k(J, J_table, K_table, K)
+    Kt, _ = interpolate_k(J, J_table, K_table)
     scale = p[P_AEROSCALE]
-    for k in range(6):
-        K[k] *= scale
+    K = (Kt[0] * scale, Kt[1] * scale, Kt[2] * scale, Kt[3] * scale, Kt[4] * scale, Kt[5] * scale)
     half_rho = 0.5 * p[P_RHO]
     xh, zh = p[P_XH], p[P_ZH]
     fx = 0.0
@@ -123,8 +123,8 @@ def wing_loads(u, w, q, chi, psi, f, phi0, alpha0, wind_x, wind_z,
         if speed2 == 0.0:
             continue
         speed = math.sqrt(speed2)
-        a = math.atan2(abs(v_n), abs(v_c))                  # folded to [0, pi/2]
-        c_lift, c_drag, c_moment = force_coefficients(a, K)
+        # angle of attack folded to [0, pi/2]: sin a = |v_n|/U, cos a = |v_c|/U
+        c_lift, c_drag, c_moment = force_coefficients_sc(abs(v_n) / speed, abs(v_c) / speed, K)
         side = 1.0 if v_n * v_c > 0.0 else -1.0
         # per unit span: 1/2 rho U^2 c C (unit vector); unit vectors in (c_hat, n) basis:
         # v_hat = (v_c, v_n)/U ; lift_hat = side (v_n, -v_c)/U

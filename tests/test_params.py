@@ -79,15 +79,20 @@ def test_bad_number_in_table(tmp_path):
 def test_interpolation_linear_and_clamped(tmp_path):
     path = _table(tmp_path, ["0.0,1,2,3,4,5,6", "0.5,3,2,1,0,-1,-2", "1.0,3,3,3,3,3,3"])
     table = load_coefficients(path)
-    out = np.empty(6)
-    assert not interpolate_k(0.25, table.J, table.K, out)
+    out, clamped = interpolate_k(0.25, table.J, table.K)
+    assert not clamped
     np.testing.assert_allclose(out, [2, 2, 2, 2, 2, 2])
-    assert not interpolate_k(0.5, table.J, table.K, out)
+    out, clamped = interpolate_k(0.5, table.J, table.K)
+    assert not clamped
     np.testing.assert_allclose(out, table.K[1])
-    assert interpolate_k(3.0, table.J, table.K, out)            # clamped above
+    out, clamped = interpolate_k(3.0, table.J, table.K)          # clamped above
+    assert clamped
     np.testing.assert_allclose(out, table.K[-1])
-    assert interpolate_k(-0.1, table.J, table.K, out)           # clamped below
+    out, clamped = interpolate_k(-0.1, table.J, table.K)         # clamped below
+    assert clamped
     np.testing.assert_allclose(out, table.K[0])
+    single = load_coefficients(_table(tmp_path, ["0.2,1,2,3,4,5,6"]))
+    np.testing.assert_allclose(interpolate_k(0.7, single.J, single.K)[0], single.K[0])
 
 
 def test_advance_ratio_formula():
