@@ -108,6 +108,8 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=DESIGN_DIR,
                         help=f"design output folder (default {DESIGN_DIR.relative_to(ROOT)})")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--if-needed", action="store_true",
+                        help="do nothing if fmus/ was built from these very sources and options")
     args = parser.parse_args(argv)
     from fwmav_fmu.design import DEFAULT_Q, DEFAULT_R
     args.Q = args.Q or list(DEFAULT_Q)
@@ -116,10 +118,33 @@ def main(argv=None):
         parser.error(f"--Q needs 7 entries (got {len(args.Q)}), --R needs 3 (got {len(args.R)})")
     if args.steps_per_beat < 2 or args.steps_per_beat % 2:
         parser.error(f"--steps-per-beat {args.steps_per_beat}: must be an even integer >= 2")
+    stamp = build_stamp(args)
+    stamp_file = FMU_DIR / ".build_stamp"
+    if args.if_needed and stamp_file.exists() and stamp_file.read_text() == stamp \
+            and all((FMU_DIR / f"{n}.fmu").exists() for n in FMU_NAMES):
+        print(f"build.py: {FMU_DIR} is up to date with the sources (delete it or drop --if-needed to rebuild)")
+        return
     if args.stage in ("all", "design"):
         run_design(args)
     if args.stage in ("all", "fmus"):
         run_fmus(args)
+        if args.stage == "all":
+            stamp_file.write_text(stamp)
+
+
+FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference")
+
+
+def build_stamp(args) -> str:
+    """What the build depends on: package sources and data, the data files named, options."""
+    import hashlib
+    from fwmav_fmu.slaves.packaging import package_stamp
+    digest = hashlib.sha256(package_stamp().encode())
+    for path in (args.vehicle, args.coefficients):
+        if path is not None and Path(path).exists():
+            digest.update(Path(path).read_bytes())
+    digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes)).encode())
+    return digest.hexdigest()
 
 
 if __name__ == "__main__":

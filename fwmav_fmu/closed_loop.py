@@ -1,0 +1,65 @@
+"""The closed loop in-process: plant + scheduled controller + reference, no FMI.
+
+The same physics and control-law objects the FMUs wrap, stepped the way the orchestrator
+steps the FMUs (controller first, then the plant, Gauss-Seidel), either at a fixed
+communication step or from one half-wingbeat update to the next ("events"). Used by the
+benchmark (the cost of FMI is the ratio of the two) and by tests.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .control_law import GainSchedule, ScheduledController
+from .params import Model
+from .plant import Plant
+from .profile import Profile
+from .trim import DEFAULT_STEPS_PER_BEAT
+
+__all__ = ["run_closed_loop", "EVENT_MARGIN"]
+
+EVENT_MARGIN = 1e-9      # s past each half-wingbeat crossing, so the crossing is really passed
+COLUMNS = ("time", "vx", "vz", "chi", "vx_mean", "vz_mean", "chi_mean", "f", "phi0", "alpha0", "psi")
+
+
+def run_closed_loop(model: Model, schedule: GainSchedule, profile: Profile, stop_time: float,
+                    start_state, step: float = 1e-3, stepping: str = "fixed",
+                    feedback: bool = True, steps_per_beat: int = DEFAULT_STEPS_PER_BEAT):
+    """Simulate and return a dict of arrays (keys ``COLUMNS``) at the communication points.
+
+    Parameters
+    ----------
+    start_state : (u, w, q, chi, x, z, psi) at t = 0
+    step : communication step (fixed), or the largest step (events), s
+    stepping : "fixed" or "events" (step to just past each crossing of a multiple of pi)
+    feedback : False runs the trim controller (open loop)
+    """
+    if stepping not in ("fixed", "events"):
+        raise ValueError(f"stepping = {stepping!r}: use 'fixed' or 'events'")
+    plant = Plant(model, steps_per_beat)
+    plant.reset(np.asarray(start_state, float))
+    controller = ScheduledController(schedule, feedback=feedback)
+    controller.reset(0.0, plant.state[6], profile.at(0.0))
+    plant.controls[:] = controller.controls
+    rows = []
+    t = 0.0
+    n_fixed = int(round(stop_time / step))
+    k = 0
+    while t < stop_time - 1e-12:
+        controller.step(t, plant.state[6], plant.means, profile.at(t))
+        plant.controls[:] = controller.controls
+        if stepping == "fixed":
+            k += 1
+            t_next = stop_time if k >= n_fixed else k * step
+        else:
+            psi = plant.state[6]
+            to_crossing = ((math.floor(psi / math.pi) + 1) * math.pi - psi) / (2 * math.pi * plant.controls[0])
+            t_next = min(t + to_crossing + EVENT_MARGIN, t + step, stop_time)
+        plant.advance(t_next)
+        t = t_next
+        vx, vz = plant.velocity()
+        rows.append((t, vx, vz, plant.state[3], plant.means[4], plant.means[5], plant.means[3],
+                     *plant.controls, plant.state[6]))
+    data = np.array(rows)
+    return {name: data[:, i] for i, name in enumerate(COLUMNS)}
