@@ -121,7 +121,139 @@ def bench_nodes(repeat):
         row("nodes", f"one wingbeat with {nodes} quadrature nodes", median / 100 * 1e3, "ms")
 
 
-SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes}
+SPEED_PROFILE = "0:0, 2:0, 6:1, 10:1, 14:0, 18:0"
+STOP = 18.0
+
+
+def _design_inputs():
+    """Model, schedule and hover start state from fmus/design (run `python build.py`)."""
+    import json
+    from fwmav_fmu.control_law import GainSchedule
+    from fwmav_fmu.params import load_model
+    from fwmav_fmu.profile import parse_profile
+    path = ROOT / "fmus" / "design" / "gain_schedule.json"
+    if not path.exists():
+        sys.exit(f"bench: {path} missing: run `python build.py` first")
+    trim = json.loads(path.read_text())["points"][0]["trim"]
+    start = [trim["u"], trim["w"], trim["q"], trim["chi"], 0.0, 0.0, 0.0]
+    return load_model(), GainSchedule.from_json(path), parse_profile(SPEED_PROFILE), start
+
+
+def crossing_samples(time, psi, *signals):
+    """Values at the first record after each crossing of a multiple of pi, by crossing
+    index: comparable between runs whatever their communication points."""
+    import numpy as np
+    half = np.floor(np.asarray(psi) / np.pi + 1e-12).astype(int)
+    first = np.flatnonzero(np.diff(half) > 0) + 1
+    index = half[first]
+    return index, [np.asarray(s)[first] for s in signals]
+
+
+def compare_by_crossing(a, b):
+    """Max |difference| of the wingbeat-mean vx (m/s) and chi (deg) at matched crossings."""
+    import numpy as np
+    ia, (vxa, chia) = crossing_samples(a["time"], a["psi"], a["vx_mean"], a["chi_mean"])
+    ib, (vxb, chib) = crossing_samples(b["time"], b["psi"], b["vx_mean"], b["chi_mean"])
+    common, ka, kb = np.intersect1d(ia, ib, return_indices=True)
+    return (float(np.max(np.abs(vxa[ka] - vxb[kb]))),
+            float(np.degrees(np.max(np.abs(chia[ka] - chib[kb])))), len(common))
+
+
+_REFERENCE = {}
+
+
+def converged_reference():
+    """The speed_profile closed loop in-process with 1600 RK4 steps a wingbeat (events)."""
+    if "ref" not in _REFERENCE:
+        from fwmav_fmu.closed_loop import run_closed_loop
+        model, schedule, profile, start = _design_inputs()
+        fine = run_closed_loop(model, schedule, profile, STOP, start, 0.05, "events", steps_per_beat=1600)
+        finer = run_closed_loop(model, schedule, profile, STOP, start, 0.05, "events", steps_per_beat=3200)
+        _REFERENCE["ref"] = fine
+        _REFERENCE["self_check"] = compare_by_crossing(fine, finer)
+    return _REFERENCE["ref"]
+
+
+def bench_inprocess(repeat):
+    from fwmav_fmu.closed_loop import run_closed_loop
+    model, schedule, profile, start = _design_inputs()
+    ref = converged_reference()
+    dvx, dchi, _ = _REFERENCE["self_check"]
+    row("reference", "1600 vs 3200 RK4 steps/beat: max d vx_mean | d chi_mean", dvx, "m/s", f"{dchi:.2g} deg")
+    for stepping, step in (("events", 0.05), ("fixed", 1e-3)):
+        result = {}
+
+        def once():
+            result["r"] = run_closed_loop(model, schedule, profile, STOP, start, step, stepping)
+        median, _ = timed(once, repeat if stepping == "events" else max(1, repeat // 2))
+        dvx, dchi, n = compare_by_crossing(result["r"], ref)
+        row("inprocess", f"speed_profile in-process, {stepping} stepping, step {step:g} s", median, "s",
+            f"RTF {STOP / median:.0f}; vs reference: {dvx:.2g} m/s, {dchi:.2g} deg")
+        _REFERENCE[f"inprocess_{stepping}"] = median
+
+
+def closed_loop_rk45(model, schedule, profile, stop, start, max_step=1e-4):
+    """The paper's integration: scipy RK45 (ode45) with max_step 1e-4 s, same controller,
+    integrated segment by segment between the half-wingbeat updates."""
+    import math
+    import numpy as np
+    from scipy.integrate import solve_ivp
+    from fwmav_fmu.control_law import ScheduledController
+    from fwmav_fmu.dynamics import N_STATE, global_velocity, rhs
+    arrays = model.arrays()
+    y = np.zeros(N_STATE)
+    y[:7] = start
+    ctl = ScheduledController(schedule)
+    ctl.reset(0.0, y[6], profile.at(0.0))
+    u, w, q, chi = y[:4]
+    means = np.array([u, w, q, chi, *global_velocity(u, w, chi)])
+    crossings = []
+    rows = []
+    t = 0.0
+    while t < stop - 1e-12:
+        ctl.step(t, y[6], means, profile.at(t))
+        f, phi0, alpha0 = ctl.controls
+        dy = np.empty(N_STATE)
+
+        def fun(_t, state):
+            rhs(state, f, phi0, alpha0, 0.0, 0.0, *arrays, dy)
+            return dy.copy()
+        psi = y[6]
+        k = math.floor(psi / math.pi + 1e-12) + 1
+        t_cross = t + (k * math.pi - psi) / (2 * math.pi * f)
+        t_end = min(t_cross, stop)
+        sol = solve_ivp(fun, (t, t_end), y, method="RK45", max_step=max_step)
+        y = sol.y[:, -1].copy()
+        t = t_end
+        if t_end == t_cross:
+            y[6] = k * math.pi
+            crossings.append((t, y[7:13].copy()))
+            if len(crossings) >= 3:
+                (t0, i0), (t1, i1) = crossings[-3], crossings[-1]
+                means = (i1 - i0) / (t1 - t0)
+            y[6] += 1e-12
+        vx, vz = global_velocity(y[0], y[1], y[3])
+        rows.append((t, vx, means[4], means[3], y[6]))
+    data = np.array(rows)
+    return {"time": data[:, 0], "vx": data[:, 1], "vx_mean": data[:, 2], "chi_mean": data[:, 3],
+            "psi": data[:, 4]}
+
+
+def bench_rk45(repeat):
+    model, schedule, profile, start = _design_inputs()
+    result = {}
+
+    def once():
+        result["r"] = closed_loop_rk45(model, schedule, profile, STOP, start)
+    median, _ = timed(once, max(1, repeat // 3))
+    dvx, dchi, _ = compare_by_crossing(result["r"], converged_reference())
+    row("rk45", "speed_profile, scipy RK45 max_step 1e-4 (paper's ode45)", median, "s",
+        f"RTF {STOP / median:.1f}; vs reference: {dvx:.2g} m/s, {dchi:.2g} deg")
+    _REFERENCE["rk45"] = median
+
+
+SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
+            "inprocess": bench_inprocess, "rk45": bench_rk45}
 
 
 def main(argv=None):

@@ -25,12 +25,21 @@ NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory, small_design):
-    """FMUs built from this tree (a three-speed design) into a temporary folder."""
+    """FMUs built from this tree (a three-speed design) into a temporary folder.
+
+    The build runs in a subprocess: pythonfmu's builder imports each slave script, and a
+    slave module left in this process's sys.modules from a deleted build folder crashes
+    the interpreter at exit once the FMUs are loaded (see the README's known limits).
+    """
+    import subprocess
+    import sys
     from fwmav_fmu.design import write_schedule
-    from fwmav_fmu.slaves.packaging import build_all_fmus
     out = tmp_path_factory.mktemp("fmus")
     schedule = write_schedule(small_design, out / "design" / "gain_schedule.json")
-    build_all_fmus(schedule, out, quiet=True)
+    subprocess.run([sys.executable, "-c",
+                    "import sys; from fwmav_fmu.slaves.packaging import build_all_fmus; "
+                    "build_all_fmus(sys.argv[1], sys.argv[2], quiet=True)", str(schedule), str(out)],
+                   check=True, cwd=ROOT, capture_output=True)
     return out
 
 
@@ -73,12 +82,12 @@ class Instance:
     def get(self, *names):
         return self.slave.getReal([self.vr[n] for n in names])
 
-    def close(self):
-        try:
+    def close(self, failed=False):
+        """Terminate and free; after an fmi2Error in initialisation only the folder is
+        removed (pythonfmu 0.7 can crash the process freeing such an instance)."""
+        if not failed:
             self.slave.terminate()
-        except Exception:
-            pass
-        self.slave.freeInstance()
+            self.slave.freeInstance()
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
@@ -203,7 +212,7 @@ def test_bad_parameter_fails_initialisation(fmu_dir):
             plant.slave.exitInitializationMode()
         assert any("'mass' = -1.0: must be > 0" in m for m in plant.messages), plant.messages
     finally:
-        plant.close()
+        plant.close(failed=True)
 
 
 def test_bad_profile_fails_initialisation(fmu_dir):
@@ -213,7 +222,7 @@ def test_bad_profile_fails_initialisation(fmu_dir):
             ref.slave.exitInitializationMode()
         assert any("time 1 not after 2" in m for m in ref.messages), ref.messages
     finally:
-        ref.close()
+        ref.close(failed=True)
 
 
 def test_reference_profile_values(fmu_dir):

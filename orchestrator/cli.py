@@ -1,0 +1,186 @@
+"""Command line: ``python -m orchestrator {run,check-fmu,export-ssp,list}``.
+
+Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
+the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
+still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import results as _results
+from .contract import ROLES, check_fmu, contract_problems
+from .errors import ContractError, OrchestratorError
+from .master import prepare, run_scenario
+from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, list_scenarios, load_scenario,
+                       with_overrides)
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
+    return value
+
+
+def build_parser():
+    """The argparse parser of the command line."""
+    parser = argparse.ArgumentParser(
+        prog="python -m orchestrator",
+        description="Co-simulation master for the FWMAV FMUs (FMI 2.0 Co-Simulation, fmpy). "
+                    "It knows the FMUs only by the interface contract (INTERFACE.md).",
+        epilog="Run 'python -m orchestrator <command> --help' for a command's options.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="command")
+
+    run = sub.add_parser(
+        "run", help="run a scenario and write results.csv, summary.json and plots",
+        description="Run a TOML scenario. Results go to OUT/<scenario name>/: results.csv "
+                    "(time and recorded variables, units in the header), summary.json "
+                    "(status, timing, tracking metrics), controls.png and tracking.png. "
+                    "Exit code 0 if the run completed or diverged (a run status), 1 if an "
+                    "FMU failed (results up to the failure are written), 2 for a bad "
+                    "scenario or FMU.")
+    run.add_argument("scenario", help="scenario file, or the name of a shipped scenario "
+                                      f"({SCENARIO_DIR}/<name>.toml; see 'list')")
+    run.add_argument("--out", default="results", type=Path,
+                     help="parent directory of the results (default: %(default)s)")
+    run.add_argument("--fmu-dir", type=Path, default=None,
+                     help="look every FMU up by its file name in this directory instead of "
+                          "relative to the scenario file")
+    run.add_argument("--algorithm", choices=ALGORITHMS, default=None,
+                     help="override the scenario's master algorithm")
+    run.add_argument("--step", type=_positive_float, default=None,
+                     help="override the communication step, s (the maximum step with "
+                          "--stepping events)")
+    run.add_argument("--stop-time", type=float, default=None,
+                     help="override the stop time, s")
+    run.add_argument("--stepping", choices=STEPPINGS, default=None,
+                     help="fixed: every STEP; events: to just past each psi crossing of a "
+                          "multiple of pi (capped by STEP)")
+    run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    run.add_argument("--quiet", action="store_true",
+                     help="no progress bar and no warnings; only the results path")
+    run.set_defaults(func=_cmd_run)
+
+    chk = sub.add_parser(
+        "check-fmu", help="check an FMU against a role's interface contract",
+        description="Read an FMU's modelDescription.xml and list every departure from the "
+                    "contract of a role: missing variables, wrong causality or type "
+                    "(errors), unit mismatches and missing optional variables (warnings). "
+                    "Exit code 0 if it honours the contract, 1 if not.")
+    chk.add_argument("fmu", type=Path, help="the .fmu file")
+    chk.add_argument("--role", required=True, choices=ROLES, help="the role it should play")
+    chk.set_defaults(func=_cmd_check)
+
+    ssp = sub.add_parser(
+        "export-ssp", help="write a scenario as an SSP 1.0 archive (e.g. for libcosim)",
+        description="Write SystemStructure.ssd and resources/<role>.fmu into an SSP archive: "
+                    "components, connectors, connections, the start values as inline "
+                    "parameter bindings, and the default experiment with the step as an OSP "
+                    "fixed-step annotation. The master algorithm, event stepping, outputs "
+                    "and bounds have no SSP equivalent and are not carried.")
+    ssp.add_argument("scenario", help="scenario file or shipped scenario name")
+    ssp.add_argument("out", type=Path, help="the .ssp file to write")
+    ssp.add_argument("--fmu-dir", type=Path, default=None,
+                     help="look every FMU up by its file name in this directory")
+    ssp.set_defaults(func=_cmd_export)
+
+    lst = sub.add_parser("list", help="list the shipped scenarios",
+                         description=f"List the scenarios in {SCENARIO_DIR}.")
+    lst.set_defaults(func=_cmd_list)
+    return parser
+
+
+def _cmd_run(args):
+    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    scenario = with_overrides(scenario, algorithm=args.algorithm, step=args.step,
+                              stop_time=args.stop_time, stepping=args.stepping)
+    prepared = prepare(scenario)
+    if not args.quiet:
+        for w in prepared[2]:
+            print(f"warning: {w}", file=sys.stderr)
+    result = run_scenario(scenario, progress=False if args.quiet else None, prepared=prepared)
+    target = _results.write_results(result, args.out, plots=not args.no_plots)
+    if not args.quiet:
+        m = _results.tracking_metrics(result)
+        print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "
+              f"{result.n_steps} steps, {result.wall_time:.3g} s wall")
+        if m.get("max_abs_vx_error") is not None:
+            print(f"  max |vx - vx_ref| = {m['max_abs_vx_error']:.3g} m/s, max |vz| = "
+                  f"{m['max_abs_vz']:.3g} m/s, max |chi - chi_ref| = "
+                  f"{m['max_abs_chi_error_deg']:.3g} deg (wingbeat means, t >= "
+                  f"{m['from_time']:g} s)")
+    if result.status != "completed":
+        print(f"{result.status}: {result.message}", file=sys.stderr)
+    print(f"results written to {target}")
+    return EXIT_FAILED if result.status == "failed" else EXIT_OK
+
+
+def _cmd_check(args):
+    from fmpy import read_model_description
+    try:
+        md = read_model_description(str(args.fmu))
+    except Exception as exc:
+        print(f"error: cannot read {args.fmu}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    problems = contract_problems(md, args.role)
+    for p in problems:
+        print(f"  {p}")
+    try:
+        check_fmu(args.fmu, args.role, md)
+    except ContractError:
+        print(f"{args.fmu.name}: does NOT honour the '{args.role}' contract")
+        return EXIT_FAILED
+    print(f"{args.fmu.name}: honours the '{args.role}' contract"
+          + (f" ({len(problems)} warning(s))" if problems else ""))
+    return EXIT_OK
+
+
+def _cmd_export(args):
+    from .ssp import export_ssp
+    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    prepare(scenario)
+    path = export_ssp(scenario, args.out)
+    print(f"SSP written to {path}")
+    return EXIT_OK
+
+
+def _cmd_list(args):
+    import tomllib
+    for name in list_scenarios():
+        try:
+            with open(SCENARIO_DIR / f"{name}.toml", "rb") as fh:
+                desc = tomllib.load(fh).get("description", "")
+        except Exception as exc:
+            desc = f"(unreadable: {exc})"
+        print(f"{name:18s} {desc}")
+    return EXIT_OK
+
+
+def main(argv=None):
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; None means ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except OrchestratorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE

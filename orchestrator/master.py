@@ -1,0 +1,578 @@
+"""The co-simulation master: fmpy ``FMU2Slave`` instances stepped in a loop.
+
+Order of operations (FMI 2.0 Co-Simulation):
+
+1. read every model description, check each contract role (:func:`contract.check_fmu`) and
+   the scenario's variable references, before anything is instantiated;
+2. extract each FMU once, instantiate it (``loggingOn``, a logger that keeps the FMU's
+   messages, so pythonfmu tracebacks can be reported), ``setupExperiment``, apply the
+   scenario's start values, ``enterInitializationMode``, propagate the connections
+   (as many passes as there are FMUs, in the Gauss-Seidel order),
+   ``exitInitializationMode`` and propagate once more;
+3. step until the stop time, recording the outputs at each communication point;
+4. ``terminate`` and ``freeInstance`` every FMU and delete its extraction in ``finally``.
+
+Gauss-Seidel runs the FMUs in the order: source roles (``reference`` and any extra FMU) ->
+``controller`` -> ``plant``, each passing its outputs on before the next one steps. The
+controller thus samples the plant's state at the start of a step and the plant integrates
+over the same step with the command computed from it, which is a sampled-data controller
+without added delay (the plant has no direct feedthrough, so there is no algebraic loop).
+Jacobi steps every FMU from the values exchanged at the start of the step and exchanges
+after all have stepped, which delays every connection by one communication step (it is
+what libcosim's fixed-step algorithm does).
+
+``stepping = "events"`` steps to just past the plant's next psi crossing of a multiple of
+pi, H = (k pi - psi) / (2 pi f) + margin with k = floor(psi / pi) + 1 and f the plant's
+current ``f`` input, capped by ``step`` and the stop time. Each such step is followed by a
+*settle* step of one margin: the controller sees the crossing at the start of that step and
+updates its commands, which reach the plant's ``f`` input (Gauss-Seidel: before the plant
+steps; Jacobi: after the settle step), so the next H is computed with the frequency the plant
+will actually fly. Without it a change of f at an update would make the next step end short
+of, or late past, the next crossing. Both communication points are recorded.
+"""
+
+import math
+import shutil
+import sys
+import time as _time
+from collections import deque
+from ctypes import byref
+from dataclasses import dataclass, field
+
+import numpy as np
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+from .contract import CONTRACT, check_fmu, contract_unit
+from .errors import FmuStepError, ScenarioError
+from .scenario import effective_start, validate_against_fmus
+
+__all__ = ["RunResult", "prepare", "run_scenario", "gauss_seidel_order", "event_step"]
+
+CHI_REF_HOVER = math.radians(70.0)
+CHI_REF_SLOPE = math.radians(20.0)
+"""chi_ref = 70 deg - 20 deg/(m/s) * vx_ref (INTERFACE.md, FwmavController.chi_ref)."""
+
+# variables recorded in addition to the scenario's outputs when the FMUs have them: the
+# metrics, the plots and the divergence bounds need them
+_ANALYSIS_VARIABLES = [
+    "plant.vx", "plant.vz", "plant.chi", "plant.psi", "plant.vx_mean", "plant.vz_mean",
+    "plant.chi_mean", "controller.f", "controller.phi0", "controller.alpha0",
+    "controller.chi_ref", "controller.vx_ref", "reference.vx_ref",
+]
+
+
+@dataclass
+class RunResult:
+    """What a run produced; complete up to the last successful communication point.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario that was run (with overrides applied).
+    columns : list of str
+        ``role.variable`` names of the recorded columns.
+    units : list of str
+        Unit of each column ("" if unknown).
+    time : numpy.ndarray
+        Communication points, s, shape (n,).
+    data : numpy.ndarray
+        Recorded values, shape (n, len(columns)).
+    status : str
+        ``completed``, ``diverged`` or ``failed``.
+    message : str
+        Why the run ended (for ``diverged`` and ``failed``), else "".
+    n_steps : int
+        Number of communication steps taken.
+    wall_time : float
+        Seconds of wall-clock time for initialisation and stepping.
+    error : FmuStepError or None
+        The failure, for status ``failed``.
+    warnings : list of str
+        Contract warnings and other notes.
+    fmu_guids : dict of str to str
+        GUID of each role's FMU.
+    """
+
+    scenario: object
+    columns: list
+    units: list
+    time: np.ndarray
+    data: np.ndarray
+    status: str
+    message: str = ""
+    n_steps: int = 0
+    wall_time: float = 0.0
+    error: FmuStepError | None = None
+    warnings: list = field(default_factory=list)
+    fmu_guids: dict = field(default_factory=dict)
+
+    def column(self, name):
+        """Values of column ``name`` (``role.variable``), or None if it was not recorded."""
+        try:
+            return self.data[:, self.columns.index(name)]
+        except ValueError:
+            return None
+
+    @property
+    def end_time(self):
+        """float: the last recorded communication point, s."""
+        return float(self.time[-1]) if len(self.time) else self.scenario.start_time
+
+
+def gauss_seidel_order(roles):
+    """Gauss-Seidel stepping order: other roles (sources) first, then controller, then plant.
+
+    Parameters
+    ----------
+    roles : iterable of str
+
+    Returns
+    -------
+    list of str
+    """
+    roles = list(roles)
+    tail = [r for r in ("controller", "plant") if r in roles]
+    return [r for r in roles if r not in tail] + tail
+
+
+def event_step(psi, f, max_step, margin):
+    """Length of the step that takes the plant just past its next crossing of k pi.
+
+    Parameters
+    ----------
+    psi : float
+        Current wing phase, rad.
+    f : float
+        Current stroke frequency, Hz; if not > 0 the step is ``max_step``.
+    max_step : float
+        Cap on the step, s.
+    margin : float
+        Added to the time to the crossing, s.
+
+    Returns
+    -------
+    float
+        ``min(max_step, (k pi - psi) / (2 pi f) + margin)`` with ``k = floor(psi/pi) + 1``.
+    """
+    if not (f > 0.0 and math.isfinite(psi)):
+        return max_step
+    k = math.floor(psi / math.pi) + 1
+    return min(max_step, (k * math.pi - psi) / (2.0 * math.pi * f) + margin)
+
+
+class _Instance:
+    """One FMU: its slave, cached value references and captured log messages."""
+
+    def __init__(self, spec, model_description):
+        self.role = spec.role
+        self.path = spec.path
+        self.spec = spec
+        self.md = model_description
+        self.vars = {v.name: v for v in model_description.modelVariables}
+        self.log = deque(maxlen=200)
+        self.slave = None
+        self.unzipdir = None
+        self.instantiated = False
+        self.failed = False
+        self._callbacks = None
+
+    def _logger(self, component, instance_name, status, category, message):
+        label = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"][status] \
+            if 0 <= status < 6 else str(status)
+        text = message.decode("utf-8", "replace") if message else ""
+        self.log.append((status, f"[{label}] {text}"))
+
+    def problem_log(self):
+        """The FMU's warning-or-worse log messages, newest last."""
+        return [text for status, text in self.log if status >= 1]
+
+    def open(self, start_time, stop_time):
+        md = self.md
+        self.unzipdir = extract(str(self.path))
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzipdir,
+                               modelIdentifier=md.coSimulation.modelIdentifier,
+                               instanceName=self.role)
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(callbacks))
+        except Exception:  # no proxy: messages arrive unformatted, still useful
+            pass
+        self._callbacks = callbacks  # keep the ctypes callbacks alive
+        self.slave.instantiate(callbacks=callbacks, loggingOn=True)
+        self.instantiated = True
+        self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
+        for name, value in effective_start(self.spec, self.md).items():
+            self.set(name, value)
+
+    def set(self, name, value):
+        var = self.vars[name]
+        vr = [var.valueReference]
+        if var.type == "Real":
+            self.slave.setReal(vr, [float(value)])
+        elif var.type in ("Integer", "Enumeration"):
+            self.slave.setInteger(vr, [int(value)])
+        elif var.type == "Boolean":
+            self.slave.setBoolean(vr, [bool(value)])
+        else:
+            self.slave.setString(vr, [str(value)])
+
+    def close(self):
+        # After fmi2Error/fmi2Fatal the FMI 2.0 standard allows no further call on the failed
+        # instance (pythonfmu crashes the process on freeInstance after a fatal): it is
+        # left allocated, and only its extraction directory is removed.
+        if self.slave is not None and self.instantiated and not self.failed:
+            try:
+                self.slave.terminate()
+            except Exception:
+                pass
+            try:
+                self.slave.freeInstance()
+            except Exception:
+                pass
+        self.slave = None
+        if self.unzipdir:
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+            self.unzipdir = None
+
+
+class _Group:
+    """Value references of one type on one instance, read or written in one call."""
+
+    def __init__(self, inst, names):
+        self.inst = inst
+        self.names = list(names)
+        self.by_type = {}
+        for i, name in enumerate(self.names):
+            var = inst.vars[name]
+            t = "Integer" if var.type == "Enumeration" else var.type
+            self.by_type.setdefault(t, ([], []))
+            self.by_type[t][0].append(i)
+            self.by_type[t][1].append(var.valueReference)
+
+    def get(self, out):
+        s = self.inst.slave
+        for t, (idx, vrs) in self.by_type.items():
+            values = {"Real": s.getReal, "Integer": s.getInteger,
+                      "Boolean": s.getBoolean}[t](vrs)
+            out[idx] = values
+        return out
+
+
+class _Link:
+    """The connections leaving one instance, grouped by destination and type."""
+
+    def __init__(self, src, conns, instances):
+        self.src = _Group(src, [c.src_var for c in conns])
+        self.conns = conns
+        self.dst = []
+        for i, c in enumerate(conns):
+            dst = instances[c.dst_role]
+            var = dst.vars[c.dst_var]
+            self.dst.append((dst, var.type, var.valueReference, i))
+        self.buffer = np.zeros(len(conns))
+        self.latest = {}
+
+    def fetch(self):
+        self.src.get(self.buffer)
+        for c, v in zip(self.conns, self.buffer):
+            self.latest[(c.dst_role, c.dst_var)] = float(v)
+
+    def push(self):
+        for dst, t, vr, i in self.dst:
+            v = self.buffer[i]
+            if t == "Real":
+                dst.slave.setReal([vr], [float(v)])
+            elif t == "Boolean":
+                dst.slave.setBoolean([vr], [bool(v)])
+            else:
+                dst.slave.setInteger([vr], [int(v)])
+
+
+def prepare(scenario):
+    """Read the FMUs' model descriptions and check them before anything runs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Returns
+    -------
+    model_descriptions : dict of str to ModelDescription
+        By role.
+    recorded : list of str
+        ``role.variable`` columns to record.
+    warnings : list of str
+        Contract warnings, prefixed with the role.
+
+    Raises
+    ------
+    ContractError
+        If an FMU in a contract role breaks the contract.
+    ScenarioError
+        If the scenario references variables the FMUs do not have, or has wrong types.
+    """
+    mds, warnings = {}, []
+    for role, spec in scenario.fmus.items():
+        try:
+            md = read_model_description(str(spec.path))
+        except Exception as exc:
+            raise ScenarioError(f"{scenario.label}: fmus.{role}.path: cannot read "
+                                f"{spec.path}: {exc}") from exc
+        if md.coSimulation is None:
+            raise ScenarioError(f"{scenario.label}: fmus.{role}.path: {spec.path.name} has no "
+                                "Co-Simulation interface")
+        if role in CONTRACT:
+            warnings += [f"{role} ({spec.path.name}): {p}" for p in check_fmu(spec.path, role, md)]
+        mds[role] = md
+    recorded = validate_against_fmus(scenario, mds)
+    available = {f"{r}.{v.name}" for r, md in mds.items() for v in md.modelVariables
+                 if v.type != "String"}
+    recorded += [n for n in _ANALYSIS_VARIABLES if n in available and n not in recorded]
+    if scenario.stepping == "events":
+        for name in ("plant.psi", "plant.f"):
+            if name not in available:
+                raise ScenarioError(f"{scenario.label}: stepping = 'events' needs '{name}'")
+    return mds, recorded, warnings
+
+
+def _unit(md_vars, role, name):
+    var = md_vars.get(name)
+    unit = getattr(var, "unit", None) if var is not None else None
+    if not unit and var is not None and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return unit or contract_unit(role, name) or ""
+
+
+class _Recorder:
+    def __init__(self, instances, recorded):
+        self.columns = list(recorded)
+        self.groups = []
+        by_role = {}
+        for i, ref in enumerate(self.columns):
+            role, var = ref.split(".")
+            by_role.setdefault(role, ([], []))
+            by_role[role][0].append(i)
+            by_role[role][1].append(var)
+        for role, (idx, names) in by_role.items():
+            self.groups.append((np.array(idx), _Group(instances[role], names),
+                                np.zeros(len(names))))
+        self.units = [_unit(instances[r].vars, r, v)
+                      for r, v in (c.split(".") for c in self.columns)]
+        self.times, self.rows = [], []
+
+    def record(self, t):
+        row = np.empty(len(self.columns))
+        for idx, group, buf in self.groups:
+            row[idx] = group.get(buf)
+        self.times.append(t)
+        self.rows.append(row)
+        return row
+
+
+class _BoundsCheck:
+    def __init__(self, bounds, columns):
+        self.bounds = bounds
+        ix = {c: i for i, c in enumerate(columns)}
+        self.vx, self.vz, self.chi = ix.get("plant.vx"), ix.get("plant.vz"), ix.get("plant.chi")
+        self.chi_ref = ix.get("controller.chi_ref")
+        self.vx_ref = ix.get("reference.vx_ref", ix.get("controller.vx_ref"))
+
+    def __call__(self, t, row):
+        if not np.all(np.isfinite(row)):
+            return f"non-finite recorded value at t = {t:.6g} s"
+        b = self.bounds
+        if b.max_speed is not None and self.vx is not None and self.vz is not None:
+            speed = math.hypot(row[self.vx], row[self.vz])
+            if speed > b.max_speed:
+                return (f"speed {speed:.4g} m/s exceeds bounds.max_speed = {b.max_speed:g} m/s "
+                        f"at t = {t:.6g} s")
+        if b.max_chi_error_deg is not None and self.chi is not None:
+            if self.chi_ref is not None:
+                chi_ref = row[self.chi_ref]
+            elif self.vx_ref is not None:
+                chi_ref = CHI_REF_HOVER - CHI_REF_SLOPE * row[self.vx_ref]
+            else:
+                chi_ref = CHI_REF_HOVER
+            err = math.degrees(abs(row[self.chi] - chi_ref))
+            if err > b.max_chi_error_deg:
+                return (f"|chi - chi_ref| = {err:.4g} deg exceeds bounds.max_chi_error_deg = "
+                        f"{b.max_chi_error_deg:g} deg at t = {t:.6g} s")
+        return None
+
+
+def _fmu_error(inst, t, exc):
+    inst.failed = True
+    log = inst.problem_log()
+    detail = str(exc)
+    if log:
+        detail += "\nFMU log:\n" + "\n".join(log[-20:])
+    return FmuStepError(inst.role, inst.path, t, detail)
+
+
+def run_scenario(scenario, progress=False, prepared=None):
+    """Run a scenario to its stop time (or until an FMU fails or a bound is exceeded).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    progress : bool or None, optional
+        Show a tqdm progress bar on stderr: True always, None only if stderr is a TTY,
+        False never.
+    prepared : tuple, optional
+        The result of :func:`prepare`; None means call it.
+
+    Returns
+    -------
+    RunResult
+        With status ``completed``, ``diverged`` (a bound was exceeded; not an error) or
+        ``failed`` (an FMU returned an error; ``error`` says which FMU, when and why).
+        In every case the data up to the last good communication point.
+
+    Raises
+    ------
+    ContractError, ScenarioError
+        From :func:`prepare`, before anything is instantiated.
+    """
+    mds, recorded, warnings = prepared if prepared is not None else prepare(scenario)
+    instances = {role: _Instance(spec, mds[role]) for role, spec in scenario.fmus.items()}
+    order = [instances[r] for r in gauss_seidel_order(instances)]
+    links = {}
+    for inst in order:
+        conns = [c for c in scenario.connections if c.src_role == inst.role]
+        if conns:
+            links[inst.role] = _Link(inst, conns, instances)
+    status, message, error, n_steps = "completed", "", None, 0
+    t0 = scenario.start_time
+    t = t0
+    wall0 = _time.perf_counter()
+    recorder = None
+    bar = None
+    current = None
+    try:
+        try:
+            for inst in order:
+                current = inst
+                inst.open(scenario.start_time, scenario.stop_time)
+            for inst in order:
+                current = inst
+                inst.slave.enterInitializationMode()
+            for _ in range(len(order)):
+                for inst in order:
+                    current = inst
+                    if inst.role in links:
+                        links[inst.role].fetch()
+                        links[inst.role].push()
+            for inst in order:
+                current = inst
+                inst.slave.exitInitializationMode()
+            for inst in order:
+                current = inst
+                if inst.role in links:
+                    links[inst.role].fetch()
+                    links[inst.role].push()
+            recorder = _Recorder(instances, recorded)
+            row = recorder.record(t)
+        except Exception as exc:
+            raise _fmu_error(current, t, exc) from exc
+        bounds_check = _BoundsCheck(scenario.bounds, recorder.columns)
+        reason = bounds_check(t, row)
+        if reason:
+            status, message = "diverged", reason
+        events = scenario.stepping == "events"
+        if events:
+            plant = instances["plant"]
+            psi_vr = [plant.vars["psi"].valueReference]
+            f_vr = [plant.vars["f"].valueReference]
+        n_fixed = max(1, int(round((scenario.stop_time - t0) / scenario.step)))
+        if t0 + n_fixed * scenario.step < scenario.stop_time - 1e-9 * scenario.step:
+            n_fixed += 1
+        bar = _progress_bar(scenario, progress)
+        jacobi = scenario.algorithm == "jacobi"
+        settle = False
+        while status == "completed" and t < scenario.stop_time:
+            if events:
+                current = plant
+                try:
+                    psi = plant.slave.getReal(psi_vr)[0]
+                    f = plant.slave.getReal(f_vr)[0]
+                except Exception as exc:
+                    raise _fmu_error(plant, t, exc) from exc
+                if settle:
+                    h = scenario.event_margin
+                else:
+                    h = event_step(psi, f, scenario.step, scenario.event_margin)
+                # after a crossing, a settle step of one margin lets the controller act on
+                # it and the plant's f input take the new command, so that the next step's
+                # H is computed with the f the plant will fly
+                settle = not settle and h < scenario.step
+                t_next = t + h
+                if t_next > scenario.stop_time - scenario.event_margin:
+                    t_next = scenario.stop_time
+            else:
+                t_next = min(t0 + (n_steps + 1) * scenario.step, scenario.stop_time)
+                if n_steps + 1 >= n_fixed:
+                    t_next = scenario.stop_time
+            h = t_next - t
+            try:
+                for inst in order:
+                    current = inst
+                    inst.slave.doStep(t, h)
+                    if not jacobi and inst.role in links:
+                        links[inst.role].fetch()
+                        links[inst.role].push()
+                if jacobi:
+                    for inst in order:
+                        current = inst
+                        if inst.role in links:
+                            links[inst.role].fetch()
+                    for inst in order:
+                        current = inst
+                        if inst.role in links:
+                            links[inst.role].push()
+                current = None
+                n_steps += 1
+                t = t_next
+                row = recorder.record(t)
+            except Exception as exc:
+                raise _fmu_error(current or order[0], t, exc) from exc
+            if bar is not None:
+                bar.update(h)
+            reason = bounds_check(t, row)
+            if reason:
+                status, message = "diverged", reason
+    except FmuStepError as exc:
+        status, message, error = "failed", str(exc), exc
+    finally:
+        if bar is not None:
+            bar.close()
+        for inst in instances.values():
+            inst.close()
+    wall = _time.perf_counter() - wall0
+    if recorder is None:
+        columns, units = list(recorded), [""] * len(recorded)
+        times, data = np.zeros(0), np.zeros((0, len(recorded)))
+    else:
+        columns, units = recorder.columns, recorder.units
+        times = np.array(recorder.times)
+        data = np.array(recorder.rows) if recorder.rows else np.zeros((0, len(columns)))
+    return RunResult(scenario=scenario, columns=columns, units=units, time=times, data=data,
+                     status=status, message=message, n_steps=n_steps, wall_time=wall,
+                     error=error, warnings=warnings,
+                     fmu_guids={r: md.guid for r, md in mds.items()})
+
+
+def _progress_bar(scenario, enabled):
+    if enabled is False:
+        return None
+    from tqdm import tqdm
+    return tqdm(disable=None if enabled is None else False,
+                total=scenario.stop_time - scenario.start_time, unit="s", file=sys.stderr,
+                desc=scenario.name, leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s sim "
+                           "[{elapsed}<{remaining}]")
