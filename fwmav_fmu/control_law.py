@@ -13,6 +13,7 @@ changing K_I stays bumpless (paper, text after Eq. 17).
 """
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import warnings
@@ -56,6 +57,14 @@ class GainSchedule:
             raise ScheduleError(f"{source}: speeds must be distinct, got {self.speeds.tolist()}")
         self.source = source
         self._warned = False
+        self._pack()
+
+    def _pack(self):
+        # one row per node: controls (3), mean state (4), K (12), K_I (9); interpolated at once
+        n = len(self.speeds)
+        self._table = np.hstack([self.controls, self.mean_states, self.K.reshape(n, 12),
+                                 self.K_I.reshape(n, 9)])
+        self._speeds = self.speeds.tolist()
 
     @classmethod
     def from_json(cls, path):
@@ -78,28 +87,28 @@ class GainSchedule:
         i = int(np.argmin(np.abs(self.speeds - speed)))
         new.K = np.repeat(self.K[i:i + 1], len(self.speeds), axis=0)
         new.K_I = np.repeat(self.K_I[i:i + 1], len(self.speeds), axis=0)
+        new._pack()
         return new
 
     def _weights(self, speed):
-        s = self.speeds
-        if (speed < s[0] or speed > s[-1]) and not self._warned:
-            warnings.warn(f"{self.source}: reference speed {speed:g} m/s outside the schedule "
-                          f"[{s[0]:g}, {s[-1]:g}] m/s; clamped", stacklevel=3)
-            self._warned = True
-        if len(s) == 1 or speed <= s[0]:
+        s = self._speeds
+        if not s[0] <= speed <= s[-1]:
+            if not self._warned:
+                warnings.warn(f"{self.source}: reference speed {speed:g} m/s outside the schedule "
+                              f"[{s[0]:g}, {s[-1]:g}] m/s; clamped", stacklevel=3)
+                self._warned = True
+            i = 0 if speed < s[0] else len(s) - 1
+            return i, i, 0.0
+        if len(s) == 1:
             return 0, 0, 0.0
-        if speed >= s[-1]:
-            return len(s) - 1, len(s) - 1, 0.0
-        i = int(np.searchsorted(s, speed, side="right")) - 1
+        i = min(bisect.bisect_right(s, speed) - 1, len(s) - 2)
         return i, i + 1, (speed - s[i]) / (s[i + 1] - s[i])
 
     def at(self, speed):
         """(controls, mean_state, K, K_I) interpolated linearly at reference speed (m/s)."""
         i, j, t = self._weights(speed)
-
-        def lerp(a):
-            return (1 - t) * a[i] + t * a[j]
-        return lerp(self.controls), lerp(self.mean_states), lerp(self.K), lerp(self.K_I)
+        row = self._table[i] if t == 0.0 else (1.0 - t) * self._table[i] + t * self._table[j]
+        return row[:3], row[3:7], row[7:19].reshape(3, 4), row[19:28].reshape(3, 3)
 
 
 class ScheduledController:
@@ -142,10 +151,10 @@ class ScheduledController:
         if not self.feedback:
             self.controls = controls
             return True
-        means = np.asarray(means, float)
-        error = np.array([means[4] - vx_ref, means[5], means[3] - chi_reference(vx_ref)])
+        u, w, q, chi, vx, vz = means
+        error = np.array([vx - vx_ref, vz, chi - chi_reference(vx_ref)])
         self.integral_term = self.integral_term + K_I @ (dt * error)
-        self.controls = controls - K @ (means[:4] - x_trim) - self.integral_term
+        self.controls = controls - K @ (np.array([u, w, q, chi]) - x_trim) - self.integral_term
         self.updates += 1
         return True
 

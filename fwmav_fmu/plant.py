@@ -62,31 +62,34 @@ class Plant:
     def advance(self, t_end):
         """Integrate to ``t_end`` (> time) at the held controls and wind."""
         f, phi0, alpha0 = self.controls.tolist()
+        wind_x, wind_z = self.wind.tolist()
+        if not (f > 0 and math.isfinite(f + phi0 + alpha0 + wind_x + wind_z)):
+            self._explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z)
+        dt = t_end - self.time
+        if dt <= 0:
+            return
+        if self._crossings.shape[0] < 2 * f * dt + 3:
+            self._crossings = np.zeros((int(2 * f * dt) + 3, N_CROSSING_COLUMNS))
+        n = advance(self.y, self.time, t_end, f, phi0, alpha0, wind_x, wind_z,
+                    self.steps_per_beat, *self.arrays, self._crossings)
+        self.time = float(t_end)
+        if n:
+            self.history = (self.history + list(self._crossings[:n].copy()))[-3:]
+            self._update_means()
+        elif not self.history:
+            self._running_means()
+        if not math.isfinite(self.y[0] + self.y[1] + self.y[2] + self.y[3]):
+            raise FwmavError(f"the state became non-finite at t = {self.time:g} s "
+                             f"(u, w, q, chi = {self.y[:4].tolist()})")
+
+    @staticmethod
+    def _explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z):
         if not (f > 0 and math.isfinite(f)):
             raise FwmavError(f"f = {f!r} Hz: the stroke frequency must be finite and > 0")
-        wind_x, wind_z = self.wind.tolist()
         for name, value in (("phi0", phi0), ("alpha0", alpha0), ("wind_x", wind_x),
                             ("wind_z", wind_z)):
             if not math.isfinite(value):
                 raise FwmavError(f"{name} = {value!r}: must be finite")
-        dt = t_end - self.time
-        if dt <= 0:
-            return
-        need = int(2 * f * dt) + 3
-        if self._crossings.shape[0] < need:
-            self._crossings = np.zeros((need, N_CROSSING_COLUMNS))
-        n = advance(self.y, self.time, t_end, f, phi0, alpha0, self.wind[0], self.wind[1],
-                    self.steps_per_beat, *self.arrays, self._crossings)
-        self.time = float(t_end)
-        if n:
-            self.history.extend(self._crossings[:n].copy())
-            self.history = self.history[-3:]
-            self._update_means()
-        elif not self.history:
-            self._running_means()
-        if not np.all(np.isfinite(self.y)):
-            raise FwmavError(f"the state became non-finite at t = {self.time:g} s "
-                             f"(u, w, q, chi = {self.y[:4].tolist()})")
 
     def _update_means(self):
         if len(self.history) >= 3:

@@ -12,23 +12,27 @@ Order of operations (FMI 2.0 Co-Simulation):
 3. step until the stop time, recording the outputs at each communication point;
 4. ``terminate`` and ``freeInstance`` every FMU and delete its extraction in ``finally``.
 
-Gauss-Seidel runs the FMUs in the order: source roles (``reference`` and any extra FMU) ->
-``controller`` -> ``plant``, each passing its outputs on before the next one steps. The
-controller thus samples the plant's state at the start of a step and the plant integrates
-over the same step with the command computed from it, which is a sampled-data controller
-without added delay (the plant has no direct feedthrough, so there is no algebraic loop).
+Gauss-Seidel runs the FMUs in the order ``controller`` -> ``plant`` -> other roles
+(``reference``, any extra FMU), each passing its outputs on after it steps. The controller
+thus samples the plant's state and the reference at the start of a step, and the plant
+integrates over the same step with the command computed from them: a sampled-data
+controller without added delay (the plant has no direct feedthrough, so there is no
+algebraic loop). Sources step last, so their values at t + h reach the others at the start
+of the next step, not a step early.
 Jacobi steps every FMU from the values exchanged at the start of the step and exchanges
 after all have stepped, which delays every connection by one communication step (it is
 what libcosim's fixed-step algorithm does).
 
 ``stepping = "events"`` steps to just past the plant's next psi crossing of a multiple of
-pi, H = (k pi - psi) / (2 pi f) + margin with k = floor(psi / pi) + 1 and f the plant's
-current ``f`` input, capped by ``step`` and the stop time. Each such step is followed by a
-*settle* step of one margin: the controller sees the crossing at the start of that step and
-updates its commands, which reach the plant's ``f`` input (Gauss-Seidel: before the plant
-steps; Jacobi: after the settle step), so the next H is computed with the frequency the plant
-will actually fly. Without it a change of f at an update would make the next step end short
-of, or late past, the next crossing. Both communication points are recorded.
+pi, H = (k pi - psi) / (2 pi f) (1 + slack) + margin with k = floor(psi / pi) + 1 and f the
+plant's current ``f`` input, capped by ``step`` and the stop time: one communication step a
+half wingbeat. With Gauss-Seidel the controller's update at the start of the step reaches
+the plant before it steps; ``event_slack`` (default 1e-3) lengthens the step so that the
+crossing is passed even if that update lowered f (a lower f by more than the slack gives a
+short extra step, still correct); the controller then acts at most a fraction ``slack`` of a
+half wingbeat late. With Jacobi the command would reach the plant a whole step late, so each
+event step is followed by a *settle* step of one margin, in which the command arrives; the
+next H is computed with the f the plant will fly.
 """
 
 import math
@@ -122,7 +126,14 @@ class RunResult:
 
 
 def gauss_seidel_order(roles):
-    """Gauss-Seidel stepping order: other roles (sources) first, then controller, then plant.
+    """Gauss-Seidel stepping order: controller, then plant, then the other roles (sources).
+
+    The controller samples its inputs at the start of a step and its outputs after
+    ``doStep(t, h)`` are the command for [t, t + h]: the plant, stepped next, flies that
+    step with it (a sampled-data controller without added delay). A source's outputs after
+    ``doStep(t, h)`` are values at t + h; stepping sources last, every other FMU gets them
+    at the start of its next step (a zero-order hold from the step's start, as Jacobi),
+    rather than a step ahead of time.
 
     Parameters
     ----------
@@ -133,11 +144,11 @@ def gauss_seidel_order(roles):
     list of str
     """
     roles = list(roles)
-    tail = [r for r in ("controller", "plant") if r in roles]
-    return [r for r in roles if r not in tail] + tail
+    head = [r for r in ("controller", "plant") if r in roles]
+    return head + [r for r in roles if r not in head]
 
 
-def event_step(psi, f, max_step, margin):
+def event_step(psi, f, max_step, margin, slack=0.0):
     """Length of the step that takes the plant just past its next crossing of k pi.
 
     Parameters
@@ -150,16 +161,135 @@ def event_step(psi, f, max_step, margin):
         Cap on the step, s.
     margin : float
         Added to the time to the crossing, s.
+    slack : float, optional
+        Relative lengthening of the time to the crossing (0: none).
 
     Returns
     -------
     float
-        ``min(max_step, (k pi - psi) / (2 pi f) + margin)`` with ``k = floor(psi/pi) + 1``.
+        ``min(max_step, (k pi - psi) / (2 pi f) (1 + slack) + margin)`` with
+        ``k = floor(psi/pi) + 1``.
     """
     if not (f > 0.0 and math.isfinite(psi)):
         return max_step
     k = math.floor(psi / math.pi) + 1
-    return min(max_step, (k * math.pi - psi) / (2.0 * math.pi * f) + margin)
+    return min(max_step, (k * math.pi - psi) / (2.0 * math.pi * f) * (1.0 + slack) + margin)
+
+
+class _RealPort:
+    """Real variables of one instance read or written with one raw ``fmi2GetReal`` /
+    ``fmi2SetReal`` call into a preallocated buffer (``values``, a numpy view): the hot
+    loop's fast path, without fmpy's per-call wrapper."""
+
+    def __init__(self, inst, names, write=False):
+        from ctypes import c_double, c_uint
+        self.inst = inst
+        self.names = list(names)
+        n = len(self.names)
+        self.n = n
+        self.vrs = (c_uint * n)(*[inst.vars[v].valueReference for v in self.names])
+        self.buffer = (c_double * n)()
+        self.values = np.ctypeslib.as_array(self.buffer) if n else np.zeros(0)
+        dll = inst.slave.dll
+        self.call = dll.fmi2SetReal if write else dll.fmi2GetReal
+        self.what = "fmi2SetReal" if write else "fmi2GetReal"
+
+    def __call__(self):
+        if self.n:
+            status = self.call(self.inst.slave.component, self.vrs, self.n, self.buffer)
+            if status > 1:
+                raise RuntimeError(f"{self.what} returned status {status}")
+        return self.values
+
+
+def _do_step(inst, t, h):
+    status = inst.slave.dll.fmi2DoStep(inst.slave.component, t, h, 1)
+    if status > 1:
+        raise RuntimeError(f"fmi2DoStep(t = {t:.9g}, h = {h:.6g}) returned status {status}"
+                           f" ({['OK', 'Warning', 'Discard', 'Error', 'Fatal', 'Pending'][status] if status < 6 else '?'})")
+
+
+class _FastLoop:
+    """Per-step I/O with one read per instance (its connected and recorded Real outputs)
+    and one write per connected (source, destination) pair of instances."""
+
+    def __init__(self, instances, connections, recorded):
+        real = lambda role, var: instances[role].vars[var].type == "Real"  # noqa: E731
+        reads = {role: [] for role in instances}
+        for c in connections:
+            if real(c.src_role, c.src_var) and c.src_var not in reads[c.src_role]:
+                reads[c.src_role].append(c.src_var)
+        self.record_index = []
+        for i, ref in enumerate(recorded):
+            role, var = ref.split(".")
+            if real(role, var) and instances[role].vars[var].causality != "input":
+                if var not in reads[role]:
+                    reads[role].append(var)
+                self.record_index.append((i, role, reads[role].index(var)))
+        self.read = {role: _RealPort(instances[role], names) for role, names in reads.items()}
+        # writes: per (source, destination) instance pair
+        self.writes = {role: [] for role in instances}
+        self.slow = []          # non-Real connections: through fmpy, rarely used
+        pairs = {}
+        for c in connections:
+            if not (real(c.src_role, c.src_var) and real(c.dst_role, c.dst_var)):
+                self.slow.append(c)
+                continue
+            pairs.setdefault((c.src_role, c.dst_role), []).append(c)
+        self.inputs = {}        # (role, var) -> (port, position): what was last written
+        for (src, dst), conns in pairs.items():
+            port = _RealPort(instances[dst], [c.dst_var for c in conns], write=True)
+            index = np.array([self.read[src].names.index(c.src_var) for c in conns])
+            self.writes[src].append((port, index))
+            for k, c in enumerate(conns):
+                self.inputs[(dst, c.dst_var)] = (port, k)
+        # recorded inputs and non-Real variables: read through fmpy each time
+        self.other = [(i, ref) for i, ref in enumerate(recorded)
+                      if i not in {j for j, *_ in self.record_index}]
+        self.instances = instances
+
+    def fetch(self, role):
+        return self.read[role]()
+
+    def push(self, role):
+        values = self.read[role].values
+        for port, index in self.writes[role]:
+            port.values[:] = values[index]
+            port()
+        for c in self.slow:
+            if c.src_role == role:
+                src, dst = self.instances[c.src_role], self.instances[c.dst_role]
+                value = _Group(src, [c.src_var]).get(np.zeros(1))[0]
+                dst.set(c.dst_var, value)
+
+    def row(self, n_columns):
+        row = np.empty(n_columns)
+        for i, role, k in self.record_index:
+            row[i] = self.read[role].values[k]
+        for i, ref in self.other:
+            role, var = ref.split(".")
+            if (role, var) in self.inputs:
+                port, k = self.inputs[(role, var)]
+                row[i] = port.values[k]
+            else:
+                row[i] = _Group(self.instances[role], [var]).get(np.zeros(1))[0]
+        return row
+
+
+# fmpy's native logger proxy (it formats the variadic arguments ctypes cannot pass) keeps
+# ONE Python logger for the whole process, the last one registered. So every instance
+# registers the same router, which files each message under its instance name.
+_LOG_ROUTES = {}
+
+
+def _route_log(component, instance_name, status, category, message):
+    name = instance_name.decode("utf-8", "replace") if instance_name else ""
+    target = _LOG_ROUTES.get(name)
+    if target is not None:
+        target._logger(component, instance_name, status, category, message)
+
+
+_LOG_ROUTER = fmi2CallbackLoggerTYPE(_route_log)
 
 
 class _Instance:
@@ -195,7 +325,8 @@ class _Instance:
                                modelIdentifier=md.coSimulation.modelIdentifier,
                                instanceName=self.role)
         callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
+        _LOG_ROUTES[self.role] = self
+        callbacks.logger = _LOG_ROUTER
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:
@@ -232,7 +363,9 @@ class _Instance:
             except Exception:
                 pass
             try:
-                self.slave.freeInstance()
+                # fmi2FreeInstance without fmpy's dlclose of the binary: pythonfmu's binary
+                # embeds Python objects, and unloading it can crash the interpreter later
+                self.slave.fmi2FreeInstance(self.slave.component)
             except Exception:
                 pass
         self.slave = None
@@ -485,32 +618,46 @@ def run_scenario(scenario, progress=False, prepared=None):
         if reason:
             status, message = "diverged", reason
         events = scenario.stepping == "events"
+        jacobi = scenario.algorithm == "jacobi"
+        fast = _FastLoop(instances, scenario.connections, recorder.columns)
+        for inst in order:              # fill the port buffers with the initial values
+            current = inst
+            fast.fetch(inst.role)
+            fast.push(inst.role)
         if events:
             plant = instances["plant"]
-            psi_vr = [plant.vars["psi"].valueReference]
-            f_vr = [plant.vars["f"].valueReference]
+            if "psi" not in fast.read["plant"].names:
+                raise ScenarioError(f"{scenario.label}: stepping = 'events' needs plant.psi "
+                                    "connected or recorded")
+            psi_at = fast.read["plant"].names.index("psi")
+            f_port = fast.inputs.get(("plant", "f"))
+            f_read = None if f_port else _RealPort(plant, ["f"])
         n_fixed = max(1, int(round((scenario.stop_time - t0) / scenario.step)))
         if t0 + n_fixed * scenario.step < scenario.stop_time - 1e-9 * scenario.step:
             n_fixed += 1
         bar = _progress_bar(scenario, progress)
-        jacobi = scenario.algorithm == "jacobi"
         settle = False
+        n_columns = len(recorder.columns)
         while status == "completed" and t < scenario.stop_time:
             if events:
                 current = plant
                 try:
-                    psi = plant.slave.getReal(psi_vr)[0]
-                    f = plant.slave.getReal(f_vr)[0]
+                    psi = fast.read["plant"].values[psi_at]
+                    f = f_port[0].values[f_port[1]] if f_port else f_read()[0]
                 except Exception as exc:
                     raise _fmu_error(plant, t, exc) from exc
-                if settle:
-                    h = scenario.event_margin
+                if jacobi:
+                    # Jacobi: after a crossing, a settle step of one margin lets the controller
+                    # act on it and its command reach the plant, so the next H is computed
+                    # with the f the plant will fly
+                    h = scenario.event_margin if settle else \
+                        event_step(psi, f, scenario.step, scenario.event_margin)
+                    settle = not settle and h < scenario.step
                 else:
-                    h = event_step(psi, f, scenario.step, scenario.event_margin)
-                # after a crossing, a settle step of one margin lets the controller act on
-                # it and the plant's f input take the new command, so that the next step's
-                # H is computed with the f the plant will fly
-                settle = not settle and h < scenario.step
+                    # Gauss-Seidel: the command computed at this step reaches the plant before
+                    # it steps; the slack covers a lower f from that command
+                    h = event_step(psi, f, scenario.step, scenario.event_margin,
+                                   scenario.event_slack)
                 t_next = t + h
                 if t_next > scenario.stop_time - scenario.event_margin:
                     t_next = scenario.stop_time
@@ -522,23 +669,23 @@ def run_scenario(scenario, progress=False, prepared=None):
             try:
                 for inst in order:
                     current = inst
-                    inst.slave.doStep(t, h)
-                    if not jacobi and inst.role in links:
-                        links[inst.role].fetch()
-                        links[inst.role].push()
+                    _do_step(inst, t, h)
+                    if not jacobi:
+                        fast.fetch(inst.role)
+                        fast.push(inst.role)
                 if jacobi:
                     for inst in order:
                         current = inst
-                        if inst.role in links:
-                            links[inst.role].fetch()
+                        fast.fetch(inst.role)
                     for inst in order:
                         current = inst
-                        if inst.role in links:
-                            links[inst.role].push()
+                        fast.push(inst.role)
                 current = None
                 n_steps += 1
                 t = t_next
-                row = recorder.record(t)
+                row = fast.row(n_columns)
+                recorder.times.append(t)
+                recorder.rows.append(row)
             except Exception as exc:
                 raise _fmu_error(current or order[0], t, exc) from exc
             if bar is not None:

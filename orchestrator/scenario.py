@@ -33,7 +33,7 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
-             "event_margin", "default_connections", "fmus", "outputs", "connections", "bounds"}
+             "event_margin", "event_slack", "default_connections", "fmus", "outputs", "connections", "bounds"}
 _FMU_KEYS = {"path", "start", "perturb"}
 _OUTPUT_KEYS = {"variables"}
 _CONNECTION_KEYS = {"from", "to"}
@@ -120,6 +120,10 @@ class Scenario:
     bounds : Bounds
     event_margin : float
         Seconds added to each event step so the psi crossing is really passed.
+    event_slack : float
+        Relative lengthening of each Gauss-Seidel event step, so that the crossing is passed
+        even if the controller lowers f at the update that starts the step (by up to this
+        fraction); the controller then acts at most ``slack`` half wingbeats late.
     description : str
     """
 
@@ -135,6 +139,7 @@ class Scenario:
     outputs: list | None
     bounds: Bounds
     event_margin: float = 1e-9
+    event_slack: float = 1e-3
     description: str = ""
 
     @property
@@ -292,6 +297,9 @@ def load_scenario(path, fmu_dir=None):
     step = check.number(doc, "step", required=True)
     event_margin = check.number(doc, "event_margin", default=1e-9)
     _check_times(check, start_time, stop_time, step, event_margin)
+    event_slack = check.number(doc, "event_slack", default=1e-3)
+    if not 0 <= event_slack < 0.1:
+        check.fail(f"event_slack = {event_slack!r}: must be in [0, 0.1)")
     algorithm = check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel")
     stepping = check.choice(doc, "stepping", STEPPINGS, "fixed")
     default_connections = doc.get("default_connections", True)
@@ -411,7 +419,8 @@ def load_scenario(path, fmu_dir=None):
     return Scenario(name=name, source=path, start_time=start_time, stop_time=stop_time,
                     step=step, algorithm=algorithm, stepping=stepping, fmus=fmus,
                     connections=connections, outputs=outputs, bounds=bounds,
-                    event_margin=event_margin, description=description)
+                    event_margin=event_margin, event_slack=event_slack,
+                    description=description)
 
 
 def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping=None):

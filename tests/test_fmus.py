@@ -87,7 +87,7 @@ class Instance:
         removed (pythonfmu 0.7 can crash the process freeing such an instance)."""
         if not failed:
             self.slave.terminate()
-            self.slave.freeInstance()
+            self.slave.fmi2FreeInstance(self.slave.component)     # no dlclose (see master)
         shutil.rmtree(self.dir, ignore_errors=True)
 
 

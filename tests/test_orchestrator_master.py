@@ -43,6 +43,7 @@ def closed_loop(toy_fmus, tmp_path_factory):
         for h in (1e-3, 5e-4):
             runs[alg, h] = run_scenario(with_overrides(sc, algorithm=alg, step=h))
     runs["events"] = run_scenario(with_overrides(sc, stepping="events", step=0.02))
+    runs["events_slack"] = runs["events"].scenario.event_slack
     runs["events-jacobi"] = run_scenario(with_overrides(sc, stepping="events", step=0.02,
                                                         algorithm="jacobi"))
     return runs
@@ -50,7 +51,7 @@ def closed_loop(toy_fmus, tmp_path_factory):
 
 def test_gauss_seidel_order():
     assert gauss_seidel_order(["plant", "controller", "reference", "wind"]) == \
-        ["reference", "wind", "controller", "plant"]
+        ["controller", "plant", "reference", "wind"]
 
 
 def test_runs_complete_on_the_fixed_grid(closed_loop):
@@ -80,18 +81,40 @@ def test_event_stepping_hits_the_crossings(closed_loop):
     assert run.status == "completed"
     psi = run.column("plant.psi")
     f = run.column("plant.f")
-    # every communication point but the stop time is just past a multiple of pi: one margin
-    # after it (event step) or two (the settle step that lets the new command reach the plant)
+    # Gauss-Seidel: every communication point but the stop time is just past a multiple of
+    # pi, by the margin plus the slack (a fraction event_slack of the half wingbeat), plus
+    # the relative change of f at the update that started the step (below 1e-4 here)
+    slack = closed_loop["events_slack"]
     past = np.mod(psi[1:-1], math.pi)
-    assert np.all(past <= 2 * math.pi * f[1:-1] * 2.5e-9)
+    df = np.abs(np.diff(f))[:-1] / f[1:-1]
+    assert np.max(df) < 1e-4
+    assert np.all(past <= (slack + 1e-4) * math.pi * 1.01 + 2 * math.pi * f[1:-1] * 2.5e-9)
     assert np.all(past > 0)
     crossings = math.floor(psi[-1] / math.pi)
-    assert run.column("controller.n_updates")[-1] == crossings
-    assert run.n_steps == 2 * crossings + 1  # event + settle per half wingbeat, + final
+    # the controller acts on each crossing at the next communication point (none after
+    # the stop time)
+    last_seen = math.floor(psi[-2] / math.pi)
+    assert run.column("controller.n_updates")[-1] == last_seen
+    # one step per half wingbeat (+ the final one), a few more where f fell by more than
+    # the slack at an update (then a short step reaches the crossing)
+    assert crossings <= run.n_steps <= 1.1 * crossings + 1
+    # Jacobi: an event step then a settle step per half wingbeat, exactly on the crossing
+    ja_psi = closed_loop["events-jacobi"].column("plant.psi")
+    ja_f = closed_loop["events-jacobi"].column("plant.f")
+    assert np.all(np.mod(ja_psi[1:-1], math.pi) <= 2 * math.pi * ja_f[1:-1] * 2.5e-9)
+    assert closed_loop["events-jacobi"].n_steps == 2 * crossings + 1
     # Jacobi in event mode only delays commands by the settle step
+    # (GS acts up to the slack later): the wingbeat means agree crossing by crossing
     ja = closed_loop["events-jacobi"]
-    assert np.max(np.abs(ja.column("plant.vx_mean")[-5:] - run.column("plant.vx_mean")[-5:])) \
-        < 1e-6
+
+    def by_crossing(r):
+        half = np.floor(r.column("plant.psi") / math.pi).astype(int)
+        first = np.flatnonzero(np.diff(half) > 0) + 1
+        return dict(zip(half[first], r.column("plant.vx_mean")[first]))
+    gs_means, ja_means = by_crossing(run), by_crossing(ja)
+    common = sorted(set(gs_means) & set(ja_means))
+    assert len(common) > 100
+    assert max(abs(gs_means[k] - ja_means[k]) for k in common) < 1e-4
 
 
 def test_event_stepping_is_the_limit_of_fixed_stepping(closed_loop):
@@ -105,6 +128,8 @@ def test_event_step_formula():
     f, psi, margin = 25.0, 0.1, 1e-9
     assert event_step(psi, f, 1.0, margin) == pytest.approx(
         (math.pi - psi) / (2 * math.pi * f) + margin, rel=1e-12)
+    assert event_step(psi, f, 1.0, margin, slack=1e-3) == pytest.approx(
+        (math.pi - psi) / (2 * math.pi * f) * 1.001 + margin, rel=1e-12)
     assert event_step(3 * math.pi + 1e-6, f, 1.0, margin) == pytest.approx(
         (math.pi - 1e-6) / (2 * math.pi * f) + margin, rel=1e-9)
     assert event_step(psi, f, 1e-3, margin) == 1e-3

@@ -50,7 +50,9 @@ def test_speed_profile_events_tracks_the_ramp():
     run = run_scenario(sc)
     assert run.status == "completed"
     psi = run.column("plant.psi")
-    assert np.all(np.mod(psi[1:-1], math.pi) < 1e-5)  # every point just past a crossing
+    # every point just past a crossing: by the slack (a fraction of a half wingbeat) and
+    # the relative change of f at the update
+    assert np.all(np.mod(psi[1:-1], math.pi) < (sc.event_slack + 5e-4) * math.pi)
     t, vx, ref = run.time, run.column("plant.vx_mean"), run.column("reference.vx_ref")
     late = t > 3.0
     assert np.max(np.abs(vx[late] - ref[late])) < 0.1  # vx follows the ramp 0 -> 1 m/s

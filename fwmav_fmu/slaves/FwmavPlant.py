@@ -41,13 +41,14 @@ class FwmavPlant(ThinSlave):
         except FwmavError as exc:
             self.fail(str(exc))
         self.plant.reset([getattr(self, name) for name in START])
+        self.require_finite(INPUTS)
+        if not self.f > 0:
+            self.fail(f"f = {self.f!r} Hz: the stroke frequency must be > 0")
         self._read_inputs()
         self._write_outputs()
 
     def _read_inputs(self):
-        self.require_finite(INPUTS)
-        if not self.f > 0:
-            self.fail(f"f = {self.f!r} Hz: the stroke frequency must be > 0")
+        # checked by Plant.advance, whose message names the variable and the value
         p = self.plant
         p.controls[:] = (self.f, self.phi0, self.alpha0)
         p.wind[:] = (self.wind_x, self.wind_z)

@@ -67,8 +67,13 @@ class ThinSlave(Fmi2Slave):
         raise SlaveError(message)
 
     def require_finite(self, names):
-        for name in names:
-            value = getattr(self, name)
+        values = [getattr(self, name) for name in names]
+        try:
+            if math.isfinite(sum(values)):
+                return                          # the common case, in one test
+        except TypeError:
+            pass
+        for name, value in zip(names, values):
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 self.fail(f"{name} = {value!r}: must be a finite number")
 
