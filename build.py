@@ -132,7 +132,8 @@ def main(argv=None):
             stamp_file.write_text(stamp)
 
 
-FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference")
+FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",
+             "GustWind")
 
 
 def build_stamp(args) -> str:

@@ -57,7 +57,8 @@ PLANT = [
 ]
 # Integer parameter of the plant (not in the contract; an accuracy knob)
 PLANT_STEPS_PER_BEAT = ("steps_per_beat", "parameter", "1",
-                        "RK4 steps per wingbeat inside doStep (even); 100: wingbeat means to about 1e-7")
+                        "RK4 steps per wingbeat inside doStep (even); the default 64 keeps the "
+                        "speed_profile flight within 5e-6 m/s of a converged run")
 
 CONTROLLER = [
     ("vx_ref", "input", "m/s", "reference forward speed"),
@@ -80,3 +81,15 @@ REFERENCE = [
 REFERENCE_PROFILE = ("profile", "parameter", None,
                      "breakpoints 'time:value, time:value, ...' (s:m/s), times increasing; "
                      "linear between, held outside")
+
+WIND = [
+    ("wind_x", "output", "m/s", "air velocity, global X (forward); the gust at the step's end time"),
+    ("wind_z", "output", "m/s", "air velocity, global Z (down); the gust at the step's end time"),
+    ("amplitude_x", "parameter", "m/s", "gust peak air velocity along global X (forward)"),
+    ("amplitude_z", "parameter", "m/s", "gust peak air velocity along global Z (down)"),
+    ("start_time", "parameter", "s", "time the gust starts"),
+    ("duration", "parameter", "s",
+     "step: how long it is held (0: for ever); one_minus_cosine: the full gust length (> 0)"),
+]
+WIND_SHAPE = ("shape", "parameter", None,
+              "gust shape: 'none', 'step' or 'one_minus_cosine'")

@@ -17,6 +17,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from ..plant import SIMULATION_STEPS_PER_BEAT
 from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, VEHICLE_FIELDS, load_vehicle
 from . import interface
 
@@ -60,7 +61,7 @@ def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.
 
 
 def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quiet=False):
-    """Build FwmavPlant, the three controllers and SpeedReference into ``out_dir``."""
+    """Build FwmavPlant, the three controllers, SpeedReference and GustWind into ``out_dir``."""
     schedule_path = Path(schedule_path)
     schedule = json.loads(schedule_path.read_text())
     hover = min(schedule["points"], key=lambda p: abs(p["speed"]))
@@ -81,7 +82,7 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
         start = {"u_start": trim["u"], "w_start": trim["w"], "q_start": trim["q"],
                  "chi_start": trim["chi"], "x_start": 0.0, "z_start": 0.0, "psi_start": 0.0,
                  "f": trim["f"], "phi0": trim["phi0"], "alpha0": trim["alpha0"],
-                 "aero_scale": 1.0, "steps_per_beat": 100}
+                 "aero_scale": 1.0, "steps_per_beat": SIMULATION_STEPS_PER_BEAT}
         start.update({k: getattr(vehicle_data, k) for k in
                       ("phi_amp", "alpha_amp", "C_alpha", "mass", "Iyy", "x_hinge", "z_hinge")})
         config = {"vehicle": "vehicle.toml", "coefficients": "coefficients.csv", "start": start}
@@ -104,7 +105,20 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
         _stage_package(stage, stamp)
         written.append(_build("SpeedReference", stage, {"profile": DEFAULT_PROFILE},
                               [], Path(out_dir), _reference_structure))
+        written.append(build_wind_fmu(out_dir, tmp / "wind", stamp))
     return written
+
+
+def build_wind_fmu(out_dir, staging=None, stamp=None):
+    """Build ``GustWind.fmu`` (no wind by default) into ``out_dir``; returns its path."""
+    stamp = stamp or package_stamp()
+    with tempfile.TemporaryDirectory(prefix="fwmav_wind_build_") as tmp:
+        stage = Path(staging) if staging is not None else Path(tmp) / "wind"
+        stage.mkdir(parents=True, exist_ok=True)
+        _stage_package(stage, stamp)
+        config = {"shape": "none", "start": {"amplitude_x": 0.0, "amplitude_z": 0.0,
+                                             "start_time": 0.0, "duration": 0.0}}
+        return _build("GustWind", stage, config, [], Path(out_dir), _reference_structure)
 
 
 # ---- modelDescription completion -------------------------------------------------------
@@ -139,7 +153,7 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
         entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
     root = ET.fromstring(entries["modelDescription.xml"])
     tables = [interface.PLANT, [interface.PLANT_STEPS_PER_BEAT], interface.CONTROLLER,
-              interface.REFERENCE]
+              interface.REFERENCE, interface.WIND]
     model_variables = root.find("ModelVariables")
     used_units = []
     indexed = []
