@@ -94,8 +94,9 @@ class GainSchedule:
         s = self._speeds
         if not s[0] <= speed <= s[-1]:
             if not self._warned:
-                warnings.warn(f"{self.source}: reference speed {speed:g} m/s outside the schedule "
-                              f"[{s[0]:g}, {s[-1]:g}] m/s; clamped", stacklevel=3)
+                warnings.warn(f"reference speed vx_ref = {speed:g} m/s outside the schedule "
+                              f"[{s[0]:g}, {s[-1]:g}] m/s ({self.source}); trims and gains "
+                              "clamped to the nearest end", stacklevel=3)
                 self._warned = True
             i = 0 if speed < s[0] else len(s) - 1
             return i, i, 0.0

@@ -3,6 +3,7 @@ FMU-state round trip, and messages that name the variable and the value."""
 import copy
 import json
 import math
+import warnings
 from pathlib import Path
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
@@ -46,6 +47,7 @@ class ThinSlave(Fmi2Slave):
                            variability=Fmi2Variability.fixed, start=float(start))
             self.register_variable(var)
         self.started = False
+        self._outputs = tuple(name for name, causality, *_ in table if causality == "output")
 
     def register_integer_parameter(self, spec, start):
         name, _, _, description = spec
@@ -77,26 +79,61 @@ class ThinSlave(Fmi2Slave):
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 self.fail(f"{name} = {value!r}: must be a finite number")
 
+    def warn(self, message):
+        """Log ``message`` with status fmi2Warning (the step still succeeds)."""
+        self.log(f"{self.instance_name}: warning: {message}", status=Fmi2Status.warning,
+                 category="logStatusWarning")
+
+    def _relay(self, caught, where):
+        # Python warnings of the physics (a reference outside the schedule, J outside the
+        # coefficient table, ...) become FMI log messages with status warning
+        for w in caught:
+            self.warn(f"{where}{w.message}")
+
+    def check_outputs(self):
+        """fmi2Error unless every Real output is finite (a finite but absurd input can
+        overflow the computation; the importer must not receive NaN or inf)."""
+        values = [getattr(self, name) for name in self._outputs]
+        if math.isfinite(sum(values)):
+            return
+        for name, value in zip(self._outputs, values):
+            if not math.isfinite(value):
+                self.fail(f"output {name} = {value!r} is not finite: an input or parameter "
+                          "is out of the range the model can compute")
+
     # ---- FMI calls
     def exit_initialization_mode(self):
-        try:
-            self.initialize()
-        except SlaveError:
-            raise
-        except Exception as exc:                      # a physics error: name it, then fail
-            self.fail(f"initialisation failed: {exc}")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                self.initialize()
+                self.check_outputs()
+            except SlaveError:
+                raise
+            except Exception as exc:                      # a physics error: name it, then fail
+                self.fail(f"initialisation failed: {exc}")
+            finally:
+                self._relay(caught, "initialisation: ")
 
     def do_step(self, current_time, step_size):
-        if step_size <= 0:
-            self.fail(f"step_size = {step_size!r}: must be > 0")
-        try:
-            self.advance(current_time, step_size)
-        except SlaveError:
-            return False
-        except Exception as exc:
-            self.log(f"{self.instance_name}: t = {current_time:g} s: {exc}",
+        if not step_size > 0:
+            self.log(f"{self.instance_name}: step_size = {step_size!r}: must be > 0",
                      status=Fmi2Status.error, category="logStatusError")
             return False
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                self.advance(current_time, step_size)
+                self.check_outputs()
+            except SlaveError:
+                return False
+            except Exception as exc:
+                self.log(f"{self.instance_name}: t = {current_time:g} s: {exc}",
+                         status=Fmi2Status.error, category="logStatusError")
+                return False
+            finally:
+                if caught:
+                    self._relay(caught, f"t = {current_time:g} s: ")
         return True
 
     def _core_state(self):
