@@ -167,6 +167,9 @@ def summary(result):
         warnings=list(result.warnings),
         metrics=tracking_metrics(result),
     )
+    from .disturbance import disturbance_metrics, has_disturbance
+    if has_disturbance(sc):
+        out["disturbance"] = disturbance_metrics(result)
     if result.error is not None:
         out["failed_fmu"] = dict(role=result.error.role, path=result.error.path,
                                  time=result.error.time, detail=result.error.detail)

@@ -33,11 +33,13 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
-             "event_margin", "event_slack", "default_connections", "fmus", "outputs", "connections", "bounds"}
+             "event_margin", "event_slack", "default_connections", "fmus", "outputs", "connections", "bounds",
+             "disturbance", "montecarlo"}
 _FMU_KEYS = {"path", "start", "perturb"}
 _OUTPUT_KEYS = {"variables"}
 _CONNECTION_KEYS = {"from", "to"}
 _BOUND_KEYS = {"max_speed", "max_chi_error_deg"}
+_DISTURBANCE_KEYS = {"wind_role", "start_time", "end_time", "vx_tolerance"}
 _ROLE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -125,6 +127,12 @@ class Scenario:
         even if the controller lowers f at the update that starts the step (by up to this
         fraction); the controller then acts at most ``slack`` half wingbeats late.
     description : str
+    disturbance : dict or None
+        The ``[disturbance]`` table (keys ``wind_role``, ``start_time``, ``end_time``,
+        ``vx_tolerance``; see ``orchestrator/disturbance.py``), None if absent.
+    montecarlo : dict or None
+        The raw ``[montecarlo]`` table, validated by ``orchestrator/montecarlo.py``; None if
+        absent. A plain ``run`` ignores it.
     """
 
     name: str
@@ -141,6 +149,8 @@ class Scenario:
     event_margin: float = 1e-9
     event_slack: float = 1e-3
     description: str = ""
+    disturbance: dict | None = None
+    montecarlo: dict | None = None
 
     @property
     def label(self):
@@ -416,11 +426,39 @@ def load_scenario(path, fmu_dir=None):
     if bounds.max_chi_error_deg is not None and "plant" not in fmus:
         check.fail("bounds.max_chi_error_deg needs a [fmus.plant] (its chi)")
 
+    disturbance = None
+    if "disturbance" in doc:
+        dist_doc = doc["disturbance"]
+        if not isinstance(dist_doc, dict):
+            check.fail("disturbance must be a table: [disturbance] wind_role = 'wind', "
+                       "start_time = ..., end_time = ..., vx_tolerance = ...")
+        check.keys(dist_doc, _DISTURBANCE_KEYS, "disturbance")
+        wind_role = check.string(dist_doc, "wind_role", "disturbance", default=None)
+        if wind_role is not None and wind_role not in fmus:
+            check.fail(f"disturbance.wind_role = {wind_role!r}: unknown role"
+                       f"{_hint(wind_role, fmus)}; roles: {', '.join(fmus)}")
+        disturbance = dict(
+            wind_role=wind_role,
+            start_time=check.number(dist_doc, "start_time", "disturbance"),
+            end_time=check.number(dist_doc, "end_time", "disturbance"),
+            vx_tolerance=check.number(dist_doc, "vx_tolerance", "disturbance", default=0.02))
+        if not disturbance["vx_tolerance"] > 0:
+            check.fail(f"disturbance.vx_tolerance = {disturbance['vx_tolerance']!r}: must be > 0")
+        if disturbance["start_time"] is not None and disturbance["end_time"] is not None \
+                and disturbance["end_time"] < disturbance["start_time"]:
+            check.fail(f"disturbance.end_time = {disturbance['end_time']!r}: must be >= "
+                       f"disturbance.start_time = {disturbance['start_time']!r}")
+    montecarlo = doc.get("montecarlo")
+    if montecarlo is not None and not isinstance(montecarlo, dict):
+        check.fail("montecarlo must be a table: [montecarlo] seed = ..., "
+                   "[montecarlo.parameters] 'role.var' = { dist = ... } (docs/montecarlo.md)")
+
     return Scenario(name=name, source=path, start_time=start_time, stop_time=stop_time,
                     step=step, algorithm=algorithm, stepping=stepping, fmus=fmus,
                     connections=connections, outputs=outputs, bounds=bounds,
                     event_margin=event_margin, event_slack=event_slack,
-                    description=description)
+                    description=description, disturbance=disturbance,
+                    montecarlo=montecarlo)
 
 
 def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping=None):

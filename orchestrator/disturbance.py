@@ -1,0 +1,190 @@
+"""Disturbance-rejection figures of a run: peak deviations and recovery times after a gust.
+
+Knows only the recorded columns and the scenario (no FMU internals): the tracking signals
+are the wingbeat means used by the tracking metrics (:func:`results.tracking_signals`), and
+the gust's timing comes from the scenario's ``[disturbance]`` table when it gives
+``start_time`` / ``end_time``, else from the recorded wind outputs (``<wind role>.wind_x``,
+``.wind_z``): the gust starts at the first communication point with a non-zero wind and ends
+at the first one after the last non-zero sample (the plant sees the wind that the source
+held over each step, so these are the instants the plant's inputs change; with event
+stepping they lie within one step, about 21 ms, of the FMU's nominal times).
+
+``[disturbance]`` keys (all optional): ``wind_role`` (default: the role feeding
+``plant.wind_x`` / ``plant.wind_z``, else ``wind``), ``start_time``, ``end_time`` (s),
+``vx_tolerance`` (m/s, default 0.02, the recovery band).
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ["DEFAULT_VX_TOLERANCE", "wind_role", "has_disturbance", "gust_window",
+           "recovery_time", "disturbance_metrics"]
+
+DEFAULT_VX_TOLERANCE = 0.02
+"""float: m/s, |vx_mean - vx_ref| band that counts as recovered."""
+
+_ACTIVE = 1e-12     # m/s: a recorded wind above this is "on"
+
+
+def wind_role(scenario):
+    """The role whose outputs disturb the plant, or None.
+
+    ``[disturbance] wind_role`` if given; else the role connected to ``plant.wind_x`` or
+    ``plant.wind_z``; else a role named ``wind``.
+    """
+    d = scenario.disturbance or {}
+    if d.get("wind_role"):
+        return d["wind_role"]
+    for c in scenario.connections:
+        if c.dst_role == "plant" and c.dst_var in ("wind_x", "wind_z"):
+            return c.src_role
+    return "wind" if "wind" in scenario.fmus else None
+
+
+def has_disturbance(scenario):
+    """True if the scenario has a ``[disturbance]`` table or a wind role."""
+    return scenario.disturbance is not None or wind_role(scenario) is not None
+
+
+def gust_window(result):
+    """When the gust acts: (start, end, source).
+
+    Returns
+    -------
+    start : float or None
+        s; None if no timing is given and the recorded wind is zero throughout.
+    end : float or None
+        s; None if the gust lasts to the end of the run.
+    source : str
+        Where the timing came from.
+    """
+    sc = result.scenario
+    d = sc.disturbance or {}
+    start, end = d.get("start_time"), d.get("end_time")
+    if start is not None:
+        return start, end, "scenario [disturbance] table"
+    role = wind_role(sc)
+    cols = [result.column(f"{role}.{v}") for v in ("wind_x", "wind_z")] if role else []
+    cols = [c for c in cols if c is not None]
+    if not cols or not len(result.time):
+        return None, end, "no wind recorded"
+    magnitude = np.max(np.abs(np.column_stack(cols)), axis=1)
+    active = np.flatnonzero(magnitude > _ACTIVE)
+    if not len(active):
+        return None, end, f"recorded {role}.wind_x/wind_z: zero throughout"
+    t = result.time
+    start = float(t[active[0]])
+    if end is None and active[-1] + 1 < len(t):
+        end = float(t[active[-1] + 1])
+    return start, end, f"recorded {role}.wind_x/wind_z (first / after last non-zero sample)"
+
+
+def recovery_time(t, error, tolerance, a, b, b_is_run_end):
+    """Time after ``a`` from which ``|error| <= tolerance`` holds up to ``b``.
+
+    Parameters
+    ----------
+    t, error : numpy.ndarray
+        Samples (finite).
+    tolerance : float
+    a, b : float
+        The window, s.
+    b_is_run_end : bool
+        True if ``b`` is the end of the run: a violation at the last sample then means
+        "not recovered" (as it does for the last sample before a gust's end).
+
+    Returns
+    -------
+    float or None
+        0 if the error never left the band in the window; None if it had not come back
+        into it (for good) by ``b``.
+    """
+    sel = (t >= a) & (t <= b)
+    ts, es = t[sel], np.abs(error[sel])
+    if not len(ts):
+        return None
+    bad = np.flatnonzero(es > tolerance)
+    if not len(bad):
+        return 0.0
+    k = bad[-1]
+    if k + 1 >= len(ts):
+        return None
+    return float(ts[k + 1] - a)
+
+
+def _peak(t, e, sel):
+    if not np.any(sel):
+        return None, None
+    i = np.flatnonzero(sel)[np.argmax(np.abs(e[sel]))]
+    return float(e[i]), float(t[i])
+
+
+def disturbance_metrics(result, tolerance=None):
+    """Peak deviations and recovery times of a run after its gust.
+
+    Parameters
+    ----------
+    result : RunResult
+    tolerance : float, optional
+        Recovery band on ``|vx_mean - vx_ref|``, m/s; None means the scenario's
+        ``[disturbance] vx_tolerance`` or :data:`DEFAULT_VX_TOLERANCE`.
+
+    Returns
+    -------
+    dict
+        ``gust_start``, ``gust_end`` (s; None: lasts to the end), ``timing_source``;
+        from the gust's start to the end of the run, the signed peak of each deviation and
+        its time: ``peak_vx_error`` (wingbeat-mean vx - vx_ref, m/s), ``peak_vz`` (m/s),
+        ``peak_chi_error_deg`` (deg), and ``*_time``; ``pre_gust_max_abs_vx_error`` (m/s, the
+        second before the gust, for comparison); ``recovery_time_after_start`` (s: from the
+        gust's start until vx stays within the band, up to the gust's end or the run's end)
+        and ``recovery_time_after_end`` (s: from the gust's end to the run's end; None for
+        a lasting gust); None where it did not recover; ``vx_tolerance``; ``note``.
+    """
+    from .results import tracking_signals
+    sc = result.scenario
+    if tolerance is None:
+        tolerance = (sc.disturbance or {}).get("vx_tolerance") or DEFAULT_VX_TOLERANCE
+    start, end, source = gust_window(result)
+    out = dict(wind_role=wind_role(sc), gust_start=start, gust_end=end, timing_source=source,
+               vx_tolerance=tolerance, peak_vx_error=None, peak_vx_error_time=None,
+               peak_vz=None, peak_vz_time=None, peak_chi_error_deg=None,
+               peak_chi_error_deg_time=None, pre_gust_max_abs_vx_error=None,
+               recovery_time_after_start=None, recovery_time_after_end=None, note="")
+    sig = tracking_signals(result)
+    if sig is None or start is None:
+        out["note"] = "no gust found" if sig is not None else "plant velocities not recorded"
+        return out
+    t = sig["time"]
+    ev = sig["vx"] - sig["vx_ref"]
+    ez = sig["vz"]
+    ec = np.degrees(sig["chi"] - sig["chi_ref"])
+    ok = np.isfinite(ev) & np.isfinite(ez) & np.isfinite(ec)
+    t, ev, ez, ec = t[ok], ev[ok], ez[ok], ec[ok]
+    if not len(t):
+        out["note"] = "no finite samples"
+        return out
+    run_end = float(t[-1])
+    after = t >= start
+    for key, e in (("peak_vx_error", ev), ("peak_vz", ez), ("peak_chi_error_deg", ec)):
+        out[key], out[f"{key}_time"] = _peak(t, e, after)
+    before = (t >= start - 1.0) & (t < start)
+    if np.any(before):
+        out["pre_gust_max_abs_vx_error"] = float(np.max(np.abs(ev[before])))
+    ends_in_run = end is not None and end < run_end
+    out["recovery_time_after_start"] = recovery_time(
+        t, ev, tolerance, start, end if ends_in_run else run_end, not ends_in_run)
+    if ends_in_run:
+        out["recovery_time_after_end"] = recovery_time(t, ev, tolerance, end, run_end, True)
+    notes = []
+    if result.status != "completed":
+        notes.append(f"run {result.status} at t = {result.end_time:.6g} s")
+    if out["recovery_time_after_start"] is None:
+        notes.append("vx not back within the band before the gust's end" if ends_in_run
+                     else "vx not back within the band by the end of the run")
+    if ends_in_run and out["recovery_time_after_end"] is None:
+        notes.append("vx not back within the band by the end of the run")
+    out["note"] = "; ".join(notes)
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in out.items()}
