@@ -9,6 +9,13 @@ Sections
             empty numba cache) and warm
   wingbeat  one simulated wingbeat (RK4, 100 steps, 16 nodes) and one right-hand side
   nodes     wingbeat cost vs quadrature nodes
+  inprocess speed_profile closed loop in-process (no FMI), event and fixed stepping;
+            accuracy against a converged reference (1600 RK4 steps a wingbeat)
+  fmu       speed_profile through the FMUs (orchestrator, event stepping): cold process
+            with empty caches, fresh process with warm caches, warm in-process; accuracy;
+            FMI cost ratio; peak memory; growth with simulated time; fixed 1 ms stepping
+  rk45      the paper's integration: scipy RK45 with max_step 1e-4 s (ode45), same loop
+  profile   where a warm FMU run spends its time
 Timings are wall-clock on a shared machine: read medians and ratios, not single numbers.
 """
 from __future__ import annotations
@@ -252,8 +259,106 @@ def bench_rk45(repeat):
     _REFERENCE["rk45"] = median
 
 
+FMU_SNIPPET = """
+import sys, time, json
+t0 = time.perf_counter()
+sys.path.insert(0, {root!r})
+from orchestrator.scenario import load_scenario, with_overrides
+from orchestrator.master import run_scenario
+sc = with_overrides(load_scenario("speed_profile", fmu_dir={fmus!r}), stepping="events", step=0.05)
+r = run_scenario(sc)
+import resource
+print(json.dumps({{"wall": time.perf_counter() - t0, "run": r.wall_time, "status": r.status,
+                  "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+"""
+
+
+def _fmu_scenario(stop_time=None, stepping="events", step=0.05):
+    from orchestrator.scenario import load_scenario, with_overrides
+    sc = load_scenario("speed_profile", fmu_dir=ROOT / "fmus")
+    return with_overrides(sc, stepping=stepping, step=step, stop_time=stop_time)
+
+
+def _as_closed_loop_dict(run):
+    return {"time": run.time, "psi": run.column("plant.psi"), "vx_mean": run.column("plant.vx_mean"),
+            "chi_mean": run.column("plant.chi_mean")}
+
+
+def bench_fmu(repeat):
+    """speed_profile through the FMUs with the orchestrator (event stepping)."""
+    import json
+    from orchestrator.master import run_scenario
+    if not (ROOT / "fmus" / "FwmavPlant.fmu").exists():
+        sys.exit("bench: fmus/ missing: run `python build.py` first")
+    code = FMU_SNIPPET.format(root=str(ROOT), fmus=str(ROOT / "fmus"))
+    colds = []
+    for _ in range(max(1, repeat // 3)):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, XDG_CACHE_HOME=cache, NUMBA_CACHE_DIR=os.path.join(cache, "numba"))
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", code], env=env, text=True, capture_output=True, check=True)
+            colds.append((time.perf_counter() - t0, json.loads(out.stdout.strip().splitlines()[-1])))
+    wall = statistics.median(c[0] for c in colds)
+    row("fmu", "speed_profile via FMUs, COLD process (empty caches)", wall, "s",
+        f"RTF {STOP / wall:.1f}; incl. interpreter, imports, numba compile")
+    fresh = []
+    for _ in range(max(1, repeat // 2)):
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", code], text=True, capture_output=True, check=True)
+        fresh.append((time.perf_counter() - t0, json.loads(out.stdout.strip().splitlines()[-1])))
+    wall = statistics.median(f[0] for f in fresh)
+    row("fmu", "speed_profile via FMUs, fresh process, warm caches", wall, "s",
+        f"RTF {STOP / wall:.1f}; run_scenario alone {statistics.median(f[1]['run'] for f in fresh):.2f} s")
+    row("fmu", "peak memory (max RSS) of that process", statistics.median(f[1]["maxrss_mb"] for f in fresh), "MB")
+    sc = _fmu_scenario()
+    run_scenario(sc)
+    result = {}
+
+    def once():
+        result["r"] = run_scenario(sc)
+    median, _ = timed(once, repeat)
+    _REFERENCE["fmu_warm"] = median
+    row("fmu", "speed_profile via FMUs, warm (in a running process)", median, "s",
+        f"RTF {STOP / median:.1f}; FMU extract/instantiate/init included")
+    dvx, dchi, n = compare_by_crossing(_as_closed_loop_dict(result["r"]), converged_reference())
+    row("fmu", "accuracy vs converged reference: max d vx_mean | d chi_mean", dvx, "m/s",
+        f"{dchi:.2g} deg over {n} half wingbeats")
+    if "inprocess_events" in _REFERENCE:
+        row("fmu", "FMI cost: warm FMU run / in-process run (same stepping)",
+            median / _REFERENCE["inprocess_events"], "x")
+    # growth with simulated time
+    for stop in (4.5, 9.0):
+        sc_t = _fmu_scenario(stop_time=stop)
+        m, _ = timed(lambda: run_scenario(sc_t), repeat)
+        row("fmu", f"  warm run of the first {stop:g} s", m, "s", f"{m / stop * 1e3:.1f} ms per simulated s")
+    row("fmu", "  warm run of 18 s", median, "s", f"{median / STOP * 1e3:.1f} ms per simulated s")
+    sc_fixed = _fmu_scenario(stepping="fixed", step=1e-3)
+    m, _ = timed(lambda: run_scenario(sc_fixed), max(1, repeat // 3))
+    row("fmu", "speed_profile via FMUs, FIXED 1 ms communication step", m, "s", f"RTF {STOP / m:.1f}")
+
+
+def bench_profile(repeat):
+    """Where the time goes in a warm FMU run (cProfile, top functions by own time)."""
+    import cProfile
+    import pstats
+    from orchestrator.master import run_scenario
+    sc = _fmu_scenario()
+    run_scenario(sc)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    run_scenario(sc)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    total = stats.total_tt
+    print(f"  profile   warm FMU run under cProfile: {total:.3f} s (profiling inflates Python overhead)")
+    rows = sorted(stats.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:10]
+    for (file, line, fn), (cc, nc, tt, ct, _) in rows:
+        print(f"  profile   {tt / total * 100:5.1f}% own  {Path(file).name}:{fn} ({nc} calls)")
+
+
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
-            "inprocess": bench_inprocess, "rk45": bench_rk45}
+            "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
+            "profile": bench_profile}
 
 
 def main(argv=None):

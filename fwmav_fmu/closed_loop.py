@@ -13,9 +13,8 @@ import numpy as np
 
 from .control_law import GainSchedule, ScheduledController
 from .params import Model
-from .plant import Plant
+from .plant import SIMULATION_STEPS_PER_BEAT, Plant
 from .profile import Profile
-from .trim import DEFAULT_STEPS_PER_BEAT
 
 __all__ = ["run_closed_loop", "EVENT_MARGIN"]
 
@@ -25,7 +24,7 @@ COLUMNS = ("time", "vx", "vz", "chi", "vx_mean", "vz_mean", "chi_mean", "f", "ph
 
 def run_closed_loop(model: Model, schedule: GainSchedule, profile: Profile, stop_time: float,
                     start_state, step: float = 1e-3, stepping: str = "fixed",
-                    feedback: bool = True, steps_per_beat: int = DEFAULT_STEPS_PER_BEAT):
+                    feedback: bool = True, steps_per_beat: int = SIMULATION_STEPS_PER_BEAT):
     """Simulate and return a dict of arrays (keys ``COLUMNS``) at the communication points.
 
     Parameters

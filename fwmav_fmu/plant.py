@@ -17,9 +17,14 @@ from .aero import wing_loads
 from .dynamics import MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance, global_velocity
 from .errors import FwmavError
 from .params import Model
-from .trim import DEFAULT_STEPS_PER_BEAT
 
-__all__ = ["Plant"]
+__all__ = ["Plant", "SIMULATION_STEPS_PER_BEAT"]
+
+# RK4 steps a wingbeat when simulating flights: in the 18 s speed_profile closed loop, 64
+# steps stay within 5e-6 m/s in vx and 1.5e-4 deg in chi of a converged (1600-step) run
+# (bench/bench.py), 200 times inside the 1e-3 m/s / 0.05 deg accuracy target, at 0.64 of
+# the cost of 100 steps. The trim search keeps 100 (trim.DEFAULT_STEPS_PER_BEAT).
+SIMULATION_STEPS_PER_BEAT = 64
 
 
 class Plant:
@@ -28,11 +33,10 @@ class Plant:
     Parameters
     ----------
     model : vehicle, coefficient table, quadrature
-    steps_per_beat : RK4 steps a wingbeat (even); 100 gives a wingbeat-mean error of about
-        1e-7 m/s (see tests/test_dynamics.py and bench/)
+    steps_per_beat : RK4 steps a wingbeat (even); see SIMULATION_STEPS_PER_BEAT
     """
 
-    def __init__(self, model: Model, steps_per_beat: int = DEFAULT_STEPS_PER_BEAT):
+    def __init__(self, model: Model, steps_per_beat: int = SIMULATION_STEPS_PER_BEAT):
         if steps_per_beat < 2 or steps_per_beat % 2:
             raise FwmavError(f"steps_per_beat = {steps_per_beat!r}: must be an even integer >= 2")
         self.model = model

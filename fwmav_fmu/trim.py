@@ -21,7 +21,7 @@ from .params import Model
 __all__ = ["TrimPoint", "TrimFailure", "chi_reference", "simulate_wingbeat", "trim_at",
            "trim_sweep", "DEFAULT_STEPS_PER_BEAT"]
 
-DEFAULT_STEPS_PER_BEAT = 100
+DEFAULT_STEPS_PER_BEAT = 100       # the trim search and the design
 RESIDUAL_TOLERANCE = 1e-9
 CHI_HOVER = math.radians(70.0)
 CHI_SLOPE = math.radians(20.0)          # rad per (m/s)

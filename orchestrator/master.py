@@ -35,7 +35,9 @@ event step is followed by a *settle* step of one margin, in which the command ar
 next H is computed with the f the plant will fly.
 """
 
+import atexit
 import math
+import os
 import shutil
 import sys
 import time as _time
@@ -292,6 +294,28 @@ def _route_log(component, instance_name, status, category, message):
 _LOG_ROUTER = fmi2CallbackLoggerTYPE(_route_log)
 
 
+# Each FMU file is extracted once per process and the folder reused by every later run
+# (keyed by path, size and modification time); the folders are removed at exit.
+_EXTRACTED = {}
+
+
+def _extracted(path):
+    stat = os.stat(path)
+    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+    folder = _EXTRACTED.get(key)
+    if folder is None or not os.path.isdir(folder):
+        folder = extract(str(path))
+        _EXTRACTED[key] = folder
+    return folder
+
+
+@atexit.register
+def _remove_extracted():
+    for folder in _EXTRACTED.values():
+        shutil.rmtree(folder, ignore_errors=True)
+    _EXTRACTED.clear()
+
+
 class _Instance:
     """One FMU: its slave, cached value references and captured log messages."""
 
@@ -320,7 +344,7 @@ class _Instance:
 
     def open(self, start_time, stop_time):
         md = self.md
-        self.unzipdir = extract(str(self.path))
+        self.unzipdir = _extracted(self.path)
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=md.coSimulation.modelIdentifier,
                                instanceName=self.role)
@@ -369,9 +393,7 @@ class _Instance:
             except Exception:
                 pass
         self.slave = None
-        if self.unzipdir:
-            shutil.rmtree(self.unzipdir, ignore_errors=True)
-            self.unzipdir = None
+        self.unzipdir = None            # the extraction is kept for later runs (_extracted)
 
 
 class _Group:

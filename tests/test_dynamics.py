@@ -7,7 +7,7 @@ import pytest
 
 from fwmav_fmu.errors import FwmavError
 from fwmav_fmu.plant import Plant
-from fwmav_fmu.trim import simulate_wingbeat
+from fwmav_fmu.trim import DEFAULT_STEPS_PER_BEAT, simulate_wingbeat
 
 
 def test_free_fall_without_aerodynamics(model):
@@ -42,7 +42,7 @@ def test_one_wingbeat_from_trim_returns_to_start(model, hover_trim):
     """The Plant, stepped with uneven communication steps, comes back to the trim state
     after exactly one wingbeat; the trim residual itself is below 1e-9."""
     assert hover_trim.residual < 1e-9
-    plant = Plant(model)
+    plant = Plant(model, DEFAULT_STEPS_PER_BEAT)      # the trim's own discretisation
     plant.reset([*hover_trim.state0, 0.0, 0.0, 0.0])
     plant.controls[:] = hover_trim.controls
     period = 1.0 / hover_trim.f
@@ -55,7 +55,7 @@ def test_one_wingbeat_from_trim_returns_to_start(model, hover_trim):
 def test_windowed_means_match_the_trim_orbit(model):
     from fwmav_fmu.trim import trim_at
     trim = trim_at(model, 0.6)
-    plant = Plant(model)
+    plant = Plant(model, DEFAULT_STEPS_PER_BEAT)
     plant.reset([*trim.state0, 0.0, 0.0, 0.0])
     plant.controls[:] = trim.controls
     dt = 1.7e-3
@@ -71,15 +71,20 @@ def test_windowed_means_match_the_trim_orbit(model):
         assert means[key] == pytest.approx(trim.means[key], abs=2e-6)
 
 
-def test_communication_step_does_not_change_the_trajectory_much(model, hover_trim):
-    def run(dt):
-        plant = Plant(model)
+def test_accuracy_holds_whatever_the_communication_step(model, hover_trim):
+    """0.2 s of flight at the default 64 steps a wingbeat, communicated every 1 ms, 10 ms or
+    50 ms (partial steps land on each point): each within the same small error of a
+    converged (1600 steps a wingbeat) run."""
+    def run(dt, steps=None):
+        plant = Plant(model) if steps is None else Plant(model, steps)
         plant.reset([*hover_trim.state0, 0.0, 0.0, 0.0])
         plant.controls[:] = hover_trim.controls + [0.3, 0.01, 0.0]
         for k in range(1, int(round(0.2 / dt)) + 1):
             plant.advance(k * dt)
         return plant.state.copy()
-    np.testing.assert_allclose(run(1e-3), run(1e-2), atol=1e-5)
+    converged = run(0.05, steps=1600)
+    for dt in (1e-3, 1e-2, 0.05):
+        np.testing.assert_allclose(run(dt), converged, rtol=2e-5, atol=1e-6)
 
 
 def test_state_round_trip_is_bitwise(model, hover_trim):
