@@ -1,4 +1,4 @@
-"""Command line: ``python -m orchestrator {run,check-fmu,export-ssp,list}``.
+"""Command line: ``python -m orchestrator {run,montecarlo,check-fmu,export-ssp,list}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
@@ -28,6 +28,26 @@ def _positive_float(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
+    return value
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 1")
+    return value
+
+
+def _nonnegative_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 0")
     return value
 
 
@@ -69,6 +89,44 @@ def build_parser():
     run.add_argument("--quiet", action="store_true",
                      help="no progress bar and no warnings; only the results path")
     run.set_defaults(func=_cmd_run)
+
+    mc = sub.add_parser(
+        "montecarlo", help="run a Monte Carlo campaign of a scenario on dask.distributed",
+        description="Sample the uncertain start values declared in the scenario's "
+                    "[montecarlo.parameters] table (docs/montecarlo.md) up front from "
+                    "numpy's Generator(PCG64(seed)), one row per run, and run each sample "
+                    "as a dask task (each worker process loads its own FMUs). Results go to "
+                    "OUT/<scenario name>_montecarlo/: runs.csv (index, sampled parameters, "
+                    "status, message, tracking metrics, wall time; failed and diverged runs "
+                    "included), summary.json (success rate, statistics of the tracking "
+                    "errors), histograms.png and scatter.png. Exit code 0 if every run "
+                    "completed or diverged, 1 if some run failed (an FMU error) or was lost, "
+                    "2 for a bad scenario, [montecarlo] table or option.",
+        epilog="Example: python -m orchestrator montecarlo montecarlo_hover --runs 64 "
+               "--workers 2 --seed 7")
+    mc.add_argument("scenario", help="scenario file or shipped scenario name, with a "
+                                     "[montecarlo] table")
+    mc.add_argument("--runs", type=_positive_int, default=None,
+                    help="number of runs (default: [montecarlo] runs)")
+    mc.add_argument("--seed", type=_nonnegative_int, default=None,
+                    help="seed of the PCG64 generator (default: [montecarlo] seed, else 0)")
+    where = mc.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive_int, default=2,
+                       help="worker processes of the local dask cluster, one thread each "
+                            "(default: %(default)s)")
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="use an existing dask cluster, e.g. tcp://10.0.0.1:8786 (its "
+                            "workers must import 'orchestrator' and see the FMU files at the "
+                            "same paths)")
+    mc.add_argument("--out", default="results", type=Path,
+                    help="parent directory of the results (default: %(default)s)")
+    mc.add_argument("--fmu-dir", type=Path, default=None,
+                    help="look every FMU up by its file name in this directory")
+    mc.add_argument("--stop-time", type=float, default=None,
+                    help="override the stop time of every run, s")
+    mc.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    mc.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
+    mc.set_defaults(func=_cmd_montecarlo)
 
     chk = sub.add_parser(
         "check-fmu", help="check an FMU against a role's interface contract",
@@ -118,10 +176,47 @@ def _cmd_run(args):
                   f"{m['max_abs_vz']:.3g} m/s, max |chi - chi_ref| = "
                   f"{m['max_abs_chi_error_deg']:.3g} deg (wingbeat means, t >= "
                   f"{m['from_time']:g} s)")
+        from .disturbance import disturbance_metrics, has_disturbance
+        if has_disturbance(scenario):
+            d = disturbance_metrics(result)
+            if d["gust_start"] is not None:
+                fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+                print(f"  gust from t = {d['gust_start']:.4g} s: peak vx - vx_ref = "
+                      f"{fmt(d['peak_vx_error'], '.3g')} m/s, peak vz = "
+                      f"{fmt(d['peak_vz'], '.3g')} m/s, peak chi - chi_ref = "
+                      f"{fmt(d['peak_chi_error_deg'], '.3g')} deg; recovery (|vx - vx_ref| "
+                      f"<= {d['vx_tolerance']:g} m/s) after start "
+                      f"{fmt(d['recovery_time_after_start'], '.3g')} s, after end "
+                      f"{fmt(d['recovery_time_after_end'], '.3g')} s")
     if result.status != "completed":
         print(f"{result.status}: {result.message}", file=sys.stderr)
     print(f"results written to {target}")
     return EXIT_FAILED if result.status == "failed" else EXIT_OK
+
+
+def _cmd_montecarlo(args):
+    from .montecarlo import run_montecarlo, summarize, write_montecarlo
+    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    if args.stop_time is not None:
+        scenario = with_overrides(scenario, stop_time=args.stop_time)
+    prepared = prepare(scenario)
+    mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
+                        scheduler=args.scheduler, progress=False if args.quiet else None,
+                        prepared=prepared)
+    target = write_montecarlo(mc, args.out, plots=not args.no_plots)
+    s = summarize(mc)
+    if not args.quiet:
+        print(f"{scenario.name}: {s['runs']} runs on {s['workers']} worker(s) in "
+              f"{mc.wall_time:.3g} s ({s['runs_per_second']:.3g} runs/s), seed {mc.seed}; "
+              f"success rate {s['success_rate']:.3g} ({s['status_counts']})")
+        for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz", "max_abs_chi_error_deg"):
+            st = s["statistics"][key]
+            if st["n"]:
+                print(f"  {key}: mean {st['mean']:.3g}, std {st['std']:.3g}, p5 {st['p5']:.3g}, "
+                      f"p50 {st['p50']:.3g}, p95 {st['p95']:.3g}")
+    print(f"results written to {target}")
+    bad = [r for r in mc.rows if r["status"] in ("failed", "error", "lost")]
+    return EXIT_FAILED if bad else EXIT_OK
 
 
 def _cmd_check(args):
