@@ -85,11 +85,12 @@ def _rk4_step(y, h, f, phi0, alpha0, wind_x, wind_z, p, r, cw, c2w, Jt, Kt, k1, 
 
 @njit
 def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
-            p, r_nodes, chord_w, chord2_w, J_table, K_table, crossings):
+            p, r_nodes, chord_w, chord2_w, J_table, K_table, crossings, loads):
     """Integrate ``y`` in place from time t to t_end (> t) at constant controls and wind.
 
     Each time the phase passes a multiple of pi the row (t, psi, integrals) is written into
-    ``crossings`` (rows needed: (t_end - t) 2 f + 2). Returns the number of rows written.
+    ``crossings`` (rows needed: (t_end - t) 2 f + 2). The aerodynamic X, Z, M and J at the
+    final state go into ``loads`` (4,). Returns the number of crossing rows written.
     """
     k1 = np.empty(N_STATE)
     k2 = np.empty(N_STATE)
@@ -123,6 +124,13 @@ def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
                 crossings[n_cross, 2 + i] = y[I_INTEGRALS + i]
             n_cross += 1
         if last:
+            X, Z, M, J = wing_loads(y[0], y[1], y[2], y[3], y[I_PSI], f, phi0, alpha0,
+                                    wind_x, wind_z, p, r_nodes, chord_w, chord2_w,
+                                    J_table, K_table)
+            loads[0] = X
+            loads[1] = Z
+            loads[2] = M
+            loads[3] = J
             return n_cross
 
 

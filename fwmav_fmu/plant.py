@@ -41,10 +41,13 @@ class Plant:
             raise FwmavError(f"steps_per_beat = {steps_per_beat!r}: must be an even integer >= 2")
         self.model = model
         self.arrays = model.arrays()
+        self._J_range = (float(model.table.J[0]), float(model.table.J[-1]))
         self.steps_per_beat = int(steps_per_beat)
         self.controls = np.array([25.0, 0.0, math.pi / 2])
         self.wind = np.zeros(2)
         self._crossings = np.zeros((8, N_CROSSING_COLUMNS))
+        self._loads = np.zeros(4)
+        self._loads_valid = False
         self.reset(np.array([0.0, 0.0, 0.0, math.radians(70.0), 0.0, 0.0, 0.0]))
 
     def reset(self, state7, time=0.0):
@@ -58,10 +61,13 @@ class Plant:
         u, w, q, chi = self.y[:4]
         self.means = np.array([u, w, q, chi, *global_velocity(u, w, chi)])
         self._clamp_warned = False
+        self._loads_valid = False
 
     def set_model(self, model: Model):
         self.model = model
         self.arrays = model.arrays()
+        self._J_range = (float(model.table.J[0]), float(model.table.J[-1]))
+        self._loads_valid = False
 
     def advance(self, t_end):
         """Integrate to ``t_end`` (> time) at the held controls and wind."""
@@ -75,7 +81,8 @@ class Plant:
         if self._crossings.shape[0] < 2 * f * dt + 3:
             self._crossings = np.zeros((int(2 * f * dt) + 3, N_CROSSING_COLUMNS))
         n = advance(self.y, self.time, t_end, f, phi0, alpha0, wind_x, wind_z,
-                    self.steps_per_beat, *self.arrays, self._crossings)
+                    self.steps_per_beat, *self.arrays, self._crossings, self._loads)
+        self._loads_valid = True
         self.time = float(t_end)
         if n:
             self.history = (self.history + list(self._crossings[:n].copy()))[-3:]
@@ -118,13 +125,19 @@ class Plant:
         return global_velocity(self.y[0], self.y[1], self.y[3])
 
     def loads(self):
-        """Instantaneous X, Z, M (body axes) and J at the current state and inputs."""
-        u, w, q, chi, _, _, psi = self.y[:7]
-        X, Z, M, J = wing_loads(u, w, q, chi, psi, *self.controls, *self.wind, *self.arrays)
-        table_J = self.model.table.J
-        if not self._clamp_warned and not table_J[0] <= J <= table_J[-1]:
+        """X, Z, M (body axes) and J at the current state, with the inputs held over the
+        last step (computed at the end of ``advance``; at the start, with the current ones)."""
+        if not self._loads_valid:
+            u, w, q, chi, _, _, psi = self.y[:7].tolist()
+            f, phi0, alpha0 = self.controls.tolist()
+            self._loads[:] = wing_loads(u, w, q, chi, psi, f, phi0, alpha0, *self.wind.tolist(),
+                                        *self.arrays)
+            self._loads_valid = True
+        X, Z, M, J = self._loads.tolist()
+        if not self._clamp_warned and not self._J_range[0] <= J <= self._J_range[1]:
             warnings.warn(f"advance ratio J = {J:.3g} outside the coefficient table's range "
-                          f"[{table_J[0]:g}, {table_J[-1]:g}]: coefficients clamped", stacklevel=2)
+                          f"[{self._J_range[0]:g}, {self._J_range[1]:g}]: coefficients clamped",
+                          stacklevel=2)
             self._clamp_warned = True
         return X, Z, M, J
 
@@ -134,9 +147,11 @@ class Plant:
     # ---- state save / restore (FMI get/set FMU state)
     def get_state(self):
         return (self.y.copy(), self.time, self.start_time, [h.copy() for h in self.history],
-                self.means.copy(), self.controls.copy(), self.wind.copy())
+                self.means.copy(), self.controls.copy(), self.wind.copy(), self._loads.copy(),
+                self._loads_valid)
 
     def set_state(self, state):
-        y, self.time, self.start_time, history, means, controls, wind = state
+        y, self.time, self.start_time, history, means, controls, wind, loads, valid = state
         self.y, self.history, self.means = y.copy(), [h.copy() for h in history], means.copy()
         self.controls, self.wind = controls.copy(), wind.copy()
+        self._loads, self._loads_valid = loads.copy(), valid

@@ -82,7 +82,8 @@ def simulate_wingbeat(arrays, state0, controls, steps_per_beat=DEFAULT_STEPS_PER
     y = np.zeros(N_STATE)
     y[:4] = state0
     crossings = np.zeros((4, N_CROSSING_COLUMNS))
-    advance(y, 0.0, 1.0 / f, f, phi0, alpha0, 0.0, 0.0, steps_per_beat, *arrays, crossings)
+    advance(y, 0.0, 1.0 / f, f, phi0, alpha0, 0.0, 0.0, steps_per_beat, *arrays, crossings,
+            np.zeros(4))
     return y[:4].copy(), y[7:13] * f
 
 
