@@ -533,14 +533,16 @@ class _Recorder:
 class _BoundsCheck:
     def __init__(self, bounds, columns):
         self.bounds = bounds
+        self.columns = list(columns)
         ix = {c: i for i, c in enumerate(columns)}
         self.vx, self.vz, self.chi = ix.get("plant.vx"), ix.get("plant.vz"), ix.get("plant.chi")
         self.chi_ref = ix.get("controller.chi_ref")
         self.vx_ref = ix.get("reference.vx_ref", ix.get("controller.vx_ref"))
 
     def __call__(self, t, row):
-        if not np.all(np.isfinite(row)):
-            return f"non-finite recorded value at t = {t:.6g} s"
+        if not math.isfinite(row.sum()):        # one test for the common, finite case
+            bad = [c for c, v in zip(self.columns, row) if not math.isfinite(v)]
+            return f"non-finite recorded value at t = {t:.6g} s ({', '.join(bad)})"
         b = self.bounds
         if b.max_speed is not None and self.vx is not None and self.vz is not None:
             speed = math.hypot(row[self.vx], row[self.vz])
