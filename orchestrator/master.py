@@ -54,7 +54,8 @@ from .contract import CONTRACT, check_fmu, contract_unit
 from .errors import FmuStepError, ScenarioError
 from .scenario import effective_start, validate_against_fmus
 
-__all__ = ["RunResult", "prepare", "run_scenario", "gauss_seidel_order", "event_step"]
+__all__ = ["RunResult", "prepare", "run_scenario", "gauss_seidel_order", "event_step",
+           "release_process_resources"]
 
 CHI_REF_HOVER = math.radians(70.0)
 CHI_REF_SLOPE = math.radians(20.0)
@@ -310,7 +311,8 @@ def _extracted(path):
 
 
 @atexit.register
-def _remove_extracted():
+def release_process_resources():
+    """Remove the FMU extraction folders kept for reuse (also run at interpreter exit)."""
     for folder in _EXTRACTED.values():
         shutil.rmtree(folder, ignore_errors=True)
     _EXTRACTED.clear()
