@@ -1,0 +1,423 @@
+"""Faults and bad input: property-based inputs and parameters to every FMU (an FMU steps
+with finite outputs or answers fmi2Error with a message naming a variable, never crashes),
+random scenario files (ScenarioError or success, nothing else), warnings through the FMI
+logger, an FMU failing mid-run, 200 instantiate/free cycles without growth, and the same
+scenario twice giving bit-identical results."""
+import dataclasses
+import json
+import math
+import re
+import shutil
+import time
+from ctypes import byref
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, free,
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+
+from orchestrator.errors import ScenarioError
+from orchestrator.master import run_scenario
+from orchestrator.scenario import load_scenario, with_overrides
+
+ROOT = Path(__file__).resolve().parent.parent
+FMU_DIR = ROOT / "fmus"
+REAL = ("FwmavPlant", "FwmavController", "SpeedReference", "GustWind")
+pytestmark = pytest.mark.skipif(not all((FMU_DIR / f"{n}.fmu").is_file() for n in REAL),
+                                reason="real FMUs (with GustWind) not built: run build.py")
+
+SETTINGS = settings(max_examples=30, deadline=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                           HealthCheck.too_slow])
+
+NASTY = st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, -1e3, 1e3, 5e-324])
+VALUES = st.one_of(NASTY, st.floats(min_value=-50.0, max_value=50.0, allow_nan=False))
+
+
+# fmpy's native logger proxy keeps one Python logger for the whole process (the last one
+# registered): every instance registers the same router, which files messages by instance
+_ROUTES = {}
+
+
+def _route(component, instance, status, category, message):
+    target = _ROUTES.get(instance.decode(errors="replace") if instance else "")
+    if target is not None:
+        target.log.append((status, message.decode(errors="replace")))
+
+
+_ROUTER = fmi2CallbackLoggerTYPE(_route)
+_COUNT = [0]
+
+
+class Fmu:
+    """One instance of an FMU with a log that keeps (status, message)."""
+
+    _extracted = {}
+
+    def __init__(self, name, instance_name="inst"):
+        _COUNT[0] += 1
+        instance_name = f"{instance_name}{_COUNT[0]}"
+        path = FMU_DIR / f"{name}.fmu"
+        self.md = read_model_description(str(path))
+        if name not in Fmu._extracted:
+            Fmu._extracted[name] = extract(str(path))
+        self.dir = Fmu._extracted[name]
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.log = []
+        _ROUTES[instance_name] = self
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = _ROUTER
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self.callbacks))
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=instance_name)
+        self.slave.instantiate(loggingOn=True, callbacks=self.callbacks)
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+
+    def set(self, name, value):
+        var = self.vars[name]
+        if var.type == "String":
+            self.slave.setString([var.valueReference], [value])
+        elif var.type == "Integer":
+            self.slave.setInteger([var.valueReference], [int(value)])
+        else:
+            self.slave.setReal([var.valueReference], [float(value)])
+
+    def outputs(self):
+        names = [v.name for v in self.md.modelVariables
+                 if v.causality == "output" and v.type == "Real"]
+        return dict(zip(names, self.slave.getReal([self.vars[n].valueReference for n in names])))
+
+    def errors(self):
+        return [m for s, m in self.log if s >= 3]
+
+    def free(self):
+        self.slave.terminate()
+        self.slave.fmi2FreeInstance(self.slave.component)    # no dlclose (see master.py)
+
+
+def _names_a_variable(messages, fmu):
+    text = "\n".join(messages)
+    return any(re.search(rf"(^|[\s'(,]){re.escape(n)}'? = ", text) for n in fmu.vars)
+
+
+def _check_step(fmu, t=0.0, h=0.02):
+    """Step once: OK with finite outputs, or fmi2Error with a message naming a variable."""
+    before = len(fmu.log)
+    try:
+        fmu.slave.doStep(t, h)
+    except FMICallException:
+        new = [m for s, m in fmu.log[before:] if s >= 3]
+        assert new and _names_a_variable(new, fmu), fmu.log[before:]
+        return False
+    out = fmu.outputs()
+    assert all(math.isfinite(v) for v in out.values()), out
+    return True
+
+
+# ---- inputs: one instance per FMU, restored from a saved state before each example -------
+
+@pytest.fixture(scope="module")
+def running():
+    """Plant and controller, initialised and stepped once, with their saved states."""
+    plant, ctl = Fmu("FwmavPlant", "plant"), Fmu("FwmavController", "ctl")
+    for f in (plant, ctl):
+        f.slave.exitInitializationMode()
+        f.slave.doStep(0.0, 0.01)
+    saved = {"plant": (plant, plant.slave.getFMUstate()), "ctl": (ctl, ctl.slave.getFMUstate())}
+    yield saved
+    for f, state in saved.values():
+        f.slave.freeFMUstate(state)
+        f.free()
+
+
+PLANT_INPUTS = ("f", "phi0", "alpha0", "wind_x", "wind_z")
+CONTROLLER_INPUTS = ("vx_ref", "u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean",
+                     "psi")
+
+
+@SETTINGS
+@given(data=st.data())
+def test_plant_inputs_never_crash(running, data):
+    plant, state = running["plant"]
+    plant.slave.setFMUstate(state)       # allowed after fmi2Error (FMI 2.0 state machine)
+    chosen = data.draw(st.dictionaries(st.sampled_from(PLANT_INPUTS), VALUES, min_size=1))
+    for name, value in chosen.items():
+        plant.set(name, value)
+    ok = _check_step(plant, 0.01, 0.02)
+    bad = {n: v for n, v in chosen.items() if not math.isfinite(v) or (n == "f" and v <= 0)}
+    if bad:
+        assert not ok, chosen                        # NaN, inf or f <= 0: always refused
+        assert any(re.search(rf"\b{n} = ", m) for n in bad for m in plant.errors())
+
+
+@SETTINGS
+@given(data=st.data())
+def test_controller_inputs_never_crash(running, data):
+    ctl, state = running["ctl"]
+    ctl.slave.setFMUstate(state)
+    chosen = data.draw(st.dictionaries(st.sampled_from(CONTROLLER_INPUTS), VALUES, min_size=1))
+    for name, value in chosen.items():
+        ctl.set(name, value)
+    ok = _check_step(ctl, 0.01, 0.02)
+    bad = [n for n, v in chosen.items() if not math.isfinite(v)]
+    if bad:
+        assert not ok
+        assert any(re.search(rf"\b{n} = ", m) for n in bad for m in ctl.errors())
+
+
+# ---- parameters: a fresh instance per example (a failed initialisation is not freed) ------
+
+PLANT_PARAMETERS = ("mass", "Iyy", "x_hinge", "z_hinge", "aero_scale", "phi_amp", "alpha_amp",
+                    "C_alpha", "u_start", "w_start", "q_start", "chi_start", "psi_start", "f")
+
+
+def _initialise(fmu):
+    """exitInitializationMode: True if OK; else the error must name a variable."""
+    try:
+        fmu.slave.exitInitializationMode()
+        return True
+    except FMICallException:
+        assert fmu.errors() and _names_a_variable(fmu.errors(), fmu), fmu.log
+        return False
+
+
+@settings(SETTINGS, max_examples=20)
+@given(chosen=st.dictionaries(st.sampled_from(PLANT_PARAMETERS), VALUES, min_size=1, max_size=3),
+       steps=st.sampled_from([100, 0, -2, 3, 2]))
+def test_plant_parameters_never_crash(chosen, steps):
+    plant = Fmu("FwmavPlant", "plant")
+    for name, value in chosen.items():
+        plant.set(name, value)
+    plant.set("steps_per_beat", steps)
+    if _initialise(plant):
+        _check_step(plant, 0.0, 0.01)
+        plant.free()
+    else:
+        assert any(not math.isfinite(v) or v <= 0 for v in chosen.values()) or steps != 100 \
+            and (steps < 2 or steps % 2), (chosen, steps, plant.log)
+
+
+@settings(SETTINGS, max_examples=20)
+@given(shape=st.sampled_from(["none", "step", "one_minus_cosine", "", "Step", "gust"]),
+       chosen=st.dictionaries(st.sampled_from(["amplitude_x", "amplitude_z", "start_time",
+                                               "duration"]), VALUES, max_size=4))
+def test_wind_parameters_never_crash(shape, chosen):
+    wind = Fmu("GustWind", "wind")
+    wind.set("shape", shape)
+    for name, value in chosen.items():
+        wind.set(name, value)
+    if _initialise(wind):
+        assert shape in ("none", "step", "one_minus_cosine")
+        for k in range(3):
+            assert _check_step(wind, 0.5 * k, 0.5)
+        wind.free()
+    elif all(math.isfinite(v) for v in chosen.values()):
+        assert any(("shape = " in m and "must be one of" in m) or "duration = " in m
+                   for m in wind.errors()), wind.log
+    else:
+        assert any("must be a finite number" in m for m in wind.errors()), wind.log
+
+
+@settings(SETTINGS, max_examples=20)
+@given(profile=st.one_of(st.text(max_size=30),
+                         st.lists(st.tuples(VALUES, VALUES), max_size=4).map(
+                             lambda pts: ", ".join(f"{t!r}:{v!r}" for t, v in pts))))
+def test_reference_profile_never_crashes(profile):
+    ref = Fmu("SpeedReference", "ref")
+    ref.set("profile", profile)
+    if _initialise(ref):
+        assert _check_step(ref, 0.0, 0.5)
+        ref.free()
+    else:
+        assert any("profile = " in m for m in ref.errors())
+
+
+def test_controller_warns_through_the_fmi_logger_outside_the_schedule():
+    ctl = Fmu("FwmavController", "ctl")
+    ctl.set("vx_ref", 2.5)
+    ctl.slave.exitInitializationMode()
+    for k in range(3):
+        ctl.slave.doStep(0.01 * k, 0.01)
+    warnings = [m for s, m in ctl.log if s == 1]          # fmi2Warning
+    assert len(warnings) == 1, ctl.log                    # once, not every step
+    assert "vx_ref = 2.5 m/s outside the schedule [0, 1] m/s" in warnings[0]
+    ctl.free()
+
+
+def test_plant_warns_once_when_J_leaves_the_table():
+    plant = Fmu("FwmavPlant", "plant")
+    plant.slave.exitInitializationMode()
+    plant.set("wind_x", -8.0)                             # |vx - wind_x| / tip speed > 1
+    for k in range(3):
+        plant.slave.doStep(0.01 * k, 0.01)
+    warnings = [m for s, m in plant.log if s == 1]
+    assert len(warnings) == 1 and "advance ratio J = " in warnings[0], plant.log
+    assert "outside the coefficient table's range [0, 1]" in warnings[0]
+    plant.free()
+
+
+# ---- the orchestrator: an FMU failing mid-run, determinism ---------------------------------
+
+def test_plant_failing_mid_run_is_reported_with_partial_results(tmp_path):
+    from orchestrator.cli import main
+    text = (ROOT / "orchestrator" / "scenarios" / "gust_step_hover.toml").read_text()
+    text = text.replace("amplitude_x = 0.3", "amplitude_x = nan").replace(
+        "stop_time = 10.0", "stop_time = 2.0")
+    (tmp_path / "nan_gust.toml").write_text(text.replace('name = "gust_step_hover"',
+                                                         'name = "nan_gust"'))
+    # a NaN amplitude is refused by the wind FMU at initialisation
+    code = main(["run", str(tmp_path / "nan_gust.toml"), "--fmu-dir", str(FMU_DIR), "--out",
+                 str(tmp_path), "--quiet", "--no-plots"])
+    s = json.loads((tmp_path / "nan_gust" / "summary.json").read_text())
+    assert code == 1 and s["status"] == "failed" and s["failed_fmu"]["role"] == "wind"
+    assert s["failed_fmu"]["time"] == 0.0
+    # a huge headwind from t = 1 s makes the plant's state non-finite: the plant fails
+    text = text.replace("amplitude_x = nan", "amplitude_x = -1e6").replace(
+        "start_time = 3.0", "start_time = 1.0").replace("[bounds]", "[bounds.off]")
+    text = text.replace("[bounds.off]\nmax_speed = 5.0\nmax_chi_error_deg = 90.0\n", "")
+    (tmp_path / "huge_gust.toml").write_text(text.replace('name = "gust_step_hover"',
+                                                          'name = "huge_gust"'))
+    code = main(["run", str(tmp_path / "huge_gust.toml"), "--fmu-dir", str(FMU_DIR), "--out",
+                 str(tmp_path), "--quiet", "--no-plots"])
+    s = json.loads((tmp_path / "huge_gust" / "summary.json").read_text())
+    assert code == 1 and s["status"] == "failed", s["message"]
+    assert s["failed_fmu"]["role"] == "plant" and 1.0 <= s["failed_fmu"]["time"] < 1.1
+    assert "non-finite" in s["failed_fmu"]["detail"]
+    data = np.loadtxt(tmp_path / "huge_gust" / "results.csv", delimiter=",", skiprows=1)
+    assert data[-1, 0] == pytest.approx(s["failed_fmu"]["time"]) and data[-1, 0] > 1.0
+
+
+def test_same_scenario_twice_is_bit_identical():
+    sc = with_overrides(load_scenario("gust_cosine_hover", fmu_dir=FMU_DIR), stop_time=4.5)
+    a, b = run_scenario(sc), run_scenario(sc)
+    assert a.status == b.status == "completed"
+    assert a.columns == b.columns
+    assert np.array_equal(a.time, b.time) and np.array_equal(a.data, b.data)
+    assert np.ptp(a.column("plant.vx_mean")) > 0.01          # the gust did act
+
+
+# ---- 200 instantiate/free cycles -----------------------------------------------------------
+
+def _rss_bytes():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * 4096
+
+
+def test_200_instantiate_free_cycles_do_not_grow():
+    md = read_model_description(str(FMU_DIR / "FwmavPlant.fmu"))
+    unzipdir = extract(str(FMU_DIR / "FwmavPlant.fmu"))
+    try:
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName="cycle")
+        rss, seconds = [], []
+        for _ in range(200):
+            t0 = time.perf_counter()
+            slave.instantiate(loggingOn=False)
+            slave.setupExperiment(startTime=0.0)
+            slave.enterInitializationMode()
+            slave.exitInitializationMode()
+            slave.doStep(0.0, 0.01)
+            slave.terminate()
+            slave.fmi2FreeInstance(slave.component)
+            seconds.append(time.perf_counter() - t0)
+            rss.append(_rss_bytes())
+        growth = np.median(rss[-50:]) - np.median(rss[:50])
+        assert growth < 20e6, f"RSS grew by {growth / 1e6:.1f} MB over 150 cycles"
+        assert np.median(seconds[-50:]) < 2.0 * np.median(seconds[:50]) + 5e-3, \
+            (np.median(seconds[:50]), np.median(seconds[-50:]))
+    finally:
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+# ---- random scenario files ---------------------------------------------------------------
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v).replace("inf", "inf") if not (isinstance(v, float) and math.isnan(v)) \
+            else "nan"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+
+
+def _toml(doc):
+    lines = [f"{json.dumps(k)} = {_toml_value(v)}" for k, v in doc.items()]
+    return "\n".join(lines) + "\n"
+
+
+KEYS = st.sampled_from(["name", "description", "start_time", "stop_time", "step", "algorithm",
+                        "stepping", "event_margin", "event_slack", "default_connections",
+                        "fmus", "outputs", "connections", "bounds", "disturbance",
+                        "montecarlo", "plant", "controller", "reference", "wind", "path",
+                        "start", "perturb", "variables", "from", "to", "max_speed",
+                        "max_chi_error_deg", "wind_role", "vx_tolerance", "end_time"]) | \
+    st.text(min_size=1, max_size=8)
+SCALARS = st.one_of(st.booleans(), st.integers(-2**63, 2**63 - 1),
+                    st.floats(allow_nan=True, allow_infinity=True),
+                    st.sampled_from(["gauss-seidel", "jacobi", "events", "fixed", "plant.vx",
+                                     "wind.wind_x", "plant.wind_x", "../../fmus/FwmavPlant.fmu",
+                                     "plant", ""]),
+                    st.text(max_size=12))
+TREES = st.recursive(SCALARS, lambda kids: st.lists(kids, max_size=3) |
+                     st.dictionaries(KEYS, kids, max_size=4), max_leaves=12)
+
+
+def _valid_doc():
+    return {"stop_time": 1.0, "step": 0.01, "fmus": {
+        "plant": {"path": "../../fmus/FwmavPlant.fmu"},
+        "controller": {"path": "../../fmus/FwmavController.fmu"},
+        "wind": {"path": "../../fmus/GustWind.fmu", "start": {"shape": "step"}}},
+        "connections": [{"from": "wind.wind_x", "to": "plant.wind_x"}]}
+
+
+@st.composite
+def scenario_docs(draw):
+    doc = _valid_doc()
+    for _ in range(draw(st.integers(1, 4))):
+        # walk into the document and replace, add or delete something
+        node = doc
+        while isinstance(node, dict) and node and draw(st.booleans()):
+            key = draw(st.sampled_from(sorted(node)))
+            if isinstance(node[key], (dict, list)) and node[key]:
+                node = node[key] if isinstance(node[key], dict) else node[key][0]
+            else:
+                break
+        if isinstance(node, dict):
+            action = draw(st.sampled_from(["set", "set", "delete"]))
+            if action == "delete" and node:
+                del node[draw(st.sampled_from(sorted(node)))]
+            else:
+                node[draw(KEYS)] = draw(TREES)
+    return doc
+
+
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(doc=st.one_of(scenario_docs(), st.dictionaries(KEYS, TREES, max_size=6)),
+       garbage=st.sampled_from(["", "", "", "[[", "x = ", "= 1", "\x00"]))
+def test_random_scenario_files_load_or_raise_scenario_error(tmp_path, doc, garbage):
+    # inside the scenario folder so the relative FMU paths resolve
+    path = tmp_path / "random.toml"
+    text = _toml(doc) + garbage
+    path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    try:
+        sc = load_scenario(path, fmu_dir=FMU_DIR)
+    except ScenarioError as exc:
+        assert str(exc).startswith("random.toml: ") or "not found" in str(exc), str(exc)
+        return
+    assert sc.stop_time > sc.start_time and sc.step > 0
