@@ -149,6 +149,10 @@ def build_parser():
     ssp.add_argument("out", type=Path, help="the .ssp file to write")
     ssp.add_argument("--fmu-dir", type=Path, default=None,
                      help="look every FMU up by its file name in this directory")
+    ssp.add_argument("--step", type=_positive_float, default=None,
+                     help="the fixed communication step written to the SSP, s (default: the "
+                          "scenario's step; 1e-3 if the scenario uses event stepping, whose "
+                          "step is only a cap)")
     ssp.set_defaults(func=_cmd_export)
 
     lst = sub.add_parser("list", help="list the shipped scenarios",
@@ -242,9 +246,16 @@ def _cmd_check(args):
 def _cmd_export(args):
     from .ssp import export_ssp
     scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    step = args.step
+    if step is None and scenario.stepping == "events":
+        step = 1e-3
+        print(f"note: {scenario.label} uses event stepping, which SSP cannot express; "
+              "writing a fixed step of 1e-3 s (change it with --step)", file=sys.stderr)
+    if step is not None:
+        scenario = with_overrides(scenario, step=step, stepping="fixed")
     prepare(scenario)
     path = export_ssp(scenario, args.out)
-    print(f"SSP written to {path}")
+    print(f"SSP written to {path} (fixed step {scenario.step:g} s)")
     return EXIT_OK
 
 

@@ -80,8 +80,15 @@ def tracking_signals(result):
     t = result.time
     means = [col("plant.vx_mean"), col("plant.vz_mean"), col("plant.chi_mean")]
     if all(m is not None for m in means):
-        vx, vz, chi = means
+        vx, vz, chi = (np.array(m, dtype=float) for m in means)
         source = "plant wingbeat means (plant.vx_mean, plant.vz_mean, plant.chi_mean)"
+        psi = col("plant.psi")
+        if psi is not None and len(psi):
+            # before a full wingbeat has been flown the plant's means cover less than one
+            # (INTERFACE.md): not a wingbeat mean yet, left out of metrics and plots
+            early = psi - psi[0] < 2 * np.pi - 1e-9
+            for m in (vx, vz, chi):
+                m[early] = np.nan
     elif all(col(n) is not None for n in ("plant.vx", "plant.vz", "plant.chi", "plant.psi")):
         psi = col("plant.psi")
         vx, vz, chi = (wingbeat_average(t, psi, col(n))

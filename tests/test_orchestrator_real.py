@@ -30,7 +30,7 @@ def test_real_fmus_honour_contract(name):
 
 def test_speed_profile_short_fixed_step(tmp_path):
     code = main(["run", "speed_profile", "--fmu-dir", str(FMU_DIR), "--stop-time", "0.3",
-                 "--out", str(tmp_path), "--quiet"])
+                 "--stepping", "fixed", "--step", "1e-3", "--out", str(tmp_path), "--quiet"])
     assert code == 0
     summary = json.loads((tmp_path / "speed_profile" / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["n_steps"] == 300
@@ -73,7 +73,7 @@ def test_real_ssp_runs_in_libcosim_like_jacobi(tmp_path):
 
     from orchestrator.ssp import export_ssp
     sc = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=0.1,
-                        algorithm="jacobi")
+                        algorithm="jacobi", stepping="fixed", step=1e-3)
     ssp = export_ssp(sc, tmp_path / "speed_profile.ssp")
     log_output_level(CosimLogLevel.ERROR)
     execution = CosimExecution.from_ssp_file(str(ssp), step_size=1_000_000)
