@@ -3,6 +3,7 @@ FMU-state round trip, and messages that name the variable and the value."""
 import copy
 import json
 import math
+import operator
 import warnings
 from pathlib import Path
 
@@ -31,6 +32,7 @@ class ThinSlave(Fmi2Slave):
         self.config = json.loads(config_file.read_text()) if config_file.exists() else {}
         starts = self.config.get("start", {})
         self._table = table
+        self._real_cache = {}
         for name, causality, _unit, description in table:
             start = starts.get(name, 0.0)
             if causality == "output":
@@ -62,6 +64,32 @@ class ThinSlave(Fmi2Slave):
         self.register_variable(String(name, causality=Fmi2Causality.parameter,
                                       variability=Fmi2Variability.fixed, description=description,
                                       start=str(start)))
+
+    # ---- value access: pythonfmu's get_real/set_real look each variable up and call its
+    # getter; the master asks for the same lists of value references at every step, so the
+    # attribute names are resolved once per list (all Real ports here read attributes)
+    def _real_names(self, vrs):
+        key = tuple(vrs)
+        names = self._real_cache.get(key)
+        if names is None:
+            for vr in key:
+                if not isinstance(self.vars[vr], Real):
+                    raise TypeError(f"Variable with valueReference={vr} is not of type Real!")
+            names = [self.vars[vr].local_name for vr in key]
+            getter = operator.attrgetter(*names) if len(names) > 1 else None
+            self._real_cache[key] = names = (names, getter)
+        return names
+
+    def get_real(self, vrs):
+        names, getter = self._real_names(vrs)
+        if getter is None:
+            return [float(getattr(self, name)) for name in names]
+        return [float(v) for v in getter(self)]
+
+    def set_real(self, vrs, values):
+        names, _ = self._real_names(vrs)
+        for name, value in zip(names, values):
+            setattr(self, name, value)
 
     # ---- checks and messages
     def fail(self, message):
