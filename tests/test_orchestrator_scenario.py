@@ -170,6 +170,11 @@ def test_shipped_scenarios_valid(toy_fmus, tmp_path):
         "reference": "SpeedReference.fmu"})
     builder.copy_as(toy_fmus, fmu_dir, {"controller": "TrimController.fmu"})
     builder.copy_as(toy_fmus, fmu_dir, {"controller": "FixedGainController.fmu"})
+    import subprocess  # the gust scenarios need GustWind (a source, no contract role)
+    import sys
+    subprocess.run([sys.executable, "-c", "import sys; from fwmav_fmu.slaves.packaging import "
+                    "build_wind_fmu; build_wind_fmu(sys.argv[1])", str(fmu_dir)], check=True,
+                   cwd=Path(__file__).resolve().parent.parent, capture_output=True)
     assert {"speed_profile", "hover_disturbed", "open_loop", "fixed_gain"} <= \
         set(list_scenarios())
     for name in list_scenarios():
