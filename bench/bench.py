@@ -137,7 +137,7 @@ def _design_inputs():
     import json
     from fwmav_fmu.control_law import GainSchedule
     from fwmav_fmu.params import load_model
-    from fwmav_fmu.profile import parse_profile
+    from fwmav_fmu.reference import parse_profile
     path = ROOT / "fmus" / "design" / "gain_schedule.json"
     if not path.exists():
         sys.exit(f"bench: {path} missing: run `python build.py` first")

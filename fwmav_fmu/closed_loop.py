@@ -14,7 +14,7 @@ import numpy as np
 from .control_law import GainSchedule, ScheduledController
 from .params import Model
 from .plant import SIMULATION_STEPS_PER_BEAT, Plant
-from .profile import Profile
+from .reference import Profile
 
 __all__ = ["run_closed_loop", "EVENT_MARGIN"]
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ScheduleError
-from .trim import chi_reference
+from .reference import chi_reference
 
 __all__ = ["GainSchedule", "ScheduledController"]
 

@@ -17,21 +17,13 @@ import numpy as np
 from .dynamics import MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance
 from .errors import TrimError
 from .params import Model
+from .reference import chi_reference
 
-__all__ = ["TrimPoint", "TrimFailure", "chi_reference", "simulate_wingbeat", "trim_at",
+__all__ = ["TrimPoint", "TrimFailure", "simulate_wingbeat", "trim_at",
            "trim_sweep", "DEFAULT_STEPS_PER_BEAT"]
 
 DEFAULT_STEPS_PER_BEAT = 100       # the trim search and the design
 RESIDUAL_TOLERANCE = 1e-9
-CHI_HOVER = math.radians(70.0)
-CHI_SLOPE = math.radians(20.0)          # rad per (m/s)
-
-
-def chi_reference(speed: float) -> float:
-    """Reference body pitch chi_ref (rad) at forward speed U (m/s), paper Eq. 7."""
-    return CHI_HOVER - CHI_SLOPE * speed
-
-
 @dataclass
 class TrimPoint:
     """A converged trim: controls, the state at phase 0, and the orbit's wingbeat means."""

@@ -165,7 +165,7 @@ def test_closed_loop_through_fmi_equals_in_process(fmu_dir, small_design, model)
     from fwmav_fmu.control_law import GainSchedule, ScheduledController
     from fwmav_fmu.design import schedule_dict
     from fwmav_fmu.plant import Plant
-    from fwmav_fmu.profile import parse_profile
+    from fwmav_fmu.reference import parse_profile
     dt, stop = 2e-3, 0.4
     through_fmi = _closed_loop(fmu_dir, stop, dt)
     schedule = GainSchedule(schedule_dict(small_design)["points"])

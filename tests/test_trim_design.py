@@ -10,7 +10,8 @@ import pytest
 from fwmav_fmu.control_law import GainSchedule, ScheduledController
 from fwmav_fmu.design import augment, schedule_dict, write_schedule
 from fwmav_fmu.linearize import linearize, output_matrix
-from fwmav_fmu.trim import chi_reference, trim_sweep
+from fwmav_fmu.reference import chi_reference
+from fwmav_fmu.trim import trim_sweep
 
 
 def test_chi_reference_is_paper_eq7():

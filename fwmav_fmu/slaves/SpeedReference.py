@@ -18,7 +18,7 @@ class SpeedReference(ThinSlave):
         self.profile_points = None
 
     def initialize(self):
-        from fwmav_fmu.profile import ProfileError, parse_profile
+        from fwmav_fmu.reference import ProfileError, parse_profile
         try:
             self.profile_points = parse_profile(self.profile)
         except ProfileError as exc:

@@ -19,7 +19,7 @@ class ControllerSlave(ThinSlave):
     def initialize(self):
         from fwmav_fmu.control_law import GainSchedule
         from fwmav_fmu.errors import FwmavError
-        from fwmav_fmu.trim import chi_reference
+        from fwmav_fmu.reference import chi_reference
         self.require_finite(INPUTS)
         try:
             schedule = GainSchedule.from_json(self.resources_dir / self.config["schedule"])

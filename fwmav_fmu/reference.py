@@ -1,11 +1,22 @@
-"""Piecewise-linear reference profiles: 'time:value, time:value, ...'."""
+"""The references: the pitch reference chi_ref(U) (paper Eq. 7) and piecewise-linear
+speed profiles 'time:value, time:value, ...'. No numba, no FMI: light enough for the
+controller and reference FMUs."""
 import math
 
 import numpy as np
 
 from .errors import FwmavError
 
-__all__ = ["ProfileError", "Profile", "parse_profile"]
+__all__ = ["CHI_HOVER", "CHI_SLOPE", "chi_reference", "ProfileError", "Profile", "parse_profile"]
+
+CHI_HOVER = math.radians(70.0)
+CHI_SLOPE = math.radians(20.0)          # rad per (m/s)
+
+
+def chi_reference(speed: float) -> float:
+    """Reference body pitch chi_ref (rad) at forward speed U (m/s), paper Eq. 7:
+    70 deg - 20 deg/(m/s) U."""
+    return CHI_HOVER - CHI_SLOPE * speed
 
 
 class ProfileError(FwmavError, ValueError):
