@@ -12,6 +12,20 @@ if str(ROOT) not in sys.path:
 from fwmav_fmu.params import load_model  # noqa: E402
 
 
+def load_fixture_builder():
+    """tests/orchestrator_fixtures/fixture_builder.py (toy FMUs for the orchestrator tests),
+    loaded once as the module ``orchestrator_fixture_builder``."""
+    import importlib.util
+    name = "orchestrator_fixture_builder"
+    if name not in sys.modules:
+        path = Path(__file__).parent / "orchestrator_fixtures" / "fixture_builder.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
 @pytest.fixture(scope="session")
 def model():
     return load_model()

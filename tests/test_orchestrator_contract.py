@@ -1,10 +1,10 @@
 """The interface-contract check (orchestrator.contract) against toy FMUs."""
 
-import importlib.util
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_fixture_builder
 from fmpy import read_model_description
 
 from orchestrator.cli import main
@@ -12,18 +12,7 @@ from orchestrator.contract import CONTRACT, check_fmu, contract_problems
 from orchestrator.errors import ContractError
 
 
-def _load_builder():
-    name = "orchestrator_fixture_builder"
-    if name not in sys.modules:
-        path = Path(__file__).parent / "orchestrator_fixtures" / "fixture_builder.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-builder = _load_builder()
+builder = load_fixture_builder()
 toy_fmus = builder.toy_fmus
 
 

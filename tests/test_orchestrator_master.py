@@ -1,6 +1,5 @@
 """The stepping loop (orchestrator.master) and the results (orchestrator.results), on toy FMUs."""
 
-import importlib.util
 import json
 import math
 import sys
@@ -8,24 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_fixture_builder
 
 from orchestrator.cli import main
 from orchestrator.master import event_step, gauss_seidel_order, run_scenario
 from orchestrator.results import tracking_metrics, wingbeat_average, write_results
 from orchestrator.scenario import load_scenario, with_overrides
 
-def _load_builder():
-    name = "orchestrator_fixture_builder"
-    if name not in sys.modules:
-        path = Path(__file__).parent / "orchestrator_fixtures" / "fixture_builder.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-builder = _load_builder()
+builder = load_fixture_builder()
 toy_fmus = builder.toy_fmus
 
 OUTPUTS = ("[outputs]\nvariables = ['plant.vx', 'plant.vz', 'plant.chi', 'plant.psi', "

@@ -1,10 +1,10 @@
 """Scenario loading and validation: every bad input names the file, the field and the fix."""
 
-import importlib.util
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_fixture_builder
 
 from orchestrator.errors import ScenarioError
 from orchestrator.master import prepare
@@ -12,18 +12,7 @@ from orchestrator.scenario import (SCENARIO_DIR, list_scenarios, load_scenario,
                                    resolve_scenario_path, with_overrides)
 
 
-def _load_builder():
-    name = "orchestrator_fixture_builder"
-    if name not in sys.modules:
-        path = Path(__file__).parent / "orchestrator_fixtures" / "fixture_builder.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-builder = _load_builder()
+builder = load_fixture_builder()
 toy_fmus = builder.toy_fmus
 
 

@@ -1,6 +1,5 @@
 """SSP export: the archive runs in libcosim (libcosimpy) and matches the Jacobi master."""
 
-import importlib.util
 import sys
 import zipfile
 from pathlib import Path
@@ -8,6 +7,7 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
+from conftest import load_fixture_builder
 
 from orchestrator.cli import main
 from orchestrator.master import run_scenario
@@ -16,18 +16,7 @@ from orchestrator.ssp import SSD_NS, SSV_NS, export_ssp
 
 libcosimpy = pytest.importorskip("libcosimpy")
 
-def _load_builder():
-    name = "orchestrator_fixture_builder"
-    if name not in sys.modules:
-        path = Path(__file__).parent / "orchestrator_fixtures" / "fixture_builder.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-builder = _load_builder()
+builder = load_fixture_builder()
 toy_fmus = builder.toy_fmus
 
 PROFILE = "0:0, 0.2:0, 0.8:0.6, 1:0.6"
