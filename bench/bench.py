@@ -16,6 +16,7 @@ Sections
             FMI cost ratio; peak memory; growth with simulated time; fixed 1 ms stepping
   rk45      the paper's integration: scipy RK45 with max_step 1e-4 s (ode45), same loop
   profile   where a warm FMU run spends its time
+  montecarlo runs per second with 1 and 2 dask workers
 Timings are wall-clock on a shared machine: read medians and ratios, not single numbers.
 """
 from __future__ import annotations
@@ -356,9 +357,22 @@ def bench_profile(repeat):
         print(f"  profile   {tt / total * 100:5.1f}% own  {Path(file).name}:{fn} ({nc} calls)")
 
 
+def bench_montecarlo(repeat):
+    """Monte Carlo throughput on dask LocalClusters of 1 and 2 worker processes."""
+    from orchestrator.montecarlo import runs_per_second
+    from orchestrator.scenario import load_scenario, with_overrides
+    sc = with_overrides(load_scenario("montecarlo_hover", fmu_dir=ROOT / "fmus"), stop_time=3.0)
+    rates = {}
+    for workers in (1, 2):
+        rates[workers] = runs_per_second(sc, 16, workers)
+        row("montecarlo", f"montecarlo_hover (3 s flights), {workers} worker(s)", rates[workers], "runs/s",
+            "steady state: cluster start and each worker's first load not counted")
+    row("montecarlo", "speed-up 2 workers / 1 worker", rates[2] / rates[1], "x")
+
+
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
-            "profile": bench_profile}
+            "profile": bench_profile, "montecarlo": bench_montecarlo}
 
 
 def main(argv=None):
