@@ -63,12 +63,6 @@ class Plant:
         self._clamp_warned = False
         self._loads_valid = False
 
-    def set_model(self, model: Model):
-        self.model = model
-        self.arrays = model.arrays()
-        self._J_range = (float(model.table.J[0]), float(model.table.J[-1]))
-        self._loads_valid = False
-
     def advance(self, t_end):
         """Integrate to ``t_end`` (> time) at the held controls and wind."""
         f, phi0, alpha0 = self.controls.tolist()

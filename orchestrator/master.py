@@ -205,11 +205,14 @@ class _RealPort:
         return self.values
 
 
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+
 def _do_step(inst, t, h):
     status = inst.slave.dll.fmi2DoStep(inst.slave.component, t, h, 1)
     if status > 1:
-        raise RuntimeError(f"fmi2DoStep(t = {t:.9g}, h = {h:.6g}) returned status {status}"
-                           f" ({['OK', 'Warning', 'Discard', 'Error', 'Fatal', 'Pending'][status] if status < 6 else '?'})")
+        label = _STATUS[status] if status < len(_STATUS) else "?"
+        raise RuntimeError(f"fmi2DoStep(t = {t:.9g}, h = {h:.6g}) returned status {status} ({label})")
 
 
 class _FastLoop:
