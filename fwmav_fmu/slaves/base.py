@@ -17,6 +17,8 @@ _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
 class SlaveError(Exception):
     """Bad input or parameter: logged as fmi2Error with the variable and value."""
 
+    fmi_logged = True   # already logged by ThinSlave.fail: the export layer adds nothing
+
 
 class ThinSlave(Fmi2Slave):
     """Registers the ports of a variable table; subclasses implement ``initialize`` and

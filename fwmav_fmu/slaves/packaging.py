@@ -4,7 +4,8 @@ unknowns with their dependencies), a default experiment.
 
 Each FMU carries in its resources: its slave script, ``fwmav_boot.py``, a copy of the
 ``fwmav_fmu`` package (stamped with a hash of its content), its data files and
-``fwmav_config.json`` (start values, file names).
+``fwmav_config.json`` (start values, file names). Its native library is our own export
+layer (:mod:`.fmi2_export`), not pythonfmu's: see that module for why.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from xml.etree import ElementTree as ET
 
 from ..plant import SIMULATION_STEPS_PER_BEAT
 from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, VEHICLE_FIELDS, load_vehicle
-from . import interface
+from . import fmi2_export, interface
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
 SLAVES_DIR = Path(__file__).resolve().parent
@@ -32,7 +33,7 @@ def package_stamp() -> str:
     """Hash of the package's sources and data: names the stable import folder."""
     digest = hashlib.sha256()
     for path in sorted(PACKAGE_DIR.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".toml", ".csv", ".json"):
+        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".toml", ".csv", ".json", ".c"):
             digest.update(str(path.relative_to(PACKAGE_DIR)).encode())
             digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
@@ -40,12 +41,13 @@ def package_stamp() -> str:
 
 def _stage_package(staging: Path, stamp: str) -> Path:
     target = staging / "fwmav_fmu"
-    shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "fmi2_export"))
     (target / "_stamp.txt").write_text(stamp + "\n")
     return target
 
 
-def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.0, step=1e-3):
+def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.0, step=1e-3,
+           library=None):
     from pythonfmu.builder import FmuBuilder
     (staging / "fwmav_config.json").write_text(json.dumps(config, indent=1))
     shutil.copy2(SLAVES_DIR / "fwmav_boot.py", staging / "fwmav_boot.py")
@@ -57,7 +59,17 @@ def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.
     fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
                                     canGetAndSetFMUstate=True))
     complete_model_description(fmu, xml_fixer, default_stop, step)
+    install_export_layer(fmu, library or fmi2_export.build_library(staging / "native"))
     return fmu
+
+
+def install_export_layer(fmu: Path, library: Path):
+    """Replace pythonfmu's native library in ``fmu`` by our export layer (in place)."""
+    with zipfile.ZipFile(fmu) as zin:
+        entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    fmi2_export.install(entries, root.find("CoSimulation").get("modelIdentifier"), library)
+    _write_zip(fmu, entries)
 
 
 def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quiet=False):
@@ -73,6 +85,7 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
     written = []
     with tempfile.TemporaryDirectory(prefix="fwmav_fmu_build_") as tmp:
         tmp = Path(tmp)
+        library = fmi2_export.build_library(tmp / "native")
         # plant: starts on the hover trim orbit; vehicle parameters from the vehicle file
         stage = tmp / "plant"
         stage.mkdir()
@@ -88,7 +101,7 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
         config = {"vehicle": "vehicle.toml", "coefficients": "coefficients.csv", "start": start}
         written.append(_build("FwmavPlant", stage, config,
                               [stage / "vehicle.toml", stage / "coefficients.csv"], Path(out_dir),
-                              _plant_structure))
+                              _plant_structure, library=library))
         for name in CONTROLLERS:
             stage = tmp / name
             stage.mkdir()
@@ -99,17 +112,17 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
                                 "chi_ref": hover["chi_ref"], "chi_mean": trim["mean"]["chi"],
                                 "u_mean": trim["mean"]["u"], "w_mean": trim["mean"]["w"]}}
             written.append(_build(name, stage, config, [stage / "gain_schedule.json"],
-                                  Path(out_dir), _no_feedthrough))
+                                  Path(out_dir), _no_feedthrough, library=library))
         stage = tmp / "reference"
         stage.mkdir()
         _stage_package(stage, stamp)
         written.append(_build("SpeedReference", stage, {"profile": DEFAULT_PROFILE},
-                              [], Path(out_dir), _reference_structure))
-        written.append(build_wind_fmu(out_dir, tmp / "wind", stamp))
+                              [], Path(out_dir), _reference_structure, library=library))
+        written.append(build_wind_fmu(out_dir, tmp / "wind", stamp, library=library))
     return written
 
 
-def build_wind_fmu(out_dir, staging=None, stamp=None):
+def build_wind_fmu(out_dir, staging=None, stamp=None, library=None):
     """Build ``GustWind.fmu`` (no wind by default) into ``out_dir``; returns its path."""
     stamp = stamp or package_stamp()
     with tempfile.TemporaryDirectory(prefix="fwmav_wind_build_") as tmp:
@@ -118,7 +131,8 @@ def build_wind_fmu(out_dir, staging=None, stamp=None):
         _stage_package(stage, stamp)
         config = {"shape": "none", "start": {"amplitude_x": 0.0, "amplitude_z": 0.0,
                                              "start_time": 0.0, "duration": 0.0}}
-        return _build("GustWind", stage, config, [], Path(out_dir), _reference_structure)
+        return _build("GustWind", stage, config, [], Path(out_dir), _reference_structure,
+                      library=library)
 
 
 # ---- modelDescription completion -------------------------------------------------------
@@ -200,6 +214,10 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
         ET.SubElement(initial, "Unknown", kw)
     ET.indent(root)
     entries["modelDescription.xml"] = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+    _write_zip(fmu, entries)
+
+
+def _write_zip(fmu: Path, entries: dict):
     tmp = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
         for name, data in entries.items():

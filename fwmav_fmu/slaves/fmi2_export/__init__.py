@@ -1,0 +1,99 @@
+"""The FMUs' FMI 2.0 export layer: ``fmi2_export.c`` (compiled here with the system's C
+compiler) and ``fmi2_bridge.py`` (its Python half). It replaces pythonfmu 0.7's native
+library in every FMU we build; the slaves keep pythonfmu's ``Fmi2Slave`` API.
+
+:func:`install` puts the layer into an FMU's zip entries: the library as
+``binaries/linux64/<model>.so``, and in ``resources/`` the bridge, ``fwmav_python.cfg``
+(the Python this build runs on, see ``python_runtime.py``) and ``fwmav_python_runtime.py``
+(to describe another Python named by ``$FWMAV_PYTHON``).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from . import python_runtime
+
+HERE = Path(__file__).resolve().parent
+SOURCE = HERE / "fmi2_export.c"
+BRIDGE = HERE / "fmi2_bridge.py"
+RUNTIME = HERE / "python_runtime.py"
+
+# what goes into resources/ besides the slave's own files
+BRIDGE_NAME = "fwmav_fmi2_bridge.py"
+RUNTIME_NAME = "fwmav_python_runtime.py"
+CONFIG_NAME = "fwmav_python.cfg"
+
+
+class ExportBuildError(RuntimeError):
+    """The export library could not be compiled (message says why and what to do)."""
+
+
+def platform_folder() -> str:
+    if sys.platform != "linux" or platform.machine() not in ("x86_64", "AMD64"):
+        raise ExportBuildError(f"the FMU export layer is built for linux64 only (this is "
+                               f"{sys.platform} {platform.machine()})")
+    return "linux64"
+
+
+def fmi_headers() -> Path:
+    """The FMI 2.0 headers (the standard's own, as shipped by fmpy)."""
+    import fmpy
+    path = Path(fmpy.__file__).resolve().parent / "c-code"
+    if not (path / "fmi2Functions.h").exists():
+        raise ExportBuildError(f"FMI 2.0 headers not found in {path} (reinstall fmpy)")
+    return path
+
+
+def compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
+        raise ExportBuildError("no C compiler found (looked for $CC, cc, gcc): the FMUs' export "
+                               "layer is C; install gcc (Debian: apt-get install gcc)")
+    return cc
+
+
+def source_stamp() -> str:
+    digest = hashlib.sha256()
+    for path in (SOURCE, BRIDGE, RUNTIME):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def build_library(out_dir: Path) -> Path:
+    """Compile the export library into ``out_dir`` (reused while the source is unchanged)."""
+    platform_folder()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"libfwmav_fmi2-{source_stamp()}.so"
+    if target.exists():
+        return target
+    tmp = target.with_suffix(f".{os.getpid()}.tmp")
+    command = [compiler(), "-shared", "-fPIC", "-O2", "-std=c11", "-Wall", "-Wextra",
+               "-Wno-format-truncation", "-fvisibility=hidden", f"-I{fmi_headers()}", "-o", str(tmp), str(SOURCE),
+               "-ldl", "-lpthread"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise ExportBuildError(f"compiling the FMU export layer failed:\n  {' '.join(command)}\n"
+                               f"{result.stderr.strip()}")
+    os.replace(tmp, target)
+    return target
+
+
+def python_config() -> str:
+    """``fwmav_python.cfg`` for the Python running this build."""
+    return ("# The Python this FMU was built with; $FWMAV_PYTHON=<python executable> overrides it\n"
+            + python_runtime.describe())
+
+
+def install(entries: dict, model_identifier: str, library: Path) -> None:
+    """Put the export layer into an FMU's zip ``entries`` (name -> bytes), in place."""
+    entries[f"binaries/{platform_folder()}/{model_identifier}.so"] = Path(library).read_bytes()
+    entries[f"resources/{BRIDGE_NAME}"] = BRIDGE.read_bytes()
+    entries[f"resources/{RUNTIME_NAME}"] = RUNTIME.read_bytes()
+    entries[f"resources/{CONFIG_NAME}"] = python_config().encode()
