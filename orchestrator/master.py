@@ -383,18 +383,20 @@ class _Instance:
             self.slave.setString(vr, [str(value)])
 
     def close(self):
-        # After fmi2Error/fmi2Fatal the FMI 2.0 standard allows no further call on the failed
-        # instance (pythonfmu crashes the process on freeInstance after a fatal): it is
-        # left allocated, and only its extraction directory is removed.
-        if self.slave is not None and self.instantiated and not self.failed:
+        """Terminate (unless the instance failed), free the instance and unload its binary.
+
+        Our FMUs' export layer frees cleanly in any state (FMI 2.0 allows fmi2FreeInstance
+        after fmi2Error); a third-party FMU that raises while freeing is reported by
+        nothing more than being left behind.
+        """
+        if self.slave is not None and self.instantiated:
+            if not self.failed:
+                try:
+                    self.slave.terminate()
+                except Exception:
+                    pass
             try:
-                self.slave.terminate()
-            except Exception:
-                pass
-            try:
-                # fmi2FreeInstance without fmpy's dlclose of the binary: pythonfmu's binary
-                # embeds Python objects, and unloading it can crash the interpreter later
-                self.slave.fmi2FreeInstance(self.slave.component)
+                self.slave.freeInstance()       # fmi2FreeInstance, then fmpy unloads the binary
             except Exception:
                 pass
         self.slave = None

@@ -50,26 +50,3 @@ def rad(deg):
 
 def vec(*xs):
     return np.array(xs, float)
-
-
-def pytest_unconfigure(config):
-    """Leave without the interpreter's teardown once pytest has reported.
-
-    pythonfmu 0.7's binaries keep Python objects and static state; freeing them during the
-    interpreter's own teardown crashes the process now and then (heap corruption or a
-    segfault after every test passed), which would turn a green run red. The exit status
-    is pytest's own.
-    """
-    import os
-    try:
-        from orchestrator.master import release_process_resources
-        release_process_resources()
-    except Exception:
-        pass
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(config._fwmav_exitstatus if hasattr(config, "_fwmav_exitstatus") else 0)
-
-
-def pytest_sessionfinish(session, exitstatus):
-    session.config._fwmav_exitstatus = int(exitstatus)

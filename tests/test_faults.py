@@ -103,7 +103,7 @@ class Fmu:
 
     def free(self):
         self.slave.terminate()
-        self.slave.fmi2FreeInstance(self.slave.component)    # no dlclose (see master.py)
+        self.slave.freeInstance()
 
 
 def _names_a_variable(messages, fmu):

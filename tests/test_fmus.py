@@ -83,11 +83,10 @@ class Instance:
         return self.slave.getReal([self.vr[n] for n in names])
 
     def close(self, failed=False):
-        """Terminate and free; after an fmi2Error in initialisation only the folder is
-        removed (pythonfmu 0.7 can crash the process freeing such an instance)."""
+        """Terminate (unless it failed), free the instance, unload the binary, remove the folder."""
         if not failed:
             self.slave.terminate()
-            self.slave.fmi2FreeInstance(self.slave.component)     # no dlclose (see master)
+        self.slave.freeInstance()
         shutil.rmtree(self.dir, ignore_errors=True)
 
 

@@ -63,8 +63,14 @@ def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.
     return fmu
 
 
-def install_export_layer(fmu: Path, library: Path):
-    """Replace pythonfmu's native library in ``fmu`` by our export layer (in place)."""
+def install_export_layer(fmu: Path, library: Path | None = None):
+    """Replace pythonfmu's native library in ``fmu`` by our export layer (in place).
+
+    Works on any FMU that ``pythonfmu build`` made (a user's controller too); ``library``
+    is the compiled layer (default: compiled once into the system's temporary folder).
+    """
+    if library is None:
+        library = fmi2_export.build_library(Path(tempfile.gettempdir()) / "fwmav-cosim-native")
     with zipfile.ZipFile(fmu) as zin:
         entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
     root = ET.fromstring(entries["modelDescription.xml"])

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fwmav_fmu.slaves.packaging import install_export_layer
+
 HERE = Path(__file__).resolve().parent
 SCRIPTS = {
     "plant": "toy_fwmav_plant.py",
@@ -41,6 +43,7 @@ def build_toy_fmus(out_dir):
             subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f",
                             str(HERE / script), "-d", str(out_dir)],
                            check=True, capture_output=True, cwd=out_dir)
+            install_export_layer(fmu)      # our native layer, as every FMU we build
         paths[key] = fmu
     return paths
 

@@ -106,7 +106,7 @@ class Instance:
         if getattr(exc, "fmi_logged", False):
             return
         text = f"{where}: {type(exc).__name__}: {exc}{hint}"
-        if not isinstance(exc, (ValueError, TypeError, KeyError)):
+        if not isinstance(exc, (ValueError, TypeError, KeyError, ImportError)):
             text += "\n" + "".join(traceback.format_exception(exc)).rstrip()
         self._queue(ERROR, "logStatusError", text)
 

@@ -15,7 +15,7 @@
  *    resources/fwmav_python.cfg (or the Python named by $FWMAV_PYTHON). Every failure to
  *    find it is one log line and a NULL from fmi2Instantiate.
  *  - Status. A Python exception in a slave call is fmi2Error with its message (the slave's
- *    own message when it names the bad variable); fmi2Fatal is kept for a broken runtime.
+ *    own message when it names the bad variable). The layer never returns fmi2Fatal.
  *
  * The Python C API is called through function pointers resolved with dlsym (only
  * functions of the stable ABI, plus _Py_NoneStruct), so no Python header is needed and the
@@ -154,7 +154,7 @@ static int parse_config(FILE *in, PythonConfig *cfg)
         else if (!strcmp(key, "libpython")) snprintf(cfg->libpython, sizeof cfg->libpython, "%s", value);
         else if (!strcmp(key, "version")) snprintf(cfg->version, sizeof cfg->version, "%s", value);
     }
-    return cfg->executable[0] && cfg->libpython[0];
+    return cfg->executable[0] != 0;
 }
 
 /* The recorded Python, or the one $FWMAV_PYTHON names (asked with python_runtime.py). */
@@ -227,6 +227,13 @@ static int start_runtime(const char *resources, char *why, size_t nwhy)
     if (!(already && already())) {
         if (!have_config) return 0;
         if (!already) { /* no libpython in the process yet: load the recorded one */
+            if (!cfg.libpython[0]) {
+                snprintf(why, nwhy, "the Python %s (%s) has no shared libpython, which a host "
+                         "that is not Python needs; set FWMAV_PYTHON to a Python 3 built with "
+                         "--enable-shared (with numpy, scipy, numba and pythonfmu)",
+                         cfg.executable, cfg.source);
+                return 0;
+            }
             lib = dlopen(cfg.libpython, RTLD_NOW | RTLD_GLOBAL);
             if (!lib) {
                 snprintf(why, nwhy, "cannot load libpython %s (%s): %s; set FWMAV_PYTHON to "

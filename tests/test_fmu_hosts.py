@@ -1,0 +1,259 @@
+"""The FMUs in other hosts: fresh ``fmpy simulate`` processes, a native C host with a bare
+environment, fmu_manipulation_toolbox's container, valgrind, and many load/free cycles.
+
+Every check runs the built FMUs in fmus/ (skipped, with the reason, if they are not built)
+in separate processes, because what is tested is how a process that loads them ends.
+"""
+import os
+import re
+import shutil
+import subprocess
+import sys
+import sysconfig
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+FMU_DIR = ROOT / "fmus"
+NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
+         "SpeedReference", "GustWind")
+HOST_SOURCE = Path(__file__).resolve().parent / "native_host" / "cosim_host.c"
+BIN = Path(sysconfig.get_path("scripts"))
+BARE_ENV = {"PATH": "/usr/bin:/bin"}        # no venv on PATH, no LD_PRELOAD, no PYTHONHOME
+
+missing = [n for n in NAMES if not (FMU_DIR / f"{n}.fmu").is_file()]
+pytestmark = pytest.mark.skipif(bool(missing), reason=f"FMUs not built in {FMU_DIR} "
+                                f"(missing: {', '.join(missing)}); run build.py first")
+
+
+def _simulate(name):
+    run = subprocess.run([str(BIN / "fmpy"), "simulate", str(FMU_DIR / f"{name}.fmu"),
+                          "--stop-time", "0.2", "--output-file", os.devnull],
+                         capture_output=True, text=True, timeout=300)
+    return run.returncode, run.stderr[-2000:]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmpy_simulate_exits_0_in_20_fresh_processes(name):
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(_simulate, [name] * 20))
+    failures = [(code, err) for code, err in results if code != 0]
+    assert not failures, f"{len(failures)}/20 runs failed; first: {failures[0]}"
+
+
+def test_200_instantiate_free_cycles_then_a_normal_exit():
+    """fmpy's freeInstance also unloads the binary (dlclose) each time; the process then
+    ends through the interpreter's own teardown."""
+    script = """if True:
+        import sys
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        path = sys.argv[1]
+        md = read_model_description(path)
+        folder = extract(path)
+        for i in range(200):
+            slave = FMU2Slave(guid=md.guid, unzipDirectory=folder, instanceName=f"plant{i}",
+                              modelIdentifier=md.coSimulation.modelIdentifier)
+            slave.instantiate()
+            slave.setupExperiment(startTime=0.0)
+            slave.enterInitializationMode()
+            slave.exitInitializationMode()
+            slave.doStep(0.0, 1e-3)
+            slave.terminate()
+            slave.freeInstance()
+        print("cycles done")
+    """
+    run = subprocess.run([sys.executable, "-c", script, str(FMU_DIR / "FwmavPlant.fmu")],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0 and "cycles done" in run.stdout, run.stderr[-3000:]
+
+
+def test_a_bad_parameter_is_fmi2Error_with_its_name_not_fatal(tmp_path):
+    run = subprocess.run([str(BIN / "fmpy"), "simulate", str(FMU_DIR / "FwmavPlant.fmu"),
+                          "--stop-time", "0.1", "--start-values", "mass", "-1"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 1
+    assert "failed with status 3 (error)" in run.stderr, run.stderr[-2000:]
+    logged = [line for line in run.stdout.splitlines() if line.startswith("[ERROR]")]
+    assert len(logged) == 1 and "'mass' = -1.0: must be > 0" in logged[0], run.stdout[-2000:]
+
+
+# ---- a native host ------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def native_host(tmp_path_factory):
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if not cc:
+        pytest.skip("no C compiler (cc or gcc): the native-host tests need one")
+    import fmpy
+    exe = tmp_path_factory.mktemp("host") / "cosim_host"
+    subprocess.run([cc, "-O2", "-std=c11", f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o",
+                    str(exe), str(HOST_SOURCE), "-ldl"], check=True, capture_output=True)
+    return exe
+
+
+RECORDED = ("vx_mean", "vz_mean", "chi_mean", "u_mean", "w_mean", "q_mean", "vx", "psi")
+
+
+def _wiring(scenario, folder):
+    """The native host's wiring file for ``scenario`` (value references from the FMUs)."""
+    from fmpy import extract, read_model_description
+    from orchestrator.master import gauss_seidel_order
+    from orchestrator.scenario import effective_start
+    roles = gauss_seidel_order(scenario.fmus)
+    lines, variables = [], {}
+    for role in roles:
+        spec = scenario.fmus[role]
+        md = read_model_description(str(spec.path))
+        variables[role] = {v.name: v for v in md.modelVariables}
+        unzipped = extract(str(spec.path), unzipdir=str(folder / role))
+        lines.append(f"fmu {unzipped} {md.coSimulation.modelIdentifier} {md.guid} {role}")
+        for name, value in effective_start(spec, md).items():
+            var = variables[role][name]
+            lines.append(f"start {roles.index(role)} {'s' if var.type == 'String' else 'r'} "
+                         f"{var.valueReference} {value}")
+    for c in scenario.connections:
+        lines.append(f"conn {roles.index(c.src_role)} {variables[c.src_role][c.src_var].valueReference}"
+                     f" {roles.index(c.dst_role)} {variables[c.dst_role][c.dst_var].valueReference}")
+    for name in RECORDED:
+        lines.append(f"record {roles.index('plant')} {variables['plant'][name].valueReference} "
+                     f"plant.{name}")
+    lines.append(f"run {scenario.start_time!r} {scenario.stop_time!r} {scenario.step!r}")
+    path = folder / "wiring.txt"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_native_host_closed_loop_equals_the_orchestrators_jacobi_run(native_host, tmp_path):
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
+                              algorithm="jacobi", step=1e-3, stop_time=3.0, stepping="fixed")
+    wiring = _wiring(scenario, tmp_path)
+    run = subprocess.run([str(native_host), str(wiring)], env=BARE_ENV, capture_output=True,
+                         text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    host = np.genfromtxt(run.stdout.splitlines(), delimiter=",", names=True)
+    reference = run_scenario(scenario)
+    assert reference.status == "completed" and len(host) == len(reference.time) == 3001
+    np.testing.assert_array_equal(host["time"], reference.time)
+    for name in RECORDED:
+        np.testing.assert_allclose(host[f"plant{name}"], reference.column(f"plant.{name}"),
+                                   rtol=0, atol=1e-9, err_msg=name)
+    # the loop did fly: the wing phase advanced about 3 s x 24 Hz x 2 pi
+    assert 400 < host["plantpsi"][-1] < 500
+
+
+def _host_instantiate_error(native_host, tmp_path, env):
+    """Run the host with one plant only; return (exit code, stderr)."""
+    from fmpy import extract, read_model_description
+    md = read_model_description(str(FMU_DIR / "FwmavPlant.fmu"))
+    unzipped = extract(str(FMU_DIR / "FwmavPlant.fmu"), unzipdir=str(tmp_path / "plant"))
+    wiring = tmp_path / "wiring.txt"
+    wiring.write_text(f"fmu {unzipped} FwmavPlant {md.guid} plant\nrun 0 0.01 0.001\n")
+    run = subprocess.run([str(native_host), str(wiring)], env={**BARE_ENV, **env},
+                         capture_output=True, text=True, timeout=300)
+    return run.returncode, run.stderr
+
+
+def test_native_host_with_a_missing_python_gets_null_and_one_clear_line(native_host, tmp_path):
+    code, err = _host_instantiate_error(native_host, tmp_path,
+                                        {"FWMAV_PYTHON": str(tmp_path / "no" / "python3")})
+    assert code == 5, err                   # the host's code for "fmi2Instantiate returned NULL"
+    messages = [line for line in err.splitlines() if line.startswith("[plant]")]
+    assert len(messages) == 1, err
+    assert "FWMAV_PYTHON" in messages[0] and str(tmp_path / "no" / "python3") in messages[0]
+
+
+def test_native_host_with_a_python_lacking_packages_names_what_is_missing(native_host, tmp_path):
+    bare = tmp_path / "bare-venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(bare)], check=True)
+    code, err = _host_instantiate_error(native_host, tmp_path,
+                                        {"FWMAV_PYTHON": str(bare / "bin" / "python")})
+    assert code == 5, err
+    assert re.search(r"No module named '(pythonfmu|numpy)'", err), err
+    assert "set FWMAV_PYTHON" in err and str(bare / "bin" / "python") in err, err
+    assert "Traceback" not in err
+
+
+# ---- fmu_manipulation_toolbox's container ----------------------------------------------------
+
+CONTAINER_LINKS = """rule;from_fmu;from_port;to_fmu;to_port
+FMU;FwmavController.fmu;;;
+FMU;FwmavPlant.fmu;;;
+FMU;SpeedReference.fmu;;;
+LINK;SpeedReference.fmu;vx_ref;FwmavController.fmu;vx_ref
+{plant_links}
+LINK;FwmavController.fmu;f;FwmavPlant.fmu;f
+LINK;FwmavController.fmu;phi0;FwmavPlant.fmu;phi0
+LINK;FwmavController.fmu;alpha0;FwmavPlant.fmu;alpha0
+OUTPUT;FwmavPlant.fmu;vx_mean;;vx_mean
+OUTPUT;FwmavPlant.fmu;chi_mean;;chi_mean
+OUTPUT;SpeedReference.fmu;vx_ref;;vx_ref
+OUTPUT;FwmavController.fmu;chi_ref;;chi_ref
+"""
+
+
+def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path):
+    fmucontainer = shutil.which("fmucontainer", path=str(BIN)) or shutil.which("fmucontainer")
+    if not fmucontainer:
+        pytest.skip("fmucontainer (pip: fmu_manipulation_toolbox) is not installed")
+    for name in ("FwmavPlant", "FwmavController", "SpeedReference"):
+        shutil.copy(FMU_DIR / f"{name}.fmu", tmp_path)
+    plant_links = "\n".join(f"LINK;FwmavPlant.fmu;{v};FwmavController.fmu;{v}" for v in
+                            ("u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean", "psi"))
+    (tmp_path / "closed_loop.csv").write_text(CONTAINER_LINKS.format(plant_links=plant_links))
+    subprocess.run([fmucontainer, "-container", "closed_loop.csv:0.001", "-no-auto-input",
+                    "-no-auto-output", "-no-auto-link"], cwd=tmp_path, check=True,
+                   capture_output=True, timeout=300)
+    run = subprocess.run([str(BIN / "fmpy"), "simulate", "closed_loop.fmu", "--stop-time", "18",
+                          "--output-interval", "0.01", "--output-file", "out.csv"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = np.genfromtxt(tmp_path / "out.csv", delimiter=",", names=True)
+    assert out["time"][-1] == pytest.approx(18.0)
+    # SpeedReference's default profile is speed_profile's: 0 -> 1 m/s -> 0 over 18 s
+    assert out["vx_ref"].max() == pytest.approx(1.0)
+    # the container exchanges as Jacobi does (every FMU steps from the step's start values):
+    # its flight is the orchestrator's Jacobi run of speed_profile at the same 1 ms step
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
+                              algorithm="jacobi", step=1e-3, stepping="fixed")
+    reference = run_scenario(scenario)
+    index = np.searchsorted(reference.time, out["time"] - 1e-9)
+    np.testing.assert_allclose(reference.time[index], out["time"], atol=1e-9)
+    for name in ("vx_mean", "chi_mean"):
+        np.testing.assert_allclose(out[name], reference.column(f"plant.{name}")[index],
+                                   rtol=0, atol=1e-9, err_msg=name)
+    # and it tracks: the README's speed_profile figures (fixed 1 ms) are 0.040 m/s, 1.10 deg
+    settled = out["time"] >= 1.0
+    vx_error = np.abs(out["vx_mean"] - out["vx_ref"])[settled]
+    chi_error = np.degrees(np.abs(out["chi_mean"] - out["chi_ref"]))[settled]
+    assert vx_error.max() < 0.06 and chi_error.max() < 2.0, (vx_error.max(), chi_error.max())
+    assert abs(out["vx_mean"][-1]) < 0.01
+
+
+# ---- valgrind -----------------------------------------------------------------------------------
+
+def test_valgrind_finds_no_invalid_access_in_our_library(tmp_path):
+    if not shutil.which("valgrind"):
+        pytest.skip("valgrind is not installed (Debian package valgrind)")
+    log = tmp_path / "valgrind.log"
+    # without numba the plant is plain Python: the same export layer, minutes less under
+    # valgrind (LLVM's JIT is slow there and not what is checked)
+    env = {**os.environ, "FWMAV_NO_NUMBA": "1", "PYTHONMALLOC": "malloc"}
+    run = subprocess.run(["valgrind", f"--log-file={log}", str(BIN / "fmpy"), "simulate",
+                          str(FMU_DIR / "FwmavPlant.fmu"), "--stop-time", "0.01",
+                          "--output-file", os.devnull], env=env, capture_output=True,
+                         text=True, timeout=1200)
+    assert run.returncode == 0, run.stderr[-3000:]
+    text = log.read_text()
+    assert "ERROR SUMMARY" in text
+    blocks = re.split(r"\n==\d+== \n", text)
+    ours = [b for b in blocks if re.search(r"Invalid (read|write)", b)
+            and "binaries/linux64/FwmavPlant.so" in b]
+    assert not ours, "\n\n".join(ours[:3])
