@@ -17,6 +17,9 @@ Sections
   rk45      the paper's integration: scipy RK45 with max_step 1e-4 s (ode45), same loop
   profile   where a warm FMU run spends its time
   montecarlo runs per second with 1 and 2 dask workers
+  export    our FMU export layer against pythonfmu 0.7's native library (same FMUs, same
+            slaves, only binaries/linux64/*.so swapped): warm speed_profile run and the cost
+            of one fmi2GetReal / fmi2SetReal, each in its own process, alternated
 Timings are wall-clock on a shared machine: read medians and ratios, not single numbers.
 """
 from __future__ import annotations
@@ -370,9 +373,94 @@ def bench_montecarlo(repeat):
     row("montecarlo", "speed-up 2 workers / 1 worker", rates[2] / rates[1], "x")
 
 
+EXPORT_SNIPPET = """
+import ctypes, json, statistics, sys, time
+sys.path.insert(0, {root!r})
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from orchestrator.master import run_scenario
+from orchestrator.scenario import load_scenario
+sc = load_scenario("speed_profile", fmu_dir={fmus!r})
+run_scenario(sc)
+runs = []
+for _ in range({repeat}):
+    t0 = time.perf_counter(); run_scenario(sc); runs.append(time.perf_counter() - t0)
+path = {fmus!r} + "/FwmavPlant.fmu"
+md = read_model_description(path)
+slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName="bench",
+                  modelIdentifier=md.coSimulation.modelIdentifier)
+slave.instantiate(); slave.setupExperiment(startTime=0.0)
+slave.enterInitializationMode(); slave.exitInitializationMode()
+outputs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+inputs = [v.valueReference for v in md.modelVariables if v.causality == "input"]
+vro, vri = (ctypes.c_uint * len(outputs))(*outputs), (ctypes.c_uint * len(inputs))(*inputs)
+bo, bi = (ctypes.c_double * len(outputs))(), (ctypes.c_double * len(inputs))()
+slave.fmi2GetReal(slave.component, vri, len(inputs), bi)
+n = 20000
+t0 = time.perf_counter()
+for _ in range(n):
+    slave.fmi2GetReal(slave.component, vro, len(outputs), bo)
+get = (time.perf_counter() - t0) / n
+t0 = time.perf_counter()
+for _ in range(n):
+    slave.fmi2SetReal(slave.component, vri, len(inputs), bi)
+put = (time.perf_counter() - t0) / n
+slave.terminate(); slave.freeInstance()
+print(json.dumps({{"run": statistics.median(runs), "get": get, "set": put,
+                  "n_out": len(outputs), "n_in": len(inputs)}}), flush=True)
+"""
+
+
+def _pythonfmu_variant(fmu_dir, out_dir):
+    """Copies of our FMUs with pythonfmu 0.7's own native library put back."""
+    import zipfile
+    import pythonfmu
+    original = Path(pythonfmu.__file__).parent / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
+    for fmu in Path(fmu_dir).glob("*.fmu"):
+        with zipfile.ZipFile(fmu) as zin:
+            entries = {i.filename: zin.read(i.filename) for i in zin.infolist()}
+        binary = next(n for n in entries if n.startswith("binaries/linux64/"))
+        entries[binary] = original.read_bytes()
+        with zipfile.ZipFile(Path(out_dir) / fmu.name, "w", zipfile.ZIP_DEFLATED) as zout:
+            for name, data in entries.items():
+                zout.writestr(name, data)
+
+
+def bench_export(repeat):
+    """Our export layer vs pythonfmu's native library, each measured in its own process."""
+    import json
+    with tempfile.TemporaryDirectory() as tmp:
+        _pythonfmu_variant(ROOT / "fmus", tmp)
+        variants = {"ours": str(ROOT / "fmus"), "pythonfmu": tmp}
+        results = {k: [] for k in variants}
+        exits = {k: [] for k in variants}
+        for _ in range(3):                      # alternated, three processes each
+            for key, folder in variants.items():
+                code = EXPORT_SNIPPET.format(root=str(ROOT), fmus=folder, repeat=max(1, repeat))
+                out = subprocess.run([sys.executable, "-c", code], text=True, capture_output=True)
+                exits[key].append(out.returncode)
+                lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+                if lines:
+                    results[key].append(json.loads(lines[-1]))
+        for key in variants:
+            if not results[key]:
+                row("export", f"{key}: no result (exit codes {exits[key]})", float("nan"), "")
+                return
+        med = {k: {m: statistics.median(r[m] for r in results[k]) for m in ("run", "get", "set")}
+               for k in variants}
+        for key, label in (("ours", "our export layer"), ("pythonfmu", "pythonfmu 0.7's library")):
+            row("export", f"warm speed_profile run, {label}", med[key]["run"], "s",
+                f"process exit codes {exits[key]}")
+        row("export", "warm run: ours / pythonfmu's", med["ours"]["run"] / med["pythonfmu"]["run"], "x")
+        n_out, n_in = results["ours"][0]["n_out"], results["ours"][0]["n_in"]
+        for m, what in (("get", f"fmi2GetReal of {n_out} outputs"), ("set", f"fmi2SetReal of {n_in} inputs")):
+            row("export", f"{what}, ours | pythonfmu's", med["ours"][m] * 1e6, "us",
+                f"{med['pythonfmu'][m] * 1e6:.2f} us with pythonfmu's")
+
+
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
-            "profile": bench_profile, "montecarlo": bench_montecarlo}
+            "profile": bench_profile, "montecarlo": bench_montecarlo, "export": bench_export}
 
 
 def main(argv=None):

@@ -299,8 +299,11 @@ _LOG_ROUTER = fmi2CallbackLoggerTYPE(_route_log)
 
 
 # Each FMU file is extracted once per process and the folder reused by every later run
-# (keyed by path, size and modification time); the folders are removed at exit.
+# (keyed by path, size and modification time); the folders are removed at exit. The
+# folder's binary stays loaded while the folder is kept (one handle of ours), so that
+# fmpy's unload at freeInstance does not make the next run load and initialise it again.
 _EXTRACTED = {}
+_PINNED = []
 
 
 def _extracted(path):
@@ -310,7 +313,21 @@ def _extracted(path):
     if folder is None or not os.path.isdir(folder):
         folder = extract(str(path))
         _EXTRACTED[key] = folder
+        _pin_binary(folder)
     return folder
+
+
+def _pin_binary(folder):
+    import ctypes
+    from fmpy import platform, sharedLibraryExtension
+    binaries = os.path.join(folder, "binaries", platform)
+    names = [n for n in os.listdir(binaries) if n.endswith(sharedLibraryExtension)] \
+        if os.path.isdir(binaries) else []
+    for name in names:
+        try:
+            _PINNED.append(ctypes.CDLL(os.path.join(binaries, name)))
+        except OSError:
+            pass                 # fmpy reports a binary that cannot load when it loads it
 
 
 @atexit.register

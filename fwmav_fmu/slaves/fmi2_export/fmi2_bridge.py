@@ -14,8 +14,11 @@ fwmav slaves' ``fail`` names the variable and the value); it is not logged twice
 of status warning or worse always reach the logger; others only with logging on (and, if the
 host chose categories with fmi2SetDebugLogging, only in those categories).
 
-Values cross the boundary as packed bytes: value references as ``uint32``, Reals as
-``float64``, Integers and Booleans as ``int32`` (the types of fmi2TypesPlatform.h).
+fmi2DoStep, fmi2GetReal and fmi2SetReal, the calls of every communication step, go from C
+straight to the slave's ``do_step``, ``get_real`` and ``set_real``; the bridge then only
+reports their exceptions (:meth:`Instance.report`) and forwards their log messages.
+Integers and Booleans cross the boundary as packed bytes: value references as ``uint32``,
+values as ``int32`` (the types of fmi2TypesPlatform.h).
 """
 import importlib.util
 import inspect
@@ -76,7 +79,7 @@ class Instance:
         self.name = instance_name
         self.slave = None
         self.failed = True
-        self._names = {}                # value-reference bytes -> list of ints
+        self._requests = {}             # value-reference bytes -> (list of ints, packer)
         try:
             self._class = load_slave_class(resources)
             self._kwargs = {"instance_name": instance_name, "resources": resources,
@@ -110,6 +113,14 @@ class Instance:
             text += "\n" + "".join(traceback.format_exception(exc)).rstrip()
         self._queue(ERROR, "logStatusError", text)
 
+    def report(self, where, exc, tb):
+        """An exception of the slave's do_step, get_real or set_real, which the C layer
+        calls directly (the hot path)."""
+        self._report(where, exc if tb is None else exc.with_traceback(tb))
+
+    def drain_slave(self):
+        self._drain()
+
     def _status(self, where, fn, *args):
         try:
             result = fn(*args)
@@ -134,10 +145,6 @@ class Instance:
     def exit_initialization_mode(self):
         return self._status("fmi2ExitInitializationMode", self.slave.exit_initialization_mode)
 
-    def do_step(self, t, h):
-        # a slave's do_step returns True (done) or False (failed, reason logged)
-        return self._status("fmi2DoStep", self.slave.do_step, t, h)
-
     def terminate(self):
         return self._status("fmi2Terminate", self.slave.terminate)
 
@@ -149,7 +156,7 @@ class Instance:
 
     def free(self):
         slave, self.slave = self.slave, None
-        self._names.clear()
+        self._requests.clear()
         if slave is not None:
             queue = getattr(slave, "log_queue", None)
             if queue:
@@ -159,42 +166,39 @@ class Instance:
         return OK
 
     def _refs(self, vr_bytes):
-        refs = self._names.get(vr_bytes)
-        if refs is None:
-            refs = self._names[vr_bytes] = list(struct.unpack(f"={len(vr_bytes) // 4}I", vr_bytes))
-        return refs
+        """Value references of a request and the packer of its int32 values (cached)."""
+        entry = self._requests.get(vr_bytes)
+        if entry is None:
+            n = len(vr_bytes) // 4
+            entry = self._requests[vr_bytes] = (list(struct.unpack(f"={n}I", vr_bytes)),
+                                                struct.Struct(f"={n}i"))
+        return entry
 
-    def _get(self, where, getter, fmt, vr_bytes):
-        refs = self._refs(vr_bytes)
+    def _get(self, where, getter, vr_bytes):
+        refs, int32 = self._refs(vr_bytes)
         try:
-            values = getter(refs)
-            packed = struct.pack(f"={len(refs)}{fmt}", *values)
+            packed = int32.pack(*getter(refs))
         except BaseException as exc:    # noqa: BLE001
             self._report(where, exc)
             return None
-        if self.slave.log_queue:
-            self._drain()
+        self._drain()
         return packed
 
-    def _set(self, where, setter, unpack, vr_bytes, values):
-        refs = self._refs(vr_bytes)
+    def _set(self, where, setter, convert, vr_bytes, values):
+        refs, int32 = self._refs(vr_bytes)
         try:
-            setter(refs, unpack(len(refs), values))
+            setter(refs, convert(int32, values))
         except BaseException as exc:    # noqa: BLE001
             self._report(where, exc)
             return ERROR
-        if self.slave.log_queue:
-            self._drain()
+        self._drain()
         return OK
 
-    def get_real(self, vr_bytes):
-        return self._get("fmi2GetReal", self.slave.get_real, "d", vr_bytes)
-
     def get_integer(self, vr_bytes):
-        return self._get("fmi2GetInteger", self.slave.get_integer, "i", vr_bytes)
+        return self._get("fmi2GetInteger", self.slave.get_integer, vr_bytes)
 
     def get_boolean(self, vr_bytes):
-        return self._get("fmi2GetBoolean", self.slave.get_boolean, "i", vr_bytes)
+        return self._get("fmi2GetBoolean", self.slave.get_boolean, vr_bytes)
 
     def get_string(self, vr_bytes):
         refs = self._refs(vr_bytes)
@@ -205,9 +209,6 @@ class Instance:
             return None
         self._drain()
         return values
-
-    def set_real(self, vr_bytes, value_bytes):
-        return self._set("fmi2SetReal", self.slave.set_real, _reals, vr_bytes, value_bytes)
 
     def set_integer(self, vr_bytes, value_bytes):
         return self._set("fmi2SetInteger", self.slave.set_integer, _integers, vr_bytes, value_bytes)
@@ -231,19 +232,15 @@ class Instance:
         return self._status("fmi2SetFMUstate", self.slave._set_fmu_state, state.value)
 
 
-def _reals(n, packed):
-    return list(struct.unpack(f"={n}d", packed))
+def _integers(int32, packed):
+    return list(int32.unpack(packed))
 
 
-def _integers(n, packed):
-    return list(struct.unpack(f"={n}i", packed))
+def _booleans(int32, packed):
+    return [bool(v) for v in int32.unpack(packed)]
 
 
-def _booleans(n, packed):
-    return [bool(v) for v in struct.unpack(f"={n}i", packed)]
-
-
-def _strings(n, values):
+def _strings(int32, values):
     return list(values)
 
 

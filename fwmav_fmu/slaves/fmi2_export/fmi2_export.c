@@ -66,6 +66,12 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
     X(PyObject *, PyBytes_FromStringAndSize, (const char *, Py_ssize_t_))                    \
     X(int, PyBytes_AsStringAndSize, (PyObject *, char **, Py_ssize_t_ *))                    \
     X(PyObject *, PyFloat_FromDouble, (double))                                              \
+    X(double, PyFloat_AsDouble, (PyObject *))                                                \
+    X(PyObject *, PyObject_CallFunctionObjArgs, (PyObject *, ...))                           \
+    X(int, PyObject_IsTrue, (PyObject *))                                                    \
+    X(Py_ssize_t_, PySequence_Size, (PyObject *))                                            \
+    X(PyObject *, PySequence_GetItem, (PyObject *, Py_ssize_t_))                             \
+    X(void, PyErr_NormalizeException, (PyObject **, PyObject **, PyObject **))               \
     X(PyObject *, PyLong_FromLong, (long))                                                   \
     X(long, PyLong_AsLong, (PyObject *))                                                     \
     X(PyObject *, PyList_New, (Py_ssize_t_))                                                 \
@@ -95,9 +101,9 @@ static PyObject *bridge_module;  /* fmi2_bridge.py, loaded once per binary */
 /* the bridge's methods, by interned name */
 #define METHODS(X)                                                                            \
     X(Instance) X(free) X(set_debug_logging) X(setup_experiment) X(enter_initialization_mode) \
-    X(exit_initialization_mode) X(terminate) X(reset) X(do_step) X(get_real) X(get_integer)   \
-    X(get_boolean) X(get_string) X(set_real) X(set_integer) X(set_boolean) X(set_string)      \
-    X(get_state) X(set_state)
+    X(exit_initialization_mode) X(terminate) X(reset) X(get_integer) X(get_boolean)           \
+    X(get_string) X(set_integer) X(set_boolean) X(set_string) X(get_state) X(set_state)      \
+    X(report) X(drain_slave)
 #define DECLARE_NAME(name) PyObject *name;
 static struct { METHODS(DECLARE_NAME) } method;
 #undef DECLARE_NAME
@@ -109,6 +115,9 @@ typedef struct {
     PyObject *bridge;   /* fmi2_bridge.Instance */
     PyObject *messages; /* its list of (status, category, text), drained after each call */
     PyObject *strings;  /* keeps the strings of the last fmi2GetString alive */
+    /* the hot path (fmi2DoStep, fmi2GetReal, fmi2SetReal) calls the slave's own methods,
+     * bound once per slave object (see bind_slave); the bridge reports their exceptions */
+    PyObject *do_step, *get_real, *set_real, *log_queue;
 } Instance;
 
 static void log_plain(const fmi2CallbackFunctions *cb, const char *name, fmi2Status status,
@@ -322,6 +331,78 @@ static fmi2Status status_of(Instance *inst, PyObject *result, const char *where)
 /* bridge.<name>(args...): a new reference, or NULL with a Python exception set */
 #define CALL(inst, name, ...) py.PyObject_CallMethodObjArgs((inst)->bridge, method.name, ##__VA_ARGS__, NULL)
 
+/* ---- the hot path: the slave's own methods, called directly ------------------------- */
+
+static void unbind_slave(Instance *inst)
+{
+    PyObject **bound[] = {&inst->do_step, &inst->get_real, &inst->set_real, &inst->log_queue};
+    for (size_t i = 0; i < sizeof bound / sizeof *bound; i++) {
+        if (*bound[i]) py.Py_DecRef(*bound[i]);
+        *bound[i] = NULL;
+    }
+}
+
+/* Bind the slave's do_step, get_real, set_real and log_queue (after fmi2Instantiate and
+ * fmi2Reset, which makes a new slave). GIL held. */
+static void bind_slave(Instance *inst)
+{
+    unbind_slave(inst);
+    PyObject *slave = py.PyObject_GetAttrString(inst->bridge, "slave");
+    if (slave && slave != py.None) {
+        inst->do_step = py.PyObject_GetAttrString(slave, "do_step");
+        inst->get_real = py.PyObject_GetAttrString(slave, "get_real");
+        inst->set_real = py.PyObject_GetAttrString(slave, "set_real");
+        inst->log_queue = py.PyObject_GetAttrString(slave, "log_queue");
+    }
+    if (slave) py.Py_DecRef(slave);
+    if (!inst->do_step || !inst->get_real || !inst->set_real || !inst->log_queue) unbind_slave(inst);
+    py.PyErr_Clear();
+}
+
+/* The slave raised in a hot-path call: the bridge logs it. GIL held. */
+static fmi2Status slave_error(Instance *inst, const char *where)
+{
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.PyErr_Fetch(&type, &value, &tb);
+    py.PyErr_NormalizeException(&type, &value, &tb);
+    PyObject *name = py.PyUnicode_FromString(where);
+    PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.report, name,
+                                                value ? value : py.None, tb ? tb : py.None, NULL);
+    py.Py_DecRef(name);
+    if (type) py.Py_DecRef(type);
+    if (value) py.Py_DecRef(value);
+    if (tb) py.Py_DecRef(tb);
+    if (!r) return internal_error(inst, where);
+    py.Py_DecRef(r);
+    drain(inst);
+    return fmi2Error;
+}
+
+/* After a hot-path call: the slave's queued log messages, if any, to the host. GIL held. */
+static void after_slave_call(Instance *inst)
+{
+    if (py.PyList_Size(inst->log_queue) > 0) {
+        PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.drain_slave, NULL);
+        if (r) py.Py_DecRef(r);
+        drain(inst);
+    }
+}
+
+static fmi2Status no_slave(Instance *inst, const char *where)
+{
+    if (inst->logger)
+        inst->logger(inst->env, inst->name, fmi2Error, "logStatusError",
+                     "%s: the instance has no slave (a failed fmi2Reset): free it", where);
+    return fmi2Error;
+}
+
+static PyObject *reference_list(const fmi2ValueReference vr[], size_t nvr)
+{
+    PyObject *list = py.PyList_New((Py_ssize_t_)nvr);
+    for (size_t i = 0; i < nvr; i++) py.PyList_SetItem(list, (Py_ssize_t_)i, py.PyLong_FromLong((long)vr[i]));
+    return list;
+}
+
 #define ENTER(c)                                                                              \
     Instance *inst = (Instance *)(c);                                                        \
     if (!inst) return fmi2Error;                                                             \
@@ -456,6 +537,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         log_plain(functions, name, fmi2Error, "cannot create the slave: %s", why);
     } else {
         drain(inst);
+        bind_slave(inst);
     }
     if (is_failed) {
         if (inst->messages) py.Py_DecRef(inst->messages);
@@ -479,6 +561,7 @@ void fmi2FreeInstance(fmi2Component c)
         PyObject *r = CALL(inst, free);
         if (r) py.Py_DecRef(r);
         drain(inst);
+        unbind_slave(inst);
         if (inst->strings) py.Py_DecRef(inst->strings);
         py.Py_DecRef(inst->messages);
         py.Py_DecRef(inst->bridge);
@@ -528,18 +611,99 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
 NO_ARGUMENT_CALL(fmi2EnterInitializationMode, enter_initialization_mode)
 NO_ARGUMENT_CALL(fmi2ExitInitializationMode, exit_initialization_mode)
 NO_ARGUMENT_CALL(fmi2Terminate, terminate)
-NO_ARGUMENT_CALL(fmi2Reset, reset)
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    ENTER(c)
+    status = status_of(inst, CALL(inst, reset), "fmi2Reset"); /* a new slave object */
+    bind_slave(inst);
+    LEAVE
+}
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     ENTER(c)
     (void)noSetFMUStatePriorToCurrentPoint;
+    if (!inst->do_step) {
+        status = no_slave(inst, "fmi2DoStep");
+        LEAVE
+    }
     PyObject *t = py.PyFloat_FromDouble(currentCommunicationPoint);
     PyObject *h = py.PyFloat_FromDouble(communicationStepSize);
-    status = status_of(inst, CALL(inst, do_step, t, h), "fmi2DoStep");
+    PyObject *done = py.PyObject_CallFunctionObjArgs(inst->do_step, t, h, NULL);
     py.Py_DecRef(t);
     py.Py_DecRef(h);
+    if (!done) {
+        status = slave_error(inst, "fmi2DoStep");
+    } else {
+        /* a slave's do_step returns True (done) or False (failed, reason logged) */
+        int ok = done == py.None || py.PyObject_IsTrue(done) == 1;
+        py.Py_DecRef(done);
+        py.PyErr_Clear();
+        after_slave_call(inst);
+        status = ok ? fmi2OK : fmi2Error;
+    }
+    LEAVE
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    if (nvr == 0) return c ? fmi2OK : fmi2Error;
+    ENTER(c)
+    if (!inst->get_real) {
+        status = no_slave(inst, "fmi2GetReal");
+        LEAVE
+    }
+    PyObject *refs = reference_list(vr, nvr);
+    PyObject *result = py.PyObject_CallFunctionObjArgs(inst->get_real, refs, NULL);
+    py.Py_DecRef(refs);
+    if (!result) {
+        status = slave_error(inst, "fmi2GetReal");
+        LEAVE
+    }
+    status = fmi2OK;
+    if (py.PySequence_Size(result) != (Py_ssize_t_)nvr) {
+        py.PyErr_Clear();
+        if (inst->logger)
+            inst->logger(inst->env, inst->name, fmi2Error, "logStatusError",
+                         "fmi2GetReal: the slave's get_real did not return %zu values", nvr);
+        status = fmi2Error;
+    }
+    for (size_t i = 0; i < nvr && status == fmi2OK; i++) {
+        PyObject *item = py.PySequence_GetItem(result, (Py_ssize_t_)i);
+        double v = item ? py.PyFloat_AsDouble(item) : -1.0;
+        if (item) py.Py_DecRef(item);
+        if (v == -1.0 && py.PyErr_Occurred()) status = slave_error(inst, "fmi2GetReal");
+        else value[i] = v;
+    }
+    py.Py_DecRef(result);
+    if (status == fmi2OK) after_slave_call(inst);
+    LEAVE
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[])
+{
+    if (nvr == 0) return c ? fmi2OK : fmi2Error;
+    ENTER(c)
+    if (!inst->set_real) {
+        status = no_slave(inst, "fmi2SetReal");
+        LEAVE
+    }
+    PyObject *refs = reference_list(vr, nvr);
+    PyObject *values = py.PyList_New((Py_ssize_t_)nvr);
+    for (size_t i = 0; i < nvr; i++) py.PyList_SetItem(values, (Py_ssize_t_)i, py.PyFloat_FromDouble(value[i]));
+    PyObject *result = py.PyObject_CallFunctionObjArgs(inst->set_real, refs, values, NULL);
+    py.Py_DecRef(refs);
+    py.Py_DecRef(values);
+    if (!result) {
+        status = slave_error(inst, "fmi2SetReal");
+    } else {
+        py.Py_DecRef(result);
+        after_slave_call(inst);
+        status = fmi2OK;
+    }
     LEAVE
 }
 
@@ -599,7 +763,6 @@ static fmi2Status set_values(Instance *inst, PyObject *name, const fmi2ValueRefe
                             "fmi2Set" #type);                                                \
         LEAVE                                                                                \
     }
-GET_SET(Real, fmi2Real, get_real, set_real)
 GET_SET(Integer, fmi2Integer, get_integer, set_integer)
 GET_SET(Boolean, fmi2Boolean, get_boolean, set_boolean)
 
