@@ -257,3 +257,34 @@ def test_valgrind_finds_no_invalid_access_in_our_library(tmp_path):
     ours = [b for b in blocks if re.search(r"Invalid (read|write)", b)
             and "binaries/linux64/FwmavPlant.so" in b]
     assert not ours, "\n\n".join(ours[:3])
+
+
+def test_every_variable_type_round_trips_through_the_export_layer():
+    """Real, Integer and String values set through FMI are read back through FMI."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    checked = set()
+    for name in ("FwmavPlant", "SpeedReference"):
+        path = str(FMU_DIR / f"{name}.fmu")
+        md = read_model_description(path)
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName=name,
+                          modelIdentifier=md.coSimulation.modelIdentifier)
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        for var in md.modelVariables:
+            if var.causality not in ("parameter", "input"):
+                continue
+            vr = [var.valueReference]
+            if var.type == "Real":
+                slave.setReal(vr, [0.125])
+                assert slave.getReal(vr) == [0.125], var.name
+            elif var.type == "Integer":
+                slave.setInteger(vr, [42])
+                assert slave.getInteger(vr) == [42], var.name
+            elif var.type == "String":
+                slave.setString(vr, ["0:0, 1:0.5"])
+                assert slave.getString(vr) == [b"0:0, 1:0.5"], var.name
+            checked.add(var.type)
+        slave.freeInstance()
+    assert checked == {"Real", "Integer", "String"}

@@ -201,7 +201,7 @@ class Instance:
         return self._get("fmi2GetBoolean", self.slave.get_boolean, vr_bytes)
 
     def get_string(self, vr_bytes):
-        refs = self._refs(vr_bytes)
+        refs, _ = self._refs(vr_bytes)
         try:
             values = [str(v) for v in self.slave.get_string(refs)]
         except BaseException as exc:    # noqa: BLE001
