@@ -1,8 +1,11 @@
-"""Command line: ``python -m orchestrator {run,montecarlo,check-fmu,export-ssp,list}``.
+"""Command line: ``python -m orchestrator`` (or ``fwmav-cosim``)
+``{run,montecarlo,check-fmu,package-controller,export-ssp,list}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
 still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file.
+``package-controller`` is a build tool: it uses the project's packaging
+(``fwmav_fmu.slaves.packaging``); the master itself knows only the contract.
 """
 
 import argparse
@@ -10,7 +13,7 @@ import sys
 from pathlib import Path
 
 from . import results as _results
-from .contract import ROLES, check_fmu, contract_problems
+from .contract import ROLES, check_fmu, contract_problems, unit_fix
 from .errors import ContractError, OrchestratorError
 from .master import prepare, run_scenario
 from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, list_scenarios, load_scenario,
@@ -19,6 +22,10 @@ from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, list_scenarios, load
 __all__ = ["main", "build_parser"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+_FMU_DIR_HELP = ("look every FMU up by the file name of its path in DIR instead of relative "
+                 "to the scenario file; repeat it for more folders (the first folder that has "
+                 "the file wins), e.g. --fmu-dir my_fmus --fmu-dir fmus")
 
 
 def _positive_float(text):
@@ -51,13 +58,20 @@ def _nonnegative_int(text):
     return value
 
 
+def _prog():
+    """``fwmav-cosim`` when run by that console script, else ``python -m orchestrator``."""
+    name = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
+    return "fwmav-cosim" if name == "fwmav-cosim" else "python -m orchestrator"
+
+
 def build_parser():
     """The argparse parser of the command line."""
     parser = argparse.ArgumentParser(
-        prog="python -m orchestrator",
+        prog=_prog(),
         description="Co-simulation master for the FWMAV FMUs (FMI 2.0 Co-Simulation, fmpy). "
-                    "It knows the FMUs only by the interface contract (INTERFACE.md).",
-        epilog="Run 'python -m orchestrator <command> --help' for a command's options.")
+                    "It knows the FMUs only by the interface contract (docs/interface.md).",
+        epilog=f"Run '{_prog()} <command> --help' for a command's options. Docs: "
+               "docs/orchestrator.md, docs/interface.md (the contract).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
 
     run = sub.add_parser(
@@ -72,9 +86,8 @@ def build_parser():
                                       f"({SCENARIO_DIR}/<name>.toml; see 'list')")
     run.add_argument("--out", default="results", type=Path,
                      help="parent directory of the results (default: %(default)s)")
-    run.add_argument("--fmu-dir", type=Path, default=None,
-                     help="look every FMU up by its file name in this directory instead of "
-                          "relative to the scenario file")
+    run.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
+                     help=_FMU_DIR_HELP)
     run.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                      help="override the scenario's master algorithm")
     run.add_argument("--step", type=_positive_float, default=None,
@@ -120,8 +133,8 @@ def build_parser():
                             "same paths)")
     mc.add_argument("--out", default="results", type=Path,
                     help="parent directory of the results (default: %(default)s)")
-    mc.add_argument("--fmu-dir", type=Path, default=None,
-                    help="look every FMU up by its file name in this directory")
+    mc.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
+                    help=_FMU_DIR_HELP)
     mc.add_argument("--stop-time", type=float, default=None,
                     help="override the stop time of every run, s")
     mc.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
@@ -131,12 +144,36 @@ def build_parser():
     chk = sub.add_parser(
         "check-fmu", help="check an FMU against a role's interface contract",
         description="Read an FMU's modelDescription.xml and list every departure from the "
-                    "contract of a role: missing variables, wrong causality or type "
-                    "(errors), unit mismatches and missing optional variables (warnings). "
-                    "Exit code 0 if it honours the contract, 1 if not.")
+                    "contract of a role (docs/interface.md): a missing variable (with close "
+                    "matches among the FMU's names), wrong causality or type, a missing or "
+                    "different unit are errors for the required variables, warnings for the "
+                    "optional ones. Exit code 0 if it honours the contract, 1 if not.")
     chk.add_argument("fmu", type=Path, help="the .fmu file")
     chk.add_argument("--role", required=True, choices=ROLES, help="the role it should play")
     chk.set_defaults(func=_cmd_check)
+
+    pkg = sub.add_parser(
+        "package-controller", help="package a pythonfmu script as an FMU with the contract's "
+                                   "units, and check it",
+        description="Build an FMI 2.0 Co-Simulation FMU from a pythonfmu slave script (as "
+                    "'pythonfmu build' does), then complete its modelDescription.xml the way "
+                    "the project's own FMUs are completed: the contract's units on every "
+                    "contract variable (pythonfmu's Real() takes none), unit definitions, "
+                    "ModelStructure, a default experiment. Then check it against the role's "
+                    "contract. Template: examples/my_controller/ (docs/interface.md). Exit "
+                    "code 0 if it honours the contract, 1 if not, 2 if it cannot be built.",
+        epilog="Example: fwmav-cosim package-controller examples/my_controller/MyController.py "
+               "--project-file fmus/design/gain_schedule.json --dest examples/my_controller/build")
+    pkg.add_argument("script", type=Path, help="the pythonfmu slave script (.py); its file "
+                                                "name must differ from every other FMU's script")
+    pkg.add_argument("--dest", type=Path, default=Path("."),
+                     help="folder the .fmu is written to (default: the current folder)")
+    pkg.add_argument("--project-file", type=Path, action="append", default=[], metavar="FILE",
+                     help="a file or folder the script needs at run time, put in the FMU's "
+                          "resources folder (repeat for more)")
+    pkg.add_argument("--role", choices=ROLES, default="controller",
+                     help="the role the FMU plays (default: %(default)s)")
+    pkg.set_defaults(func=_cmd_package)
 
     ssp = sub.add_parser(
         "export-ssp", help="write a scenario as an SSP 1.0 archive (e.g. for libcosim)",
@@ -147,8 +184,8 @@ def build_parser():
                     "and bounds have no SSP equivalent and are not carried.")
     ssp.add_argument("scenario", help="scenario file or shipped scenario name")
     ssp.add_argument("out", type=Path, help="the .ssp file to write")
-    ssp.add_argument("--fmu-dir", type=Path, default=None,
-                     help="look every FMU up by its file name in this directory")
+    ssp.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
+                     help=_FMU_DIR_HELP)
     ssp.add_argument("--step", type=_positive_float, default=None,
                      help="the fixed communication step written to the SSP, s (default: the "
                           "scenario's step; 1e-3 if the scenario uses event stepping, whose "
@@ -233,6 +270,8 @@ def _cmd_check(args):
     problems = contract_problems(md, args.role)
     for p in problems:
         print(f"  {p}")
+    if any(p.kind == "no_unit" for p in problems):
+        print(f"  fix for the missing units: {unit_fix(args.role)}")
     try:
         check_fmu(args.fmu, args.role, md)
     except ContractError:
@@ -241,6 +280,20 @@ def _cmd_check(args):
     print(f"{args.fmu.name}: honours the '{args.role}' contract"
           + (f" ({len(problems)} warning(s))" if problems else ""))
     return EXIT_OK
+
+
+def _cmd_package(args):
+    # a build tool, not part of the master: it uses the project's FMU packaging
+    from fwmav_fmu.slaves.packaging import PackagingError, package_script
+    try:
+        fmu = package_script(args.script, args.dest, role=args.role,
+                             project_files=args.project_file)
+    except PackagingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"FMU written to {fmu}")
+    args.fmu = fmu
+    return _cmd_check(args)
 
 
 def _cmd_export(args):

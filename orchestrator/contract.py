@@ -1,10 +1,11 @@
-"""The FMU interface contract (INTERFACE.md) as data, and a checker for FMUs against it.
+"""The FMU interface contract (docs/interface.md) as data, and a checker for FMUs against it.
 
 The orchestrator knows the FMUs only through this table: variable names, causality, type
 and unit per role. :func:`check_fmu` reads an FMU's ``modelDescription.xml`` and lists every
 departure from its role's contract before anything is run.
 """
 
+import difflib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,8 +15,12 @@ from .errors import ContractError
 
 __all__ = [
     "Port", "ContractProblem", "CONTRACT", "CLOSED_LOOP_CONNECTIONS", "ROLES",
-    "contract_problems", "check_fmu", "contract_outputs", "contract_unit",
+    "contract_problems", "check_fmu", "contract_outputs", "contract_unit", "closest", "unit_fix",
+    "PACKAGE_HELPER",
 ]
+
+PACKAGE_HELPER = "fwmav-cosim package-controller"
+"""str: the command that packages a pythonfmu script and adds the contract's units."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +36,7 @@ class Port:
     type : str
         FMI type: ``Real``, ``Integer``, ``Boolean`` or ``String``.
     unit : str
-        SI unit as written in INTERFACE.md (``""`` for none, ``"1"`` for dimensionless).
+        SI unit as written in docs/interface.md (``""`` for none, ``"1"`` for dimensionless).
     required : bool
         True: missing or wrong is an error; False: only a warning (optional-but-expected).
     """
@@ -55,11 +60,15 @@ class ContractProblem:
         The contract variable concerned.
     message : str
         Human-readable description.
+    kind : str
+        ``"no_unit"`` for a contract variable that declares no unit (the fix is the same
+        for all: :func:`unit_fix`), else ``""``.
     """
 
     severity: str
     variable: str
     message: str
+    kind: str = ""
 
     def __str__(self):
         return f"{self.severity}: {self.message}"
@@ -98,7 +107,7 @@ CONTRACT = {
         + [Port("profile", "parameter", "String", "", False)]
     ),
 }
-"""dict of str to list of Port: the contract of each role (INTERFACE.md tables)."""
+"""dict of str to list of Port: the contract of each role (docs/interface.md tables)."""
 
 ROLES = tuple(CONTRACT)
 """tuple of str: the roles the contract defines."""
@@ -109,7 +118,7 @@ CLOSED_LOOP_CONNECTIONS = (
     + [("plant", "psi", "controller", "psi")]
     + [("controller", n, "plant", n) for n in ("f", "phi0", "alpha0")]
 )
-"""list of (src_role, src_var, dst_role, dst_var): INTERFACE.md "Connections of the closed loop"."""
+"""list of (src_role, src_var, dst_role, dst_var): docs/interface.md, "Connections of the closed loop"."""
 
 _FMI_TYPES = {"Real", "Integer", "Boolean", "String", "Enumeration"}
 
@@ -135,6 +144,20 @@ def contract_unit(role, name):
         if p.name == name:
             return p.unit
     return None
+
+
+def closest(name, candidates):
+    """Up to three close matches of ``name`` among ``candidates`` (difflib)."""
+    return difflib.get_close_matches(name, list(candidates), n=3, cutoff=0.6)
+
+
+def unit_fix(role):
+    """The fix for contract variables without a unit, for messages."""
+    option = "" if role == "controller" else f" --role {role}"
+    return (f"pythonfmu's Real() takes no unit: package the script with "
+            f"'{PACKAGE_HELPER} SCRIPT.py{option}' (or 'python -m orchestrator "
+            f"package-controller SCRIPT.py{option}'), which adds the contract's units "
+            "(docs/interface.md)")
 
 
 def _variable_unit(var):
@@ -166,13 +189,19 @@ def contract_problems(model_description, role):
         problems.append(ContractProblem("error", "", "the FMU does not support FMI 2.0 "
                                         "Co-Simulation"))
     variables = {v.name: v for v in model_description.modelVariables}
+    contract_names = {p.name for p in CONTRACT[role]}
+    spare = [n for n in variables if n not in contract_names]
     for port in CONTRACT[role]:
         severity = "error" if port.required else "warning"
         var = variables.get(port.name)
         if var is None:
+            matches = closest(port.name, spare)
+            hint = (f" (did you mean {', '.join(repr(m) for m in matches)}?)" if matches
+                    else "")
             problems.append(ContractProblem(
                 severity, port.name,
-                f"missing {port.causality} '{port.name}' ({port.type}, {port.unit or 'no unit'})"))
+                f"missing {port.causality} '{port.name}' ({port.type}, "
+                f"{port.unit or 'no unit'}){hint}"))
             continue
         if var.causality != port.causality:
             problems.append(ContractProblem(
@@ -183,11 +212,19 @@ def contract_problems(model_description, role):
             problems.append(ContractProblem(
                 severity, port.name,
                 f"'{port.name}' has type {var.type}, the contract requires {port.type}"))
+            continue
+        if port.type != "Real" or not port.unit:
+            continue
         unit = _variable_unit(var)
-        if unit is not None and port.unit and unit != port.unit:
+        if unit is None:
             problems.append(ContractProblem(
-                "warning", port.name,
-                f"'{port.name}' declares unit '{unit}', the contract says '{port.unit}'"))
+                severity, port.name,
+                f"'{port.name}' declares no unit, the contract says '{port.unit}'", "no_unit"))
+        elif unit != port.unit:
+            problems.append(ContractProblem(
+                severity, port.name,
+                f"'{port.name}' declares unit '{unit}', the contract says '{port.unit}' "
+                "(SI units throughout, angles in rad: docs/interface.md)"))
     problems.sort(key=lambda p: p.severity != "error")
     return problems
 
@@ -207,7 +244,7 @@ def check_fmu(path, role, model_description=None):
     Returns
     -------
     list of ContractProblem
-        The warnings (unit mismatches, optional variables missing); empty if none.
+        The warnings (optional variables missing or off the contract); empty if none.
 
     Raises
     ------
@@ -224,6 +261,8 @@ def check_fmu(path, role, model_description=None):
     errors = [p for p in problems if p.severity == "error"]
     if errors:
         lines = "\n".join(f"  - {p}" for p in problems)
+        if any(p.kind == "no_unit" for p in errors):
+            lines += f"\n  fix for the missing units: {unit_fix(role)}"
         raise ContractError(
             f"{path.name} does not honour the '{role}' contract ({len(errors)} error(s)):\n"
             f"{lines}", [str(p) for p in problems])

@@ -1,7 +1,7 @@
 """Loading and validating TOML scenario files.
 
 A scenario names the FMUs by role (``plant``, ``controller``, ``reference``, or any other
-name for extra FMUs), their start values, the communication step, the master algorithm and
+name for an FMU outside the contract, declared with ``role = "extra"``), their start values, the communication step, the master algorithm and
 what to record. See ``docs/orchestrator.md`` for the schema. Validation happens in two
 stages: :func:`load_scenario` checks the file on its own (keys, types, ranges, FMU files);
 :func:`validate_against_fmus` checks it against the FMUs' model descriptions (variable names,
@@ -10,14 +10,13 @@ allowed.
 """
 
 import dataclasses
-import difflib
 import math
 import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT, contract_outputs
+from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT, closest, contract_outputs
 from .errors import ScenarioError
 
 __all__ = [
@@ -35,7 +34,9 @@ STEPPINGS = ("fixed", "events")
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
              "event_margin", "event_slack", "default_connections", "fmus", "outputs", "connections", "bounds",
              "disturbance", "montecarlo"}
-_FMU_KEYS = {"path", "start", "perturb"}
+_FMU_KEYS = {"path", "role", "start", "perturb"}
+EXTRA_ROLE = "extra"
+"""str: the ``role`` value that declares an FMU outside the contract (not checked)."""
 _OUTPUT_KEYS = {"variables"}
 _CONNECTION_KEYS = {"from", "to"}
 _BOUND_KEYS = {"max_speed", "max_chi_error_deg"}
@@ -158,11 +159,6 @@ class Scenario:
         return self.source.name if self.source is not None else f"<scenario {self.name}>"
 
 
-def closest(name, candidates):
-    """Up to three close matches of ``name`` among ``candidates`` (difflib)."""
-    return difflib.get_close_matches(name, list(candidates), n=3, cutoff=0.6)
-
-
 def _hint(name, candidates):
     matches = closest(name, candidates)
     return f" (did you mean {', '.join(repr(m) for m in matches)}?)" if matches else ""
@@ -268,6 +264,60 @@ def _check_times(check, start_time, stop_time, step, event_margin):
         check.fail(f"event_margin = {event_margin!r}: must be > 0 and < step")
 
 
+def _check_role(check, name, spec, where):
+    """``[fmus.NAME]``: NAME is a contract role, or the table says ``role = "extra"``."""
+    declared = spec.get("role")
+    if name in CONTRACT:
+        if declared is not None:
+            check.fail(f"{where}.role = {declared!r}: '{name}' is a contract role (checked "
+                       f"against its contract); role = {EXTRA_ROLE!r} is for FMUs outside "
+                       "the contract, under another name")
+        return
+    if declared == EXTRA_ROLE:
+        return
+    if declared is not None:
+        check.fail(f"{where}.role = {declared!r}: the only allowed value is {EXTRA_ROLE!r} "
+                   f"(an FMU outside the contract); contract roles: {', '.join(CONTRACT)}")
+    check.fail(f"[{where}]: unknown role '{name}'{_hint(name, CONTRACT)}; the contract roles "
+               f"are {', '.join(CONTRACT)}. An FMU outside the contract (a gust source, "
+               f"say) needs role = {EXTRA_ROLE!r} in its table")
+
+
+def _check_closed_loop(check, fmus, default_connections):
+    """A plant and a reference without a controller would fly open loop, silently."""
+    if default_connections and "plant" in fmus and "reference" in fmus \
+            and "controller" not in fmus:
+        check.fail("the scenario has [fmus.plant] and [fmus.reference] but no "
+                   "[fmus.controller]: the closed loop has no controller and the plant would "
+                   "fly open loop. Add [fmus.controller] (check the spelling of the table "
+                   "name); for a deliberate open-loop run set default_connections = false")
+
+
+def _fmu_dirs(fmu_dir):
+    if fmu_dir is None:
+        return None
+    if isinstance(fmu_dir, (str, Path)):
+        return [Path(fmu_dir)]
+    return [Path(d) for d in fmu_dir]
+
+
+def _find_fmu(check, where, rel, base, fmu_dir):
+    """Resolve ``path`` relative to the scenario file, or by file name in the --fmu-dir
+    folders (the first folder that has it)."""
+    dirs = _fmu_dirs(fmu_dir)
+    if not dirs:
+        candidates = [base / rel]
+        how = f"relative to {base}"
+    else:
+        candidates = [d / Path(rel).name for d in dirs]
+        how = "by file name in --fmu-dir " + ", ".join(str(d) for d in dirs)
+    for candidate in candidates:
+        if candidate.resolve().is_file():
+            return candidate.resolve()
+    tried = ", ".join(str(c.resolve()) for c in candidates)
+    check.fail(f"{where}.path = {rel!r}: FMU file not found (looked {how}: {tried})")
+
+
 def load_scenario(path, fmu_dir=None):
     """Read and validate a scenario file (without opening the FMUs).
 
@@ -275,9 +325,10 @@ def load_scenario(path, fmu_dir=None):
     ----------
     path : str or pathlib.Path
         A ``.toml`` file, or a shipped scenario's name (see :func:`resolve_scenario_path`).
-    fmu_dir : str or pathlib.Path, optional
-        If given, every FMU is looked up as ``fmu_dir / <file name of its path>`` instead of
-        relative to the scenario file. None means paths are relative to the scenario file.
+    fmu_dir : str, pathlib.Path or list of them, optional
+        If given, every FMU is looked up by the file name of its path in these folders, the
+        first that has it, instead of relative to the scenario file. None means paths are
+        relative to the scenario file.
 
     Returns
     -------
@@ -329,13 +380,9 @@ def load_scenario(path, fmu_dir=None):
         if not isinstance(spec, dict):
             check.fail(f"{where} = {spec!r}: must be a table with 'path'")
         check.keys(spec, _FMU_KEYS, where)
+        _check_role(check, role, spec, where)
         rel = check.string(spec, "path", where, required=True)
-        fmu_path = (Path(fmu_dir) / Path(rel).name) if fmu_dir is not None else (base / rel)
-        fmu_path = fmu_path.resolve()
-        if not fmu_path.is_file():
-            how = f"--fmu-dir {fmu_dir}" if fmu_dir is not None else f"relative to {base}"
-            check.fail(f"{where}.path = {rel!r}: FMU file not found (resolved {how} to "
-                       f"{fmu_path})")
+        fmu_path = _find_fmu(check, where, rel, base, fmu_dir)
         start = spec.get("start", {})
         if not isinstance(start, dict):
             check.fail(f"{where}.start = {start!r}: must be a table of variable = value")
@@ -358,6 +405,7 @@ def load_scenario(path, fmu_dir=None):
 
     if stepping == "events" and "plant" not in fmus:
         check.fail("stepping = 'events' needs a [fmus.plant] (its psi and f time the steps)")
+    _check_closed_loop(check, fmus, default_connections)
 
     connections = []
     if default_connections:

@@ -35,6 +35,7 @@ path = "{fmus}/SpeedReference.fmu"
 [fmus.reference.start]
 profile = "0:0, 5:0"
 [fmus.wind]
+role = "extra"
 path = "{fmus}/GustWind.fmu"
 [fmus.wind.start]
 shape = "one_minus_cosine"

@@ -43,14 +43,49 @@ def test_wrong_causality_reported(toy_fmus):
 
 def test_wrong_type_and_unit(toy_fmus):
     md = read_model_description(str(toy_fmus["controller"]))
-    var = next(v for v in md.modelVariables if v.name == "psi")
-    var.type = "Integer"
-    var.unit = "deg"
+    variables = {v.name: v for v in md.modelVariables}
+    variables["psi"].type = "Integer"
+    variables["phi0"].unit = "deg"
     problems = contract_problems(md, "controller")
     assert [str(p) for p in problems if p.variable == "psi"] == [
-        "error: 'psi' has type Integer, the contract requires Real",
-        "warning: 'psi' declares unit 'deg', the contract says 'rad'",
-    ]
+        "error: 'psi' has type Integer, the contract requires Real"]
+    assert [str(p) for p in problems if p.variable == "phi0"] == [
+        "error: 'phi0' declares unit 'deg', the contract says 'rad' (SI units throughout, "
+        "angles in rad: docs/interface.md)"]
+
+
+def _without_units(md):
+    for v in md.modelVariables:
+        v.unit = None
+        v.declaredType = None
+    return md
+
+
+def test_missing_unit_is_an_error_naming_the_package_helper(toy_fmus, monkeypatch):
+    md = _without_units(read_model_description(str(toy_fmus["controller"])))
+    problems = contract_problems(md, "controller")
+    no_unit = {p.variable: p for p in problems if p.kind == "no_unit"}
+    # every Real contract variable with a unit: errors for the required, a warning for chi_ref
+    assert set(no_unit) == {p.name for p in CONTRACT["controller"]}
+    assert no_unit["chi_ref"].severity == "warning"
+    assert all(p.severity == "error" for n, p in no_unit.items() if n != "chi_ref")
+    assert no_unit["f"].message == "'f' declares no unit, the contract says 'Hz'"
+    with pytest.raises(ContractError) as info:
+        check_fmu(toy_fmus["controller"], "controller", md)
+    assert "fwmav-cosim package-controller SCRIPT.py" in str(info.value)
+    assert "--role" not in str(info.value)       # the controller is the default role
+    md = _without_units(read_model_description(str(toy_fmus["plant"])))
+    with pytest.raises(ContractError, match="package-controller SCRIPT.py --role plant"):
+        check_fmu(toy_fmus["plant"], "plant", md)
+
+
+def test_misspelled_variable_gets_close_matches(toy_fmus):
+    md = read_model_description(str(toy_fmus["controller"]))
+    next(v for v in md.modelVariables if v.name == "chi_mean").name = "chi_maen"
+    next(v for v in md.modelVariables if v.name == "vx_ref").name = "vxref"
+    messages = [p.message for p in contract_problems(md, "controller") if p.severity == "error"]
+    assert "missing input 'chi_mean' (Real, rad) (did you mean 'chi_maen'?)" in messages
+    assert "missing input 'vx_ref' (Real, m/s) (did you mean 'vxref'?)" in messages
 
 
 def test_contract_table_matches_interface():
@@ -69,3 +104,25 @@ def test_cli_check_fmu(toy_fmus, capsys):
     assert main(["check-fmu", str(toy_fmus["bad_controller"]), "--role", "controller"]) == 1
     out = capsys.readouterr().out
     assert "missing input 'q_mean'" in out and "does NOT honour" in out
+
+
+def test_cli_check_fmu_raw_pythonfmu_build(tmp_path, capsys):
+    """A controller straight out of `pythonfmu build` has no units: check-fmu says so and
+    names the fix; packaged by the helper, the same script honours the contract."""
+    import subprocess
+    script = builder.HERE / builder.SCRIPTS["controller"]
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d",
+                    str(tmp_path)], check=True, capture_output=True, cwd=tmp_path)
+    raw = tmp_path / builder.FMU_NAMES["controller"]
+    assert main(["check-fmu", str(raw), "--role", "controller"]) == 1
+    out = capsys.readouterr().out
+    assert "error: 'phi0' declares no unit, the contract says 'rad'" in out
+    assert "fix for the missing units:" in out and "package-controller" in out
+    packaged = tmp_path / "packaged"
+    # in a subprocess: pythonfmu's build imports the script
+    done = subprocess.run([sys.executable, "-m", "orchestrator", "package-controller",
+                           str(script), "--dest", str(packaged)], capture_output=True,
+                          text=True, cwd=Path(__file__).resolve().parent.parent)
+    assert done.returncode == 0, done.stderr
+    assert "honours the 'controller' contract" in done.stdout
+    assert check_fmu(packaged / raw.name, "controller") == []

@@ -25,7 +25,7 @@ def _error(path):
 def test_valid_toy_scenario(toy_fmus, tmp_path):
     sc = load_scenario(builder.write_scenario(tmp_path, toy_fmus))
     assert sc.name == "toy" and sc.algorithm == "gauss-seidel" and sc.stepping == "fixed"
-    assert len(sc.connections) == 11  # INTERFACE.md closed loop: 1 + 7 + 3
+    assert len(sc.connections) == 11  # docs/interface.md closed loop: 1 + 7 + 3
     _, recorded, _ = prepare(sc)
     assert "plant.vx_mean" in recorded and "controller.f" in recorded
 
@@ -170,3 +170,68 @@ def test_shipped_scenarios_valid(toy_fmus, tmp_path):
         sc = load_scenario(name, fmu_dir=fmu_dir)
         assert sc.fmus["plant"].path == fmu_dir / "FwmavPlant.fmu"
         prepare(sc)
+
+
+def _toml(tmp_path, name, text):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def _loop(toy_fmus, controller_table="controller", extra=""):
+    return (f"stop_time = 1.0\nstep = 1e-3\n"
+            f"[fmus.plant]\npath = '{toy_fmus['plant'].as_posix()}'\n"
+            f"[fmus.{controller_table}]\npath = '{toy_fmus['controller'].as_posix()}'\n{extra}"
+            f"[fmus.reference]\npath = '{toy_fmus['reference'].as_posix()}'\n")
+
+
+def test_misspelled_role_is_an_error_not_an_extra_fmu(toy_fmus, tmp_path):
+    """[fmus.controler] used to fly open loop, silently, as an unchecked extra FMU."""
+    path = _toml(tmp_path, "typo", _loop(toy_fmus, "controler"))
+    msg = str(pytest.raises(ScenarioError, load_scenario, path).value)
+    assert msg.startswith("typo.toml: [fmus.controler]: unknown role 'controler' (did you "
+                          "mean 'controller'?)")
+    assert "role = 'extra'" in msg
+
+
+def test_extra_role_declared(toy_fmus, tmp_path):
+    extra = "role = 'extra'\n"
+    sc = load_scenario(_toml(tmp_path, "extra", _loop(toy_fmus) + (
+        f"[fmus.second_controller]\nrole = 'extra'\n"
+        f"path = '{toy_fmus['bad_controller'].as_posix()}'\n")))
+    assert set(sc.fmus) == {"plant", "controller", "reference", "second_controller"}
+    prepare(sc)      # the extra FMU is not contract-checked (it lacks q_mean)
+    bad = _toml(tmp_path, "bad_value", _loop(toy_fmus, "spare", extra.replace("extra", "xtra")))
+    assert "spare.role = 'xtra': the only allowed value is 'extra'" in \
+        str(pytest.raises(ScenarioError, load_scenario, bad).value)
+    on_contract = _toml(tmp_path, "on_contract", _loop(toy_fmus, extra=extra))
+    assert "fmus.controller.role = 'extra': 'controller' is a contract role" in \
+        str(pytest.raises(ScenarioError, load_scenario, on_contract).value)
+
+
+def test_closed_loop_without_controller_is_an_error(toy_fmus, tmp_path):
+    path = builder.write_scenario(tmp_path, toy_fmus, roles=("plant", "reference"))
+    msg = str(pytest.raises(ScenarioError, load_scenario, path).value)
+    assert "toy.toml: the scenario has [fmus.plant] and [fmus.reference] but no " \
+           "[fmus.controller]" in msg
+    # deliberate: without the closed loop's connections, or without a reference
+    load_scenario(builder.write_scenario(tmp_path, toy_fmus, roles=("plant", "reference"),
+                                         header="default_connections = false"))
+    load_scenario(builder.write_scenario(tmp_path, toy_fmus, roles=("plant",)))
+
+
+def test_fmu_dir_takes_several_folders(toy_fmus, tmp_path):
+    mine = builder.copy_as(toy_fmus, tmp_path / "mine", {"controller": "MyController.fmu"})
+    shipped = builder.copy_as(toy_fmus, tmp_path / "shipped", {
+        "plant": "FwmavPlant.fmu", "controller": "FwmavController.fmu",
+        "reference": "SpeedReference.fmu"})
+    text = ("stop_time = 1.0\nstep = 1e-3\n[fmus.plant]\npath = 'x/FwmavPlant.fmu'\n"
+            "[fmus.controller]\npath = 'build/MyController.fmu'\n"
+            "[fmus.reference]\npath = 'SpeedReference.fmu'\n")
+    path = _toml(tmp_path, "two_dirs", text)
+    sc = load_scenario(path, fmu_dir=[mine, shipped])
+    assert sc.fmus["controller"].path == mine / "MyController.fmu"
+    assert sc.fmus["plant"].path == shipped / "FwmavPlant.fmu"
+    msg = str(pytest.raises(ScenarioError, load_scenario, path, fmu_dir=[shipped]).value)
+    assert "fmus.controller.path = 'build/MyController.fmu': FMU file not found" in msg
+    assert str(shipped / "MyController.fmu") in msg

@@ -205,3 +205,60 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
         for name, data in entries.items():
             zout.writestr(name, data)
     tmp.replace(fmu)
+
+
+# ---- users' own FMUs ---------------------------------------------------------------------
+
+class PackagingError(Exception):
+    """A user's script cannot be packaged (missing file, no slave class, build failure)."""
+
+
+ROLE_STRUCTURE = {"plant": _plant_structure, "controller": _no_feedthrough,
+                  "reference": _reference_structure}
+"""The ModelStructure each contract role gets (outputs depend on no input)."""
+
+
+def add_contract_units(fmu, role="controller", stop_time=18.0, step=1e-3):
+    """Complete a pythonfmu-built FMU's modelDescription for a contract role, the way the
+    project's own FMUs are completed (:func:`complete_model_description`): the contract's
+    unit on every variable named in :mod:`interface`, unit definitions, ModelStructure, a
+    default experiment. Pure Python on the zip; returns the FMU's path."""
+    if role not in ROLE_STRUCTURE:
+        raise PackagingError(f"role {role!r}: must be one of {', '.join(ROLE_STRUCTURE)}")
+    fmu = Path(fmu)
+    complete_model_description(fmu, ROLE_STRUCTURE[role], stop_time, step)
+    return fmu
+
+
+def package_script(script, dest=".", role="controller", project_files=()):
+    """Package a user's pythonfmu slave script as an FMU and add the contract's units.
+
+    Parameters
+    ----------
+    script : path of the ``.py`` file with one ``Fmi2Slave`` subclass
+    dest : folder the ``.fmu`` goes to (created if needed)
+    role : the contract role: ``controller`` (default), ``plant`` or ``reference``
+    project_files : files or folders the script needs at run time (put in ``resources/``)
+
+    Returns
+    -------
+    pathlib.Path of the written FMU
+    """
+    from pythonfmu.builder import FmuBuilder
+    script = Path(script)
+    if not script.is_file() or script.suffix != ".py":
+        raise PackagingError(f"{script}: no such Python script (a .py file with one "
+                             "pythonfmu Fmi2Slave subclass)")
+    if role not in ROLE_STRUCTURE:
+        raise PackagingError(f"role {role!r}: must be one of {', '.join(ROLE_STRUCTURE)}")
+    files = [Path(f) for f in project_files]
+    for f in files:
+        if not f.exists():
+            raise PackagingError(f"project file {f}: not found")
+    try:
+        fmu = Path(FmuBuilder.build_FMU(script.resolve(), dest=Path(dest),
+                                        project_files=[f.resolve() for f in files]))
+    except Exception as exc:  # pythonfmu raises plain exceptions (and runs the script)
+        raise PackagingError(f"{script}: pythonfmu could not build it: "
+                             f"{type(exc).__name__}: {exc}") from exc
+    return add_contract_units(fmu, role)

@@ -16,6 +16,8 @@ SCRIPTS = {
     "reference": "toy_speed_reference.py",
     "bad_controller": "toy_bad_controller.py",
 }
+ROLES = {"plant": "plant", "controller": "controller", "reference": "reference",
+         "bad_controller": "controller"}
 FMU_NAMES = {
     "plant": "ToyFwmavPlant.fmu",
     "controller": "ToyFwmavController.fmu",
@@ -26,6 +28,9 @@ FMU_NAMES = {
 
 def build_toy_fmus(out_dir):
     """Build every toy FMU into ``out_dir`` (skipped for those already there).
+
+    Plain ``pythonfmu build`` (no compiler, no native library loaded), then the contract's
+    units added by the helper users get (``add_contract_units``, pure Python on the zip).
 
     Returns
     -------
@@ -41,6 +46,8 @@ def build_toy_fmus(out_dir):
             subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f",
                             str(HERE / script), "-d", str(out_dir)],
                            check=True, capture_output=True, cwd=out_dir)
+            from fwmav_fmu.slaves.packaging import add_contract_units
+            add_contract_units(fmu, ROLES[key])
         paths[key] = fmu
     return paths
 

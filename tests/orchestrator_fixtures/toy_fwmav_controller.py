@@ -1,4 +1,4 @@
-"""Toy controller honouring the FwmavController contract (INTERFACE.md), for orchestrator tests.
+"""Toy controller honouring the controller contract (docs/interface.md), for orchestrator tests.
 
 Updates f, phi0, alpha0 once every half wingbeat (when the psi input has crossed a multiple of
 pi) from the wingbeat means, and counts its updates in the extra output ``n_updates``.

@@ -1,4 +1,4 @@
-"""Toy plant honouring the FwmavPlant contract (INTERFACE.md), for orchestrator tests.
+"""Toy plant honouring the plant contract (docs/interface.md), for orchestrator tests.
 
 Not the vehicle model: a stable linear toy with a wingbeat-periodic forcing, so that the
 wingbeat means and the psi crossings behave like the real plant's. vx = u and vz = w (toy).
