@@ -3,7 +3,7 @@
 One wing is computed and X, Z, M doubled (longitudinal flight is symmetric). Body frame
 b: x forward, y right wing, z down; all vectors below are body-frame components.
 
-Geometry (MODEL.md section 2): the stroke plane contains y_b and is inclined at
+Geometry (docs/model.md section 2): the stroke plane contains y_b and is inclined at
 beta = stroke_plane_angle to x_b, so it is horizontal at chi = beta.
     e_fwd = ( cos b, 0, sin b)    forward in the stroke plane
     n_sp  = (-sin b, 0, cos b)    stroke-plane normal, down at hover

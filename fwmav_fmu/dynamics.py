@@ -37,7 +37,7 @@ GRID_TOLERANCE = 1e-9        # in grid steps: a phase this close below a grid po
 
 @njit
 def global_velocity(u, w, chi):
-    """vx, vz (vz positive down) from body velocity and pitch (MODEL.md section 1)."""
+    """vx, vz (vz positive down) from body velocity and pitch (docs/model.md section 1)."""
     c, s = math.cos(chi), math.sin(chi)
     return u * c + w * s, -u * s + w * c
 

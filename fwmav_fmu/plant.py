@@ -2,7 +2,7 @@
 
 It holds the state vector of :mod:`dynamics`, integrates it over any interval at constant
 controls and wind, and keeps the means over the last completed wingbeat (psi from
-(k-2) pi to k pi), renewed each time psi passes a multiple of pi (INTERFACE.md). Until a
+(k-2) pi to k pi), renewed each time psi passes a multiple of pi (docs/interface.md). Until a
 full wingbeat has been flown the means are those since the start (the instantaneous state
 at the very start).
 """

@@ -19,7 +19,7 @@ class ScenarioError(OrchestratorError):
 
 
 class ContractError(OrchestratorError):
-    """An FMU does not honour the interface contract of its role (INTERFACE.md).
+    """An FMU does not honour the interface contract of its role (docs/interface.md).
 
     Parameters
     ----------

@@ -59,7 +59,7 @@ __all__ = ["RunResult", "prepare", "run_scenario", "gauss_seidel_order", "event_
 
 CHI_REF_HOVER = math.radians(70.0)
 CHI_REF_SLOPE = math.radians(20.0)
-"""chi_ref = 70 deg - 20 deg/(m/s) * vx_ref (INTERFACE.md, FwmavController.chi_ref)."""
+"""chi_ref = 70 deg - 20 deg/(m/s) * vx_ref (docs/interface.md, FwmavController.chi_ref)."""
 
 # variables recorded in addition to the scenario's outputs when the FMUs have them: the
 # metrics, the plots and the divergence bounds need them

@@ -85,7 +85,7 @@ def tracking_signals(result):
         psi = col("plant.psi")
         if psi is not None and len(psi):
             # before a full wingbeat has been flown the plant's means cover less than one
-            # (INTERFACE.md): not a wingbeat mean yet, left out of metrics and plots
+            # (docs/interface.md): not a wingbeat mean yet, left out of metrics and plots
             early = psi - psi[0] < 2 * np.pi - 1e-9
             for m in (vx, vz, chi):
                 m[early] = np.nan

@@ -91,4 +91,4 @@ def test_quadrature_convergence_in_mean_forces(model, hover_trim):
     errors = [np.abs(cycle_mean_loads_at(model.with_(n_nodes=n), x, c) - reference).max() / scale
               for n in (2, 4, 16)]
     assert errors[0] > errors[1] > errors[2]
-    assert errors[2] < 1e-6               # MODEL.md: converged to 1e-6 relative
+    assert errors[2] < 1e-6               # docs/model.md: converged to 1e-6 relative

@@ -1,4 +1,4 @@
-"""FixedGainController FMU: LQR with the hover gains at every speed (trims still scheduled). Honours the FwmavController contract (INTERFACE.md)."""
+"""FixedGainController FMU: LQR with the hover gains at every speed (trims still scheduled). Honours the FwmavController contract (docs/interface.md)."""
 from pathlib import Path
 
 import fwmav_boot

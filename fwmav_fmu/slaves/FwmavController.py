@@ -1,4 +1,4 @@
-"""FwmavController FMU: gain-scheduled LQR with integral action (paper Eq. 17). Honours the FwmavController contract (INTERFACE.md)."""
+"""FwmavController FMU: gain-scheduled LQR with integral action (paper Eq. 17). Honours the FwmavController contract (docs/interface.md)."""
 from pathlib import Path
 
 import fwmav_boot

@@ -1,4 +1,4 @@
-"""FwmavPlant FMU: aerodynamics + 3-DOF rigid body (INTERFACE.md). A thin adapter over
+"""FwmavPlant FMU: aerodynamics + 3-DOF rigid body (docs/interface.md). A thin adapter over
 :class:`fwmav_fmu.plant.Plant`; all physics lives in fwmav_fmu."""
 from pathlib import Path
 

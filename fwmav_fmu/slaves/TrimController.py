@@ -1,4 +1,4 @@
-"""TrimController FMU: open loop: holds the scheduled trim controls, no feedback. Honours the FwmavController contract (INTERFACE.md)."""
+"""TrimController FMU: open loop: holds the scheduled trim controls, no feedback. Honours the FwmavController contract (docs/interface.md)."""
 from pathlib import Path
 
 import fwmav_boot

@@ -1,4 +1,4 @@
-"""The FMU variables of INTERFACE.md as data: name, causality, unit, description.
+"""The FMU variables of docs/interface.md as data: name, causality, unit, description.
 
 Used by the slaves to register their ports and by the packaging to complete each
 modelDescription (units, ModelStructure). SI units; angles in rad.
