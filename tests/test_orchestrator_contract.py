@@ -126,3 +126,20 @@ def test_cli_check_fmu_raw_pythonfmu_build(tmp_path, capsys):
     assert done.returncode == 0, done.stderr
     assert "honours the 'controller' contract" in done.stdout
     assert check_fmu(packaged / raw.name, "controller") == []
+
+
+def test_contract_and_packaging_tables_agree():
+    """The checker (orchestrator/contract.py) and the units the packaging writes
+    (fwmav_fmu/slaves/interface.py) are two copies of docs/interface.md: they must agree,
+    or the package helper would write FMUs that check-fmu refuses."""
+    from fwmav_fmu.slaves import interface
+    tables = {"plant": interface.PLANT, "controller": interface.CONTROLLER,
+              "reference": interface.REFERENCE + [interface.REFERENCE_PROFILE]}
+    for role, table in tables.items():
+        packaged = {name: (causality, unit) for name, causality, unit, _ in table}
+        for port in CONTRACT[role]:
+            assert port.name in packaged, (role, port.name)
+            causality, unit = packaged[port.name]
+            assert (causality, unit or "") == (port.causality, port.unit), (role, port.name)
+            if unit:
+                assert unit in interface.UNITS      # a <UnitDefinitions> entry is written
