@@ -1,6 +1,7 @@
 """fmpy-driven co-simulation master for the FWMAV FMUs.
 
-Knows the FMUs only through the interface contract (docs/interface.md, :mod:`orchestrator.contract`).
+Knows the FMUs only through the interface contract (docs/interface.md,
+:mod:`orchestrator.contract`).
 Run ``python -m orchestrator --help``.
 """
 

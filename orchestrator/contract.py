@@ -15,8 +15,8 @@ from .errors import ContractError
 
 __all__ = [
     "Port", "ContractProblem", "CONTRACT", "CLOSED_LOOP_CONNECTIONS", "ROLES",
-    "contract_problems", "check_fmu", "contract_outputs", "contract_unit", "closest", "unit_fix",
-    "PACKAGE_HELPER",
+    "contract_problems", "check_fmu", "contract_outputs", "contract_unit", "closest",
+    "unit_fix", "PACKAGE_HELPER",
 ]
 
 PACKAGE_HELPER = "fwmav-cosim package-controller"
@@ -118,7 +118,8 @@ CLOSED_LOOP_CONNECTIONS = (
     + [("plant", "psi", "controller", "psi")]
     + [("controller", n, "plant", n) for n in ("f", "phi0", "alpha0")]
 )
-"""list of (src_role, src_var, dst_role, dst_var): docs/interface.md, "Connections of the closed loop"."""
+"""list of (src_role, src_var, dst_role, dst_var): docs/interface.md, "Connections of the
+closed loop"."""
 
 _FMI_TYPES = {"Real", "Integer", "Boolean", "String", "Enumeration"}
 

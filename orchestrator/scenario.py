@@ -1,9 +1,10 @@
 """Loading and validating TOML scenario files.
 
 A scenario names the FMUs by role (``plant``, ``controller``, ``reference``, or any other
-name for an FMU outside the contract, declared with ``role = "extra"``), their start values, the communication step, the master algorithm and
-what to record. See ``docs/orchestrator.md`` for the schema. Validation happens in two
-stages: :func:`load_scenario` checks the file on its own (keys, types, ranges, FMU files);
+name for an FMU outside the contract, declared with ``role = "extra"``), their start values,
+the communication step, the master algorithm and what to record. See
+``docs/orchestrator.md`` for the schema. Validation happens in two stages:
+:func:`load_scenario` checks the file on its own (keys, types, ranges, FMU files);
 :func:`validate_against_fmus` checks it against the FMUs' model descriptions (variable names,
 start-value types, connection causalities). Every error names the file, the field and what is
 allowed.

@@ -21,8 +21,9 @@ FORBIDDEN = [re.compile(p) for p in (r"\.\./" + "shared", "/work/" + "shared",
                                      r"\b" + "INTER" + r"FACE\.md", r"\b" + "MO" + r"DEL\.md",
                                      r"\b" + "STY" + r"LE\.md")]
 _EXT = r"(?:md|py|toml|csv|json|sh|txt|fmu|png|ssp)"
+_DIRS = "|".join(map(re.escape, PROJECT_DIRS))
 PATH_RE = re.compile(r"(?<![\w./<>{}-])((?:\.\./)+[\w.-]+(?:/[\w.-]+)*|(?:%s)/(?:[\w.-]+/)*"
-                     r"(?:[\w-][\w.-]*\.%s\b|[\w.-]+/))" % ("|".join(map(re.escape, PROJECT_DIRS)), _EXT))
+                     r"(?:[\w-][\w.-]*\.%s\b|[\w.-]+/))" % (_DIRS, _EXT))
 LINK_RE = re.compile(r"\]\(([^)\s]+)\)")
 # scenario snippets in docs and tests quote paths relative to the shipped scenarios' folder
 SCENARIO_BASE = ROOT / "orchestrator" / "scenarios"

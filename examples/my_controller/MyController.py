@@ -44,6 +44,9 @@ class Trims:
     """Trim controls (f, phi0, alpha0) against speed from gain_schedule.json."""
 
     def __init__(self, path):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{path}: not found; package with --project-file "
+                                    "fmus/design/gain_schedule.json (python build.py writes it)")
         points = sorted(json.loads(Path(path).read_text())["points"], key=lambda p: p["speed"])
         self.speeds = [p["speed"] for p in points]
         self.controls = [(p["trim"]["f"], p["trim"]["phi0"], p["trim"]["alpha0"])
