@@ -53,3 +53,35 @@ def test_ssp_doc_example_runs_and_matches_jacobi(tmp_path):
     # and what the doc says it shows: 0 for 2 s, about 1 m/s from 6 to 10 s, 0 again at 18 s
     assert abs(printed[1]) < 0.01 and np.all(np.abs(printed[5:10] - 1.0) < 0.05)
     assert abs(printed[-1]) < 0.02
+
+
+FMPY_PROBE = """
+import sys
+import fmpy.ssp.simulation as ssp
+step = ssp.do_step
+def do_step(component, time, step_size):
+    inputs = {c.name: c.value for c in component.connectors if c.kind == "input"}
+    print("doStep", component.name, inputs, flush=True)
+    return step(component, time, step_size)
+ssp.do_step = do_step
+try:
+    ssp.simulate_ssp(sys.argv[1], stop_time=0.01, step_size=1e-3)
+    print("simulate_ssp completed", flush=True)
+except Exception as exc:
+    print("simulate_ssp failed:", exc, flush=True)
+"""
+
+
+def test_fmpy_simulate_ssp_fails_as_the_doc_says(tmp_path):
+    """docs/ssp.md: fmpy's simulate_ssp starts every connector at 0, so the plant's first
+    doStep gets f = 0 and is refused. If fmpy changes, this says the doc must too."""
+    pytest.importorskip("fmpy.ssp.simulation")
+    ssp = tmp_path / "speed_profile.ssp"
+    assert main(["export-ssp", "speed_profile", str(ssp), "--fmu-dir", str(FMU_DIR)]) == 0
+    probe = tmp_path / "probe.py"
+    probe.write_text(FMPY_PROBE)
+    done = subprocess.run([sys.executable, str(probe), str(ssp)], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=300)
+    first = next(ln for ln in done.stdout.splitlines() if ln.startswith("doStep"))
+    assert first == "doStep plant {'f': 0.0, 'phi0': 0.0, 'alpha0': 0.0}", done.stdout
+    assert "simulate_ssp failed: fmi2DoStep failed with status 2 (discard)" in done.stdout
