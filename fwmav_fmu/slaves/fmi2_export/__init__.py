@@ -92,7 +92,12 @@ def python_config() -> str:
 
 
 def install(entries: dict, model_identifier: str, library: Path) -> None:
-    """Put the export layer into an FMU's zip ``entries`` (name -> bytes), in place."""
+    """Put the export layer into an FMU's zip ``entries`` (name -> bytes), in place.
+
+    pythonfmu's libraries for other platforms are removed: they carry the defects this
+    layer replaces, and the FMU claims only the platform it was built for."""
+    for name in [n for n in entries if n.startswith("binaries/")]:
+        del entries[name]
     entries[f"binaries/{platform_folder()}/{model_identifier}.so"] = Path(library).read_bytes()
     entries[f"resources/{BRIDGE_NAME}"] = BRIDGE.read_bytes()
     entries[f"resources/{RUNTIME_NAME}"] = RUNTIME.read_bytes()
