@@ -1,8 +1,9 @@
 #!/usr/bin/env python
 """Build everything the simulations need, in two stages.
 
-  1. design: trim sweep, cycle-averaged linearisation and LQR at each speed ->
-     fmus/design/gain_schedule.json and the design figures (PNG).
+  1. design: trim sweep, cycle-averaged linearisation and LQR at each speed, Floquet
+     analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet)
+     -> fmus/design/gain_schedule.json and the design figures (PNG).
   2. fmus:   package the FMUs (plant, controllers, speed reference) into fmus/.
 
     python build.py                      # both stages
@@ -54,7 +55,8 @@ def run_design(args) -> Path:
     print(f"design: vehicle {model.vehicle.source}\n        coefficients {model.table.source}"
           + ("  [STAND-IN]" if model.table.stand_in else ""))
     design = design_schedule(model, speeds=args.speeds, Q=args.Q, R=args.R,
-                             steps_per_beat=args.steps_per_beat, progress=not args.quiet)
+                             steps_per_beat=args.steps_per_beat, progress=not args.quiet,
+                             floquet=not args.no_floquet)
     for failure in design.failures:
         print(f"design: WARNING trim failed at U = {failure.speed:g} m/s "
               f"(residual {failure.residual:.3g}): {failure.reason}; left out of the schedule")
@@ -66,6 +68,15 @@ def run_design(args) -> Path:
     print(f"design: {len(design.points)} speeds trimmed in {design.seconds:.2f} s; "
           f"first point U = {hover.speed:g}: f = {hover.f:.4f} Hz, "
           f"phi0 = {math.degrees(hover.phi0):.3f} deg, alpha0 = {math.degrees(hover.alpha0):.3f} deg")
+    for point in design.points if not args.no_floquet else ():
+        sd = point.sampled_data
+        unstable = [v for v in point.floquet.exponents if v.real > 0]
+        print(f"design: U = {point.trim.speed:4.2f} m/s  Floquet unstable "
+              + (", ".join(f"{v.real:.3f}{v.imag:+.3f}i" for v in unstable) or "none")
+              + f"; sampled-data r = {sd.spectral_radius:.5f}, gain margin "
+              + (f"{sd.gain_margin:.3f}" if sd.gain_margin is not None else "none (unstable)")
+              + ", delay margin "
+              + (f"{1e3 * sd.delay_margin_s:.2f} ms" if sd.delay_margin_s is not None else "none"))
     env = design.envelope.get("contiguous_from_hover")
     if env:
         print(f"design: trim envelope (probed {design.envelope['probed'][0]:g}.."
@@ -107,6 +118,9 @@ def main(argv=None):
     parser.add_argument("--nodes", type=int, default=16, help="spanwise quadrature nodes (default 16)")
     parser.add_argument("--out", type=Path, default=DESIGN_DIR,
                         help=f"design output folder (default {DESIGN_DIR.relative_to(ROOT)})")
+    parser.add_argument("--no-floquet", action="store_true",
+                        help="skip the Floquet analysis of the trim orbits and of the sampled-data "
+                             "closed loop (keys 'floquet', 'sampled_data' and their figures)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--if-needed", action="store_true",
                         help="do nothing if fmus/ was built from these very sources and options")
@@ -144,7 +158,8 @@ def build_stamp(args) -> str:
     for path in (args.vehicle, args.coefficients):
         if path is not None and Path(path).exists():
             digest.update(Path(path).read_bytes())
-    digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes)).encode())
+    digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes,
+                        args.no_floquet)).encode())
     return digest.hexdigest()
 
 

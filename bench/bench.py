@@ -5,8 +5,8 @@
     python bench/bench.py --only design,wingbeat --repeat 5
 
 Sections
-  design    the 11-speed design sweep (trim + linearisation + LQR), cold (fresh process,
-            empty numba cache) and warm
+  design    the 11-speed design sweep (trim + linearisation + LQR, with and without the
+            Floquet analysis), cold (fresh process, empty numba cache) and warm
   wingbeat  one simulated wingbeat (RK4, 100 steps, 16 nodes) and one right-hand side
   nodes     wingbeat cost vs quadrature nodes
   inprocess speed_profile closed loop in-process (no FMI), event and fixed stepping;
@@ -55,36 +55,42 @@ import time, warnings
 t0 = time.perf_counter()
 from fwmav_fmu.params import load_model
 from fwmav_fmu.design import design_schedule
-design_schedule(load_model(), envelope_speeds=None, progress=False)
+design_schedule(load_model(), envelope_speeds=None, progress=False, floquet={floquet})
 print(time.perf_counter() - t0)
 """
 
 
 def bench_design(repeat):
-    cold = []
-    for _ in range(max(1, repeat // 2)):
-        with tempfile.TemporaryDirectory() as cache:
-            env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(ROOT))
-            t0 = time.perf_counter()
-            out = subprocess.run([sys.executable, "-c", DESIGN_SNIPPET], env=env, text=True,
+    """The 11-speed sweep with the Floquet analysis (orbit + sampled-data loop: multipliers,
+    gain and delay margins; the default) and without it (--no-floquet)."""
+    for floquet, label in ((True, "with Floquet"), (False, "--no-floquet")):
+        code = DESIGN_SNIPPET.format(floquet=floquet)
+        cold = []
+        for _ in range(max(1, repeat // 2)):
+            with tempfile.TemporaryDirectory() as cache:
+                env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(ROOT))
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-c", code], env=env, text=True,
+                               capture_output=True, check=True)
+                cold.append(time.perf_counter() - t0)
+        row("design", f"11-speed sweep {label}, cold process + empty numba cache", statistics.median(cold),
+            "s", "incl. interpreter start + compile" + ("; target <= 30 s" if floquet else ""))
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        warm = []
+        for _ in range(repeat):
+            out = subprocess.run([sys.executable, "-c", code], env=env, text=True,
                                  capture_output=True, check=True)
-            cold.append((time.perf_counter() - t0, float(out.stdout.split()[-1])))
-    row("design", "11-speed sweep, cold process + empty numba cache", statistics.median(c[0] for c in cold), "s",
-        "incl. interpreter start + compile")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    warm = []
-    for _ in range(repeat):
-        out = subprocess.run([sys.executable, "-c", DESIGN_SNIPPET], env=env, text=True,
-                             capture_output=True, check=True)
-        warm.append(float(out.stdout.split()[-1]))
-    row("design", "11-speed sweep, fresh process, warm numba cache", statistics.median(warm), "s",
-        "imports + sweep")
+            warm.append(float(out.stdout.split()[-1]))
+        row("design", f"11-speed sweep {label}, fresh process, warm numba cache", statistics.median(warm), "s",
+            "imports + sweep")
     from fwmav_fmu.design import design_schedule
     from fwmav_fmu.params import load_model
     model = load_model()
     design_schedule(model, envelope_speeds=None, progress=False)
-    median, _ = timed(lambda: design_schedule(model, envelope_speeds=None, progress=False), repeat)
-    row("design", "11-speed sweep, in a warm process", median, "s")
+    for floquet, label in ((True, "with Floquet"), (False, "--no-floquet")):
+        median, _ = timed(lambda: design_schedule(model, envelope_speeds=None, progress=False,
+                                                  floquet=floquet), repeat)
+        row("design", f"11-speed sweep {label}, in a warm process", median, "s")
 
 
 def bench_wingbeat(repeat):

@@ -7,8 +7,6 @@ benchmark (the cost of FMI is the ratio of the two) and by tests.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .control_law import GainSchedule, ScheduledController
@@ -52,9 +50,7 @@ def run_closed_loop(model: Model, schedule: GainSchedule, profile: Profile, stop
             k += 1
             t_next = stop_time if k >= n_fixed else k * step
         else:
-            psi = plant.state[6]
-            to_crossing = ((math.floor(psi / math.pi) + 1) * math.pi - psi) / (2 * math.pi * plant.controls[0])
-            t_next = min(t + to_crossing + EVENT_MARGIN, t + step, stop_time)
+            t_next = min(t + plant.time_to_next_crossing() + EVENT_MARGIN, t + step, stop_time)
         plant.advance(t_next)
         t = t_next
         vx, vz = plant.velocity()

@@ -5,6 +5,9 @@
     d x~/dt = [[A, 0], [C, 0]] x~ + [[B_u], [0]] u        (Eqs. 11-12)
     K~ = [K  K_I] = lqr(A~, B~, Q, R)                     (Eq. 16, python-control)
 
+With ``floquet=True`` (the default) each point also gets the Floquet analysis of its trim
+orbit and of the sampled-data closed loop (``floquet.py``).
+
 Q defaults to diag(1, 1, 1e-4, 0.01, 10, 10, 20): the paper prints six entries
 (1, 1, 1e-4, 0.01, 10, 20) for seven states; we read the integral weights as 10, 10, 20.
 R defaults to diag(100, 100, 100) (Eq. 14).
@@ -44,6 +47,8 @@ class DesignPoint:
     riccati: np.ndarray
     open_loop: np.ndarray
     closed_loop: np.ndarray
+    floquet: object = None          # floquet.OpenLoopFloquet of the trim orbit
+    sampled_data: object = None     # floquet.SampledDataResult of the closed loop
 
 
 @dataclass
@@ -89,7 +94,7 @@ def _diag(values, size, name):
 
 def design_schedule(model: Model, speeds=DEFAULT_SPEEDS, Q=DEFAULT_Q, R=DEFAULT_R,
                     steps_per_beat=DEFAULT_STEPS_PER_BEAT, envelope_speeds=ENVELOPE_SPEEDS,
-                    progress=True) -> Design:
+                    progress=True, floquet=True) -> Design:
     """Trim, linearise and design the LQR at each speed; also probe the trim envelope.
 
     Parameters
@@ -98,6 +103,7 @@ def design_schedule(model: Model, speeds=DEFAULT_SPEEDS, Q=DEFAULT_Q, R=DEFAULT_
     Q, R : diagonal entries (7 and 3) or full matrices
     envelope_speeds : speeds to probe for trim existence (not scheduled); None skips it
     progress : show a progress bar (tqdm) on stderr
+    floquet : also run the Floquet analysis of the orbit and of the sampled-data loop
     """
     started = time.perf_counter()
     Q = _diag(Q, 7, "Q")
@@ -121,6 +127,16 @@ def design_schedule(model: Model, speeds=DEFAULT_SPEEDS, Q=DEFAULT_Q, R=DEFAULT_
         A_aug, B_aug = augment(A, B, C)
         riccati = A_aug.T @ S + S @ A_aug - S @ B_aug @ np.linalg.solve(R, B_aug.T) @ S + Q
         points.append(DesignPoint(trim, A, B, C, K, K_I, riccati, np.linalg.eigvals(A), E))
+    if floquet and points:
+        from .floquet import open_loop_floquet, sampled_data_analysis
+        bar = _progress_bar(len(points), "Floquet", progress)
+        for p in points:
+            bar.set_postfix_str(f"U={p.trim.speed:.2f} m/s")
+            p.floquet = open_loop_floquet(model, p.trim, steps_per_beat)
+            p.sampled_data = sampled_data_analysis(model, p.trim, p.K, p.K_I, p.closed_loop,
+                                                   steps_per_beat, A=p.A, B=p.B, C=p.C)
+            bar.update(1)
+        bar.close()
     envelope = {}
     if envelope_speeds is not None:
         with warnings.catch_warnings():
@@ -188,6 +204,10 @@ def schedule_dict(design: Design) -> dict:
             "closed_loop_eigenvalues": _eigs(p.closed_loop),
             "riccati_residual": float(np.max(np.abs(p.riccati))),
         })
+        if p.floquet is not None:
+            points[-1]["floquet"] = p.floquet.to_dict()
+        if p.sampled_data is not None:
+            points[-1]["sampled_data"] = p.sampled_data.to_dict()
     meta = {}
     if model is not None:
         meta = {"vehicle": model.vehicle.source, "coefficients": model.table.source,
@@ -276,7 +296,84 @@ def plot_design(design: Design, out_dir) -> list:
     fig.suptitle(note, fontsize=9)
     fig.tight_layout()
     written.append(_save(fig, out_dir / "open_loop_eigenvalues.png"))
+    if all(p.floquet is not None for p in design.points):
+        written.append(_plot_floquet(design, U, out_dir, note))
+    if all(p.sampled_data is not None for p in design.points):
+        written.append(_plot_sampled_data(design, U, out_dir, note))
     return written
+
+
+def _plot_floquet(design, U, out_dir, note):
+    """Floquet exponents of the trim orbit against the cycle-averaged eigenvalues."""
+    import matplotlib.pyplot as plt
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for values, style, label in (
+            ([np.sort_complex(p.open_loop) for p in design.points], "-", "cycle-averaged eig(A)"),
+            ([np.sort_complex(p.floquet.exponents) for p in design.points], "o", "Floquet log(mu)/T")):
+        ev = np.array(values)
+        for j in range(ev.shape[1]):
+            kwargs = {"label": label} if j == 0 else {}
+            ax1.plot(U, ev[:, j].real, style, color="C0" if style == "-" else "C3", ms=4, **kwargs)
+            ax2.plot(U, ev[:, j].imag, style, color="C0" if style == "-" else "C3", ms=4, **kwargs)
+    ax1.axhline(0, color="k", lw=0.8)
+    ax1.set_ylabel("real part (1/s)")
+    ax2.set_ylabel("imaginary part (rad/s)")
+    for ax in (ax1, ax2):
+        ax.set_xlabel("U (m/s)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="center right")
+    fig.suptitle("Open loop: Floquet exponents of the periodic trim orbit vs the cycle-averaged "
+                 f"model\n{note}", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, out_dir / "floquet_vs_averaged.png")
+
+
+def _plot_sampled_data(design, U, out_dir, note):
+    """Spectral radius, gain and delay margins of the sampled-data loop vs speed, and the
+    multipliers at the first speed against exp(lambda T) of the continuous LQR loop."""
+    import matplotlib.pyplot as plt
+    sd = [p.sampled_data for p in design.points]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
+    ax = axes[0, 0]
+    ax.plot(U, [s.spectral_radius for s in sd], "o-", label="sampled-data r")
+    ax.plot(U, [np.max(np.abs(s.continuous_mapped)) for s in sd], "x--",
+            label="max |exp(lambda T)|, continuous LQR")
+    ax.axhline(1, color="k", lw=0.8)
+    ax.set_ylabel("spectral radius, one wingbeat")
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    ax.plot(U, [np.nan if s.gain_margin is None else s.gain_margin for s in sd], "o-",
+            label="largest stable factor on [K K_I]")
+    ax.plot(U, [np.nan if s.gain_margin_lower is None else s.gain_margin_lower for s in sd], "s-",
+            label="smallest stable factor")
+    ax.axhline(1, color="k", lw=0.8)
+    ax.set_ylim(bottom=0)
+    ax.set_ylabel("gain factor")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    ax.plot(U, [np.nan if s.delay_margin_s is None else 1e3 * s.delay_margin_s for s in sd], "o-",
+            label="delay margin")
+    ax.plot(U, [500.0 / p.trim.f for p in design.points], "k:", label="half a wingbeat")
+    ax.set_ylabel("extra command delay (ms)")
+    ax.legend(fontsize=8)
+    for ax in (axes[0, 0], axes[0, 1], axes[1, 0]):
+        ax.set_xlabel("U (m/s)")
+        ax.grid(True, alpha=0.3)
+    ax = axes[1, 1]
+    theta = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(np.cos(theta), np.sin(theta), "k-", lw=0.8)
+    first = sd[0]
+    ax.plot(first.multipliers.real, first.multipliers.imag, "o", mfc="none", label="sampled-data")
+    ax.plot(first.continuous_mapped.real, first.continuous_mapped.imag, "x",
+            label="exp(lambda T), continuous LQR")
+    ax.set_aspect("equal")
+    ax.set_title(f"multipliers at U = {design.points[0].trim.speed:g} m/s", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.suptitle(f"Sampled-data closed loop (Eq. 17, half-wingbeat updates) over one wingbeat\n{note}",
+                 fontsize=9)
+    fig.tight_layout()
+    return _save(fig, out_dir / "sampled_data_stability.png")
 
 
 def _save(fig, path):

@@ -87,6 +87,11 @@ class Plant:
             raise FwmavError(f"the state became non-finite at t = {self.time:g} s "
                              f"(u, w, q, chi = {self.y[:4].tolist()})")
 
+    def time_to_next_crossing(self):
+        """Time (s) until psi reaches the next multiple of pi at the held frequency."""
+        psi = self.y[6]
+        return ((math.floor(psi / math.pi) + 1) * math.pi - psi) / (2 * math.pi * self.controls[0])
+
     @staticmethod
     def _explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z):
         if not (f > 0 and math.isfinite(f)):

@@ -49,27 +49,13 @@ def test_hover_linear_model_structure(model, hover_trim):
     assert np.any(np.abs(eig[eig.real > 0].imag) > 0)     # ... oscillatory mode
 
 
-@pytest.mark.parametrize("speed", [0.0, 1.0])
-def test_cycle_averaged_eigenvalues_match_floquet_exponents(model, speed):
-    """An independent check of the cycle-averaged model: the Floquet exponents of the
-    periodic trim orbit (log of the monodromy matrix's eigenvalues / T, from the full
-    time-periodic simulation) have the same structure as eig(A): one unstable
-    oscillatory pair and two stable real modes, of similar size."""
-    from fwmav_fmu.trim import simulate_wingbeat, trim_at
-    trim = trim_at(model, speed)
-    A, _ = linearize(model, trim)
-    arrays = model.arrays()
-    monodromy = np.empty((4, 4))
-    for j, h in enumerate([1e-5, 1e-5, 1e-4, 1e-5]):
-        e = np.eye(4)[j] * h
-        monodromy[:, j] = (simulate_wingbeat(arrays, trim.state0 + e, trim.controls)[0]
-                           - simulate_wingbeat(arrays, trim.state0 - e, trim.controls)[0]) / (2 * h)
-    floquet = np.sort_complex(np.log(np.linalg.eigvals(monodromy).astype(complex)) * trim.f)
-    averaged = np.sort_complex(np.linalg.eigvals(A))
-    for a, b in ((floquet, averaged),):
-        assert np.sum(a.real > 0) == np.sum(b.real > 0) == 2
-        assert np.sum(np.abs(a.imag) > 1) == np.sum(np.abs(b.imag) > 1) == 2
-    np.testing.assert_allclose(np.abs(floquet), np.abs(averaged), rtol=0.35)
+def test_no_floquet_leaves_the_keys_out(model, tmp_path):
+    from fwmav_fmu.design import design_schedule, plot_design
+    design = design_schedule(model, speeds=[0.0], envelope_speeds=None, progress=False, floquet=False)
+    point = schedule_dict(design)["points"][0]
+    assert "floquet" not in point and "sampled_data" not in point
+    names = [p.name for p in plot_design(design, tmp_path)]
+    assert "floquet_vs_averaged.png" not in names and "sampled_data_stability.png" not in names
 
 
 def test_lqr_riccati_residual_and_stability(small_design):
@@ -107,6 +93,16 @@ def test_schedule_file_and_interpolation(small_design, tmp_path):
         assert key in first
     for key in ("f", "phi0", "alpha0", "u", "w", "q", "chi"):
         assert key in first["trim"]
+    for p in data["points"]:                         # Floquet keys (docs/floquet.md)
+        exponents = np.array(p["floquet"]["exponents"])
+        multipliers = np.array(p["floquet"]["multipliers"])
+        assert exponents.shape == multipliers.shape == (4, 2)
+        assert np.all(np.diff(exponents[:, 0]) >= 0)                  # sorted by real part
+        np.testing.assert_allclose(np.hypot(*multipliers.T), np.exp(exponents[:, 0] / p["trim"]["f"]))
+        sd = p["sampled_data"]
+        assert sd["spectral_radius"] == pytest.approx(np.max(np.hypot(*np.array(sd["multipliers"]).T)))
+        assert sd["gain_margin"] > 1 and 0 < sd["gain_margin_lower"] < 1 and sd["delay_margin_s"] > 0
+        assert len(sd["continuous_lqr_exp_lambda_T"]) == 7
     schedule = GainSchedule.from_json(path)
     K = [np.array(p["K"]) for p in data["points"]]
     for node, k in zip((0.0, 0.5, 1.0), K):
