@@ -80,7 +80,8 @@ def sort_modes(multipliers, period):
     """Multipliers and exponents of the same modes, sorted by the exponent's real part (=
     by |mu|), ascending; ties by imaginary part."""
     mu = np.asarray(multipliers, complex)
-    lam = floquet_exponents(mu, period)
+    with np.errstate(divide="ignore"):         # a zero multiplier: exponent -inf
+        lam = floquet_exponents(mu, period)
     order = np.lexsort((lam.imag, lam.real))
     return mu[order], lam[order]
 

@@ -12,7 +12,7 @@ from scipy.linalg import expm
 
 from fwmav_fmu import floquet as fq
 from fwmav_fmu.dynamics import N_STATE, rhs
-from fwmav_fmu.linearize import linearize, output_matrix
+from fwmav_fmu.linearize import output_matrix
 
 
 # ---------------------------------------------------------------- generic monodromy
@@ -188,14 +188,15 @@ def test_linear_plant_sampled_map_is_the_analytic_discrete_loop(model, small_des
 
 
 # ---------------------------------------------------------------- the vehicle's closed loop
-@pytest.fixture(scope="module")
-def hover_sampled(model, small_design):
-    point = small_design.points[0]
-    return point, fq.sampled_data_analysis(model, point.trim, point.K, point.K_I, point.closed_loop)
+@pytest.fixture(params=[0.0, 1.0], ids=["hover", "1 m/s"])
+def sampled(request, small_design):
+    """A design point and its sampled-data analysis (run by design_schedule)."""
+    point = next(p for p in small_design.points if p.trim.speed == request.param)
+    return point, point.sampled_data
 
 
-def test_sampled_data_result(hover_sampled):
-    point, result = hover_sampled
+def test_sampled_data_result(sampled):
+    point, result = sampled
     assert result.spectral_radius == pytest.approx(np.max(np.abs(result.multipliers)))
     assert result.step_study < 1e-6
     assert result.spectral_radius < 1                           # the designed loop is stable
@@ -206,8 +207,8 @@ def test_sampled_data_result(hover_sampled):
                                np.sort_complex(np.exp(point.closed_loop / point.trim.f)))
 
 
-def test_margins_bracket_the_stability_boundary(model, hover_sampled):
-    point, result = hover_sampled
+def test_margins_bracket_the_stability_boundary(model, sampled):
+    point, result = sampled
 
     def radius(gain=1.0, delay=0.0):
         return fq.spectral_radius(fq.SampledDataLoop(model, point.trim, point.K, point.K_I,
@@ -217,7 +218,7 @@ def test_margins_bracket_the_stability_boundary(model, hover_sampled):
     assert radius(delay=0.99 * result.delay_margin_s) < 1 < radius(delay=1.01 * result.delay_margin_s)
 
 
-def test_simulation_decays_at_the_dominant_multiplier(model, hover_sampled):
+def test_simulation_decays_at_the_dominant_multiplier(model, sampled):
     """The nonlinear closed loop (closed_loop.run_closed_loop, event stepping) from the trim
     orbit with u + 0.01 m/s: log |e_k| of the wingbeat-mean output error falls per wingbeat by
     log |mu_1| of the dominant sampled-data multiplier.
@@ -228,7 +229,7 @@ def test_simulation_decays_at_the_dominant_multiplier(model, hover_sampled):
     and check the slope on the two halves of the window agree (the other modes have died) and
     that a 5x smaller perturbation gives the same rate (the perturbation is small enough to be
     linear)."""
-    point, result = hover_sampled
+    point, result = sampled
     mu1, mu2 = sorted(np.abs(result.multipliers))[-1:-3:-1]
     rho = mu2 / mu1
     k0 = int(math.ceil(math.log(1e-3) / math.log(rho)))
@@ -247,12 +248,12 @@ def test_simulation_decays_at_the_dominant_multiplier(model, hover_sampled):
     assert predicted < 0
 
 
-def test_simulation_grows_just_beyond_the_gain_margin(model, hover_sampled):
+def test_simulation_grows_just_beyond_the_gain_margin(model, sampled):
     """[K K_I] x 1.05 gain margin: the dominant multiplier is an oscillatory pair outside the
     unit circle and the simulated error grows at log |mu| per wingbeat. The fit starts after
     60 wingbeats (the next mode, 0.99 per wingbeat, has fallen to 0.1 relative to the growing
     pair); a complex pair makes log |e_k| oscillate about the trend, so we allow 10 %."""
-    point, result = hover_sampled
+    point, result = sampled
     gain = 1.05 * result.gain_margin
     J = fq.SampledDataLoop(model, point.trim, point.K, point.K_I, gain=gain).jacobian()
     mu = np.linalg.eigvals(J)
@@ -269,3 +270,10 @@ def test_delay_validation(model, small_design):
     point = small_design.points[0]
     with pytest.raises(ValueError, match="delay"):
         fq.SampledDataLoop(model, point.trim, point.K, point.K_I, delay=-1e-3)
+
+
+def test_design_figures(small_design, tmp_path):
+    from fwmav_fmu.design import plot_design
+    names = {p.name for p in plot_design(small_design, tmp_path)}
+    assert {"floquet_vs_averaged.png", "sampled_data_stability.png"} <= names
+    assert (tmp_path / "sampled_data_stability.png").stat().st_size > 10000
