@@ -65,7 +65,8 @@ def run_design(args) -> Path:
     path = write_schedule(design, args.out / "gain_schedule.json")
     figures = plot_design(design, args.out)
     hover = design.points[0].trim
-    print(f"design: {len(design.points)} speeds trimmed in {design.seconds:.2f} s; "
+    print(f"design: {len(design.points)} speeds trimmed and designed in {design.seconds:.2f} s"
+          + ("" if args.no_floquet else " (Floquet analysis included)") + "; "
           f"first point U = {hover.speed:g}: f = {hover.f:.4f} Hz, "
           f"phi0 = {math.degrees(hover.phi0):.3f} deg, alpha0 = {math.degrees(hover.alpha0):.3f} deg")
     for point in design.points if not args.no_floquet else ():

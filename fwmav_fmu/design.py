@@ -221,7 +221,9 @@ def schedule_dict(design: Design) -> dict:
             "envelope": design.envelope,
             "units": {"speed": "m/s", "angles": "rad", "f": "Hz",
                       "state": "(u m/s, w m/s, q rad/s, chi rad)",
-                      "controls": "(f Hz, phi0 rad, alpha0 rad)"},
+                      "controls": "(f Hz, phi0 rad, alpha0 rad)",
+                      "floquet": "multipliers per wingbeat, exponents 1/s, delay_margin_s s "
+                                 "(keys: docs/floquet.md)"},
             "Q_reading": "paper prints 6 entries for 7 states; read as diag(1, 1, 1e-4, 0.01, 10, 10, 20)",
             "model": meta, "design_seconds": design.seconds}
 
@@ -346,6 +348,11 @@ def _plot_sampled_data(design, U, out_dir, note):
             label="largest stable factor on [K K_I]")
     ax.plot(U, [np.nan if s.gain_margin_lower is None else s.gain_margin_lower for s in sd], "s-",
             label="smallest stable factor")
+    if all(s.averaged_plant for s in sd):
+        for key, marker in (("gain_margin", "o"), ("gain_margin_lower", "s")):
+            ax.plot(U, [np.nan if s.averaged_plant.get(key) is None else s.averaged_plant[key]
+                        for s in sd], marker + "--", color="gray", mfc="none", ms=4,
+                    label="same loop, cycle-averaged plant" if key == "gain_margin" else None)
     ax.axhline(1, color="k", lw=0.8)
     ax.set_ylim(bottom=0)
     ax.set_ylabel("gain factor")
@@ -353,6 +360,10 @@ def _plot_sampled_data(design, U, out_dir, note):
     ax = axes[1, 0]
     ax.plot(U, [np.nan if s.delay_margin_s is None else 1e3 * s.delay_margin_s for s in sd], "o-",
             label="delay margin")
+    if all(s.averaged_plant for s in sd):
+        ax.plot(U, [np.nan if s.averaged_plant.get("delay_margin_s") is None
+                    else 1e3 * s.averaged_plant["delay_margin_s"] for s in sd], "o--",
+                color="gray", mfc="none", ms=4, label="same loop, cycle-averaged plant")
     ax.plot(U, [500.0 / p.trim.f for p in design.points], "k:", label="half a wingbeat")
     ax.set_ylabel("extra command delay (ms)")
     ax.legend(fontsize=8)
@@ -368,7 +379,7 @@ def _plot_sampled_data(design, U, out_dir, note):
             label="exp(lambda T), continuous LQR")
     ax.set_aspect("equal")
     ax.set_title(f"multipliers at U = {design.points[0].trim.speed:g} m/s", fontsize=9)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")
     ax.grid(True, alpha=0.3)
     fig.suptitle(f"Sampled-data closed loop (Eq. 17, half-wingbeat updates) over one wingbeat\n{note}",
                  fontsize=9)
