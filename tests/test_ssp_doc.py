@@ -84,4 +84,5 @@ def test_fmpy_simulate_ssp_fails_as_the_doc_says(tmp_path):
                           text=True, cwd=tmp_path, timeout=300)
     first = next(ln for ln in done.stdout.splitlines() if ln.startswith("doStep"))
     assert first == "doStep plant {'f': 0.0, 'phi0': 0.0, 'alpha0': 0.0}", done.stdout
-    assert "simulate_ssp failed: fmi2DoStep failed with status 2 (discard)" in done.stdout
+    assert "simulate_ssp failed: fmi2DoStep failed with status 3 (error)" in done.stdout
+    assert "f = 0.0 Hz: the stroke frequency must be finite and > 0" in done.stdout
