@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.master import run_scenario  # noqa: E402
-from orchestrator.results import tracking_metrics  # noqa: E402
+from orchestrator.metrics import tracking_metrics  # noqa: E402
 from orchestrator.scenario import load_scenario, with_overrides  # noqa: E402
 
 FMUS = ROOT / "fmus"

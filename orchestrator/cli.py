@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import metrics as _metrics
 from . import results as _results
 from .contract import ROLES, check_fmu, contract_problems, unit_fix
 from .errors import ContractError, OrchestratorError
@@ -209,7 +210,7 @@ def _cmd_run(args):
     result = run_scenario(scenario, progress=False if args.quiet else None, prepared=prepared)
     target = _results.write_results(result, args.out, plots=not args.no_plots)
     if not args.quiet:
-        m = _results.tracking_metrics(result)
+        m = _metrics.tracking_metrics(result)
         print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "
               f"{result.n_steps} steps, {result.wall_time:.3g} s wall")
         if m.get("max_abs_vx_error") is not None:
@@ -217,9 +218,8 @@ def _cmd_run(args):
                   f"{m['max_abs_vz']:.3g} m/s, max |chi - chi_ref| = "
                   f"{m['max_abs_chi_error_deg']:.3g} deg (wingbeat means, t >= "
                   f"{m['from_time']:g} s)")
-        from .disturbance import disturbance_metrics, has_disturbance
-        if has_disturbance(scenario):
-            d = disturbance_metrics(result)
+        if _metrics.has_disturbance(scenario):
+            d = _metrics.disturbance_metrics(result)
             if d["gust_start"] is not None:
                 fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
                 print(f"  gust from t = {d['gust_start']:.4g} s: peak vx - vx_ref = "

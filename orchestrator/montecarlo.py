@@ -312,9 +312,9 @@ def run_one(index, scenario, names, values):
         disturbance figures (:data:`DISTURBANCE_KEYS`) when the scenario has a gust, and
         ``wall_time_s``.
     """
-    from .disturbance import disturbance_metrics, has_disturbance
+    from .metrics import disturbance_metrics, has_disturbance
     from .master import run_scenario
-    from .results import tracking_metrics
+    from .metrics import tracking_metrics
     row = {"index": int(index)}
     row.update({n: float(v) for n, v in zip(names, values)})
     wall0 = _time.perf_counter()

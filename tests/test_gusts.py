@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fwmav_fmu.gusts import Gust, GustError
-from orchestrator.disturbance import disturbance_metrics, gust_window, recovery_time
+from orchestrator.metrics import disturbance_metrics, gust_window, recovery_time
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"

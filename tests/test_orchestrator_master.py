@@ -11,7 +11,8 @@ from conftest import load_fixture_builder
 
 from orchestrator.cli import main
 from orchestrator.master import event_step, gauss_seidel_order, run_scenario
-from orchestrator.results import tracking_metrics, wingbeat_average, write_results
+from orchestrator.metrics import tracking_metrics, wingbeat_average
+from orchestrator.results import write_results
 from orchestrator.scenario import load_scenario, with_overrides
 
 builder = load_fixture_builder()

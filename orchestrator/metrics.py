@@ -1,8 +1,16 @@
-"""Disturbance-rejection figures of a run: peak deviations and recovery times after a gust.
+"""The metrics of a run, from its recorded columns and its scenario only (no FMU internals):
+the tracking metrics and the disturbance-rejection figures. ``results`` (summary.json,
+figures), the CLI and Monte Carlo all take them from here.
 
-Knows only the recorded columns and the scenario (no FMU internals): the tracking signals
-are the wingbeat means used by the tracking metrics (:func:`results.tracking_signals`), and
-the gust's timing comes from the scenario's ``[disturbance]`` table when it gives
+**Tracking signals.** When the plant's own wingbeat means (``plant.vx_mean``,
+``plant.vz_mean``, ``plant.chi_mean``: means over the last completed wingbeat, from the
+plant's internal integration) were recorded, they are used, in both stepping modes; this is
+what the controller sees. Otherwise the instantaneous signals are averaged over a trailing
+window in which psi spans 2 pi (:func:`wingbeat_average`), which needs fixed-step data.
+``metrics.source`` says which. Without a recorded ``controller.chi_ref`` the reference pitch
+is the contract's formula (:func:`chi_reference`).
+
+**Disturbance figures.** Peak deviations and recovery times after a gust. The gust's timing comes from the scenario's ``[disturbance]`` table when it gives
 ``start_time`` / ``end_time``, else from the recorded wind outputs (``<wind role>.wind_x``,
 ``.wind_z``): the gust starts at the first communication point with a non-zero wind and ends
 at the first one after the last non-zero sample (the plant sees the wind that the source
@@ -18,8 +26,159 @@ import math
 
 import numpy as np
 
-__all__ = ["DEFAULT_VX_TOLERANCE", "wind_role", "has_disturbance", "gust_window",
-           "recovery_time", "disturbance_metrics"]
+__all__ = ["METRICS_FROM_TIME", "chi_reference", "wingbeat_average", "tracking_signals",
+           "tracking_errors", "tracking_metrics", "DEFAULT_VX_TOLERANCE", "wind_role",
+           "has_disturbance", "gust_window", "recovery_time", "disturbance_metrics"]
+
+METRICS_FROM_TIME = 1.0
+"""float: metrics ignore the first second (s after start_time), the initial transient."""
+
+CHI_REF_HOVER = math.radians(70.0)
+CHI_REF_SLOPE = math.radians(20.0)
+
+
+def chi_reference(vx_ref):
+    """The contract's reference pitch: chi_ref = 70 deg - 20 deg/(m/s) * vx_ref, rad
+    (docs/interface.md, the controller's ``chi_ref``; paper Eq. 7 with the stand-in trims)."""
+    return CHI_REF_HOVER - CHI_REF_SLOPE * vx_ref
+
+
+def wingbeat_average(time, psi, values):
+    """Trailing moving average over one wingbeat (a window in which psi spans 2 pi).
+
+    Parameters
+    ----------
+    time : array_like
+        Sample times, s, increasing.
+    psi : array_like
+        Wing phase at the samples, rad (non-decreasing).
+    values : array_like
+        Signal at the samples.
+
+    Returns
+    -------
+    numpy.ndarray
+        At sample i, the trapezoidal mean of ``values`` over [t*, t_i], where psi(t*) =
+        psi_i - 2 pi (linear interpolation); NaN where less than one wingbeat has elapsed.
+
+    Notes
+    -----
+    .. math:: \\bar y(t_i) = \\frac{1}{t_i - t^*} \\int_{t^*}^{t_i} y\\,dt, \\quad
+              \\psi(t^*) = \\psi(t_i) - 2\\pi
+    """
+    t = np.asarray(time, float)
+    p = np.maximum.accumulate(np.asarray(psi, float))
+    y = np.asarray(values, float)
+    out = np.full_like(y, np.nan)
+    if len(t) < 2:
+        return out
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])
+    target = p - 2.0 * math.pi
+    ok = target >= p[0]
+    t_star = np.interp(target[ok], p, t)
+    i_star = np.interp(t_star, t, integral)
+    width = t[ok] - t_star
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out[ok] = np.where(width > 0, (integral[ok] - i_star) / width, np.nan)
+    return out
+
+
+def tracking_signals(result):
+    """Wingbeat-averaged vx, vz, chi and the references, as used by the metrics and plots.
+
+    Parameters
+    ----------
+    result : RunResult
+
+    Returns
+    -------
+    dict or None
+        Keys ``time``, ``vx``, ``vz``, ``chi``, ``vx_ref``, ``chi_ref`` (arrays, SI) and
+        ``source`` (str); None if the plant's velocities were not recorded.
+    """
+    col = result.column
+    t = result.time
+    means = [col("plant.vx_mean"), col("plant.vz_mean"), col("plant.chi_mean")]
+    if all(m is not None for m in means):
+        vx, vz, chi = (np.array(m, dtype=float) for m in means)
+        source = "plant wingbeat means (plant.vx_mean, plant.vz_mean, plant.chi_mean)"
+        psi = col("plant.psi")
+        if psi is not None and len(psi):
+            # before a full wingbeat has been flown the plant's means cover less than one
+            # (docs/interface.md): not a wingbeat mean yet, left out of metrics and plots
+            early = psi - psi[0] < 2 * np.pi - 1e-9
+            for m in (vx, vz, chi):
+                m[early] = np.nan
+    elif all(col(n) is not None for n in ("plant.vx", "plant.vz", "plant.chi", "plant.psi")):
+        psi = col("plant.psi")
+        vx, vz, chi = (wingbeat_average(t, psi, col(n))
+                       for n in ("plant.vx", "plant.vz", "plant.chi"))
+        source = "moving average over one wingbeat (psi span 2 pi) of the recorded samples"
+    else:
+        return None
+    vx_ref = col("reference.vx_ref")
+    if vx_ref is None:
+        vx_ref = col("controller.vx_ref")
+    if vx_ref is None:
+        vx_ref = np.zeros_like(t)
+    chi_ref = col("controller.chi_ref")
+    if chi_ref is None:
+        chi_ref = chi_reference(vx_ref)
+        source += "; chi_ref from the contract formula 70 deg - 20 deg/(m/s) * vx_ref"
+    return dict(time=t, vx=vx, vz=vz, chi=chi, vx_ref=vx_ref, chi_ref=chi_ref, source=source)
+
+
+def tracking_errors(sig):
+    """The tracking errors of :func:`tracking_signals`: (t, vx - vx_ref [m/s], vz [m/s],
+    chi - chi_ref [deg]), NaN where the signals are not wingbeat means yet."""
+    return (sig["time"], sig["vx"] - sig["vx_ref"], sig["vz"],
+            np.degrees(sig["chi"] - sig["chi_ref"]))
+
+
+def _rms(t, e):
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(np.sqrt(np.mean(e ** 2))) if len(e) else None
+    return float(np.sqrt(np.trapezoid(e ** 2, t) / (t[-1] - t[0])))
+
+
+def tracking_metrics(result, from_time=None):
+    """Tracking metrics of a run, from the wingbeat-averaged signals.
+
+    Parameters
+    ----------
+    result : RunResult
+    from_time : float, optional
+        Only samples at t >= from_time count; None means start_time + 1 s.
+
+    Returns
+    -------
+    dict
+        ``max_abs_vx_error``, ``rms_vx_error`` (m/s), ``max_abs_vz``, ``rms_vz`` (m/s),
+        ``max_abs_chi_error_deg``, ``rms_chi_error_deg`` (deg), ``from_time`` and ``source``;
+        the metric values are None when there are no samples after ``from_time``.
+    """
+    if from_time is None:
+        from_time = result.scenario.start_time + METRICS_FROM_TIME
+    sig = tracking_signals(result)
+    keys = ["max_abs_vx_error", "rms_vx_error", "max_abs_vz", "rms_vz",
+            "max_abs_chi_error_deg", "rms_chi_error_deg"]
+    metrics = dict.fromkeys(keys)
+    metrics["from_time"] = from_time
+    if sig is None:
+        metrics["source"] = "not available (plant velocities not recorded)"
+        return metrics
+    metrics["source"] = sig["source"]
+    t, ev, ez, ec = tracking_errors(sig)
+    sel = (t >= from_time) & np.isfinite(ev) & np.isfinite(ez) & np.isfinite(ec)
+    if not np.any(sel):
+        return metrics
+    ts = t[sel]
+    for name, e in (("vx_error", ev), ("vz", ez), ("chi_error_deg", ec)):
+        es = e[sel]
+        metrics[f"max_abs_{name}"] = float(np.max(np.abs(es)))
+        metrics[f"rms_{name}"] = _rms(ts, es)
+    return metrics
+
 
 DEFAULT_VX_TOLERANCE = 0.02
 """float: m/s, |vx_mean - vx_ref| band that counts as recovered."""
@@ -142,7 +301,6 @@ def disturbance_metrics(result, tolerance=None):
         and ``recovery_time_after_end`` (s: from the gust's end to the run's end; None for
         a lasting gust); None where it did not recover; ``vx_tolerance``; ``note``.
     """
-    from .results import tracking_signals
     sc = result.scenario
     if tolerance is None:
         tolerance = (sc.disturbance or {}).get("vx_tolerance") or DEFAULT_VX_TOLERANCE
@@ -156,10 +314,7 @@ def disturbance_metrics(result, tolerance=None):
     if sig is None or start is None:
         out["note"] = "no gust found" if sig is not None else "plant velocities not recorded"
         return out
-    t = sig["time"]
-    ev = sig["vx"] - sig["vx_ref"]
-    ez = sig["vz"]
-    ec = np.degrees(sig["chi"] - sig["chi_ref"])
+    t, ev, ez, ec = tracking_errors(sig)
     ok = np.isfinite(ev) & np.isfinite(ez) & np.isfinite(ec)
     t, ev, ez, ec = t[ok], ev[ok], ez[ok], ec[ok]
     if not len(t):

@@ -1,0 +1,160 @@
+"""Moving values between the FMUs of a run, and reading what is recorded: one path, used for
+initialisation and stepping alike.
+
+Per instance, one ``fmi2GetReal`` reads its connected Real outputs and its recorded Real
+outputs (:meth:`Exchange.fetch`); per connected (source, destination) pair of instances, one
+``fmi2SetReal`` writes the destination's inputs (:meth:`Exchange.push`). Both go through
+raw ctypes calls into buffers prepared once (:class:`RealPort`). Recorded inputs are read
+back from their FMU (one more ``fmi2GetReal`` per instance that has any), so a recorded
+column is always what the FMU holds. Connections and records of other types (rare) go
+through fmpy, one value at a time.
+"""
+
+from ctypes import c_double, c_uint
+
+import numpy as np
+
+from .fmu import FmuCallError, status_label
+
+__all__ = ["RealPort", "Exchange"]
+
+
+class RealPort:
+    """Real variables of one instance read or written with one raw ``fmi2GetReal`` /
+    ``fmi2SetReal`` call into a preallocated buffer (``values``, a numpy view)."""
+
+    def __init__(self, inst, names, write=False):
+        self.inst = inst
+        self.names = list(names)
+        self.n = len(self.names)
+        self.vrs = (c_uint * self.n)(*[inst.vars[v].valueReference for v in self.names])
+        self.buffer = (c_double * self.n)()
+        self.values = np.ctypeslib.as_array(self.buffer) if self.n else np.zeros(0)
+        self.write = write
+
+    def __call__(self):
+        if self.n:
+            slave = self.inst.slave
+            call = slave.dll.fmi2SetReal if self.write else slave.dll.fmi2GetReal
+            status = call(slave.component, self.vrs, self.n, self.buffer)
+            if status > 1:
+                self.inst.failed = True
+                what = "fmi2SetReal" if self.write else "fmi2GetReal"
+                raise FmuCallError(self.inst, f"{what}({', '.join(self.names)}) returned status "
+                                              f"{status} ({status_label(status)})")
+        return self.values
+
+
+class Exchange:
+    """The connections and the recorded columns of a run.
+
+    Parameters
+    ----------
+    instances : dict of str to fmu.FmuInstance
+        By role.
+    connections : list of scenario.Connection
+    recorded : list of str
+        ``role.variable`` columns of :meth:`row`.
+    also_read : dict of str to list of str, optional
+        More Real outputs to read with each instance's :meth:`fetch` (e.g. the plant's
+        ``psi`` for event stepping), available through :meth:`output`.
+    """
+
+    def __init__(self, instances, connections, recorded, also_read=None):
+        self.instances = instances
+        real = lambda role, var: instances[role].vars[var].type == "Real"  # noqa: E731
+        is_input = lambda role, var: instances[role].vars[var].causality == "input"  # noqa: E731
+        reads = {role: [] for role in instances}
+
+        def read(role, var):
+            if var not in reads[role]:
+                reads[role].append(var)
+        for c in connections:
+            if real(c.src_role, c.src_var):
+                read(c.src_role, c.src_var)
+        for role, names in (also_read or {}).items():
+            for var in names:
+                read(role, var)
+        recorded_inputs = {role: [] for role in instances}
+        self._columns = []              # (kind, role, index) per recorded column
+        for ref in recorded:
+            role, var = ref.split(".")
+            if not real(role, var):
+                self._columns.append(("other", role, var))
+            elif is_input(role, var):
+                recorded_inputs[role].append(var)
+                self._columns.append(("input", role, len(recorded_inputs[role]) - 1))
+            else:
+                read(role, var)
+                self._columns.append(("output", role, reads[role].index(var)))
+        self.read = {role: RealPort(instances[role], names) for role, names in reads.items()}
+        self.inputs_read = {role: RealPort(instances[role], names)
+                            for role, names in recorded_inputs.items() if names}
+        self.writes = {role: [] for role in instances}
+        self.other_connections = []
+        pairs = {}
+        for c in connections:
+            if real(c.src_role, c.src_var) and real(c.dst_role, c.dst_var):
+                pairs.setdefault((c.src_role, c.dst_role), []).append(c)
+            else:
+                self.other_connections.append(c)
+        self._written = {}              # (role, input) -> (port, position): its last value
+        for (src, dst), conns in pairs.items():
+            port = RealPort(instances[dst], [c.dst_var for c in conns], write=True)
+            index = np.array([self.read[src].names.index(c.src_var) for c in conns])
+            self.writes[src].append((port, index))
+            for k, c in enumerate(conns):
+                self._written[(dst, c.dst_var)] = (port, k)
+        # row(): per port, the columns it fills and the buffer positions it fills them from
+        self._gather = []
+        for kind, ports in (("output", self.read), ("input", self.inputs_read)):
+            for role, port in ports.items():
+                cols = [i for i, (k, r, _) in enumerate(self._columns) if k == kind and r == role]
+                if cols:
+                    self._gather.append((port, np.array(cols),
+                                         np.array([self._columns[i][2] for i in cols])))
+        self._other = [(i, role, var) for i, (k, role, var) in enumerate(self._columns)
+                       if k == "other"]
+
+    def fetch(self, role):
+        """Read the instance's exchanged and recorded Real outputs (one call)."""
+        self.read[role]()
+
+    def push(self, role):
+        """Write the instance's last fetched outputs to the inputs connected to them."""
+        values = self.read[role].values
+        for port, index in self.writes[role]:
+            port.values[:] = values[index]
+            port()
+        for c in self.other_connections:
+            if c.src_role == role:
+                self.instances[c.dst_role].set(c.dst_var, self.instances[role].get(c.src_var))
+
+    def transfer(self, role):
+        """:meth:`fetch`, then :meth:`push`."""
+        self.fetch(role)
+        self.push(role)
+
+    def output(self, role, var):
+        """The last fetched value of a read output (see ``also_read``)."""
+        port = self.read[role]
+        return port.values[port.names.index(var)]
+
+    def input(self, role, var):
+        """The value of a Real input: the last one written to it if it is connected, else
+        read from the FMU."""
+        if (role, var) in self._written:
+            port, k = self._written[(role, var)]
+            return port.values[k]
+        return self.instances[role].get(var)
+
+    def row(self):
+        """The recorded columns now: outputs as last fetched, inputs read back."""
+        for port in self.inputs_read.values():
+            port()
+        out = np.empty(len(self._columns))
+        for port, columns, positions in self._gather:
+            out[columns] = port.values[positions]
+        for i, role, var in self._other:
+            out[i] = self.instances[role].get(var)
+        return out

@@ -1,0 +1,229 @@
+"""One FMU instance for the master: extraction, instantiation, FMI calls, log, teardown.
+
+- Each FMU file is extracted once per process and the folder reused by every later run
+  (keyed by path, size and modification time); the folders are removed at exit. While a
+  folder is kept, its binary stays loaded (one handle of ours), so that fmpy's unload at
+  ``freeInstance`` does not make the next run load and initialise it again.
+- Every instance logs into its own :attr:`FmuInstance.log` (instantiated with
+  ``loggingOn``): fmpy's native logger proxy keeps ONE Python logger for the whole process,
+  the last one registered, so every instance registers the same router, which files each
+  message under its instance name (the role).
+- Every FMI call of the master goes through an instance (:meth:`FmuInstance.call`, the hot
+  path's :meth:`FmuInstance.do_step` and :class:`exchange.RealPort`): a failure raises
+  :class:`FmuCallError`, which names the instance. That is how a run knows which FMU failed.
+"""
+
+import atexit
+import ctypes
+import os
+import shutil
+from collections import deque
+from ctypes import byref
+
+from fmpy import calloc, extract, free, platform, sharedLibraryExtension
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+from .contract import contract_unit
+from .errors import FmuStepError
+from .scenario import effective_start
+
+__all__ = ["FmuInstance", "FmuCallError", "status_label", "variable_unit", "extracted",
+           "release_process_resources"]
+
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+
+def status_label(status):
+    """'OK', 'Warning', ... for an fmi2Status value."""
+    return _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+
+
+class FmuCallError(Exception):
+    """An FMI call of one instance failed (status Error or worse, or an exception)."""
+
+    def __init__(self, instance, message):
+        super().__init__(message)
+        self.instance = instance
+
+
+def variable_unit(variables, role, name):
+    """Unit of variable ``name`` in a model description's ``variables`` (by name): its own
+    unit, its declared type's, else the contract's for ``role``, else ""."""
+    var = variables.get(name)
+    unit = getattr(var, "unit", None) if var is not None else None
+    if not unit and var is not None and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return unit or contract_unit(role, name) or ""
+
+
+# ---- extraction, kept for the process ------------------------------------------------------
+
+_EXTRACTED = {}
+_PINNED = []
+
+
+def extracted(path):
+    """The folder ``path`` is extracted to (once per process while the file is unchanged)."""
+    stat = os.stat(path)
+    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+    folder = _EXTRACTED.get(key)
+    if folder is None or not os.path.isdir(folder):
+        folder = extract(str(path))
+        _EXTRACTED[key] = folder
+        _pin_binary(folder)
+    return folder
+
+
+def _pin_binary(folder):
+    binaries = os.path.join(folder, "binaries", platform)
+    names = [n for n in os.listdir(binaries) if n.endswith(sharedLibraryExtension)] \
+        if os.path.isdir(binaries) else []
+    for name in names:
+        try:
+            _PINNED.append(ctypes.CDLL(os.path.join(binaries, name)))
+        except OSError:
+            pass                 # fmpy reports a binary that cannot load when it loads it
+
+
+@atexit.register
+def release_process_resources():
+    """Remove the FMU extraction folders kept for reuse (also run at interpreter exit)."""
+    for folder in _EXTRACTED.values():
+        shutil.rmtree(folder, ignore_errors=True)
+    _EXTRACTED.clear()
+
+
+# ---- log routing ----------------------------------------------------------------------------
+
+_LOG_ROUTES = {}
+
+
+def _route_log(component, instance_name, status, category, message):
+    name = instance_name.decode("utf-8", "replace") if instance_name else ""
+    target = _LOG_ROUTES.get(name)
+    if target is not None:
+        text = message.decode("utf-8", "replace") if message else ""
+        target.log.append((status, f"[{status_label(status).upper()}] {text}"))
+
+
+_LOG_ROUTER = fmi2CallbackLoggerTYPE(_route_log)
+
+
+# ---- the instance ---------------------------------------------------------------------------
+
+class FmuInstance:
+    """One FMU of a run, in its role: the fmpy slave, value references, captured log.
+
+    Parameters
+    ----------
+    spec : scenario.FmuSpec
+    model_description : fmpy ModelDescription
+    """
+
+    def __init__(self, spec, model_description):
+        self.role = spec.role
+        self.path = spec.path
+        self.spec = spec
+        self.md = model_description
+        self.vars = {v.name: v for v in model_description.modelVariables}
+        self.log = deque(maxlen=200)
+        self.slave = None
+        self.failed = False
+        self._callbacks = None
+
+    def problem_log(self):
+        """The FMU's warning-or-worse log messages, newest last."""
+        return [text for status, text in self.log if status >= 1]
+
+    def call(self, what, *args, **kwargs):
+        """``slave.<what>(*args)`` through fmpy, which checks the status; a failure raises
+        :class:`FmuCallError` naming this instance."""
+        try:
+            return getattr(self.slave, what)(*args, **kwargs)
+        except Exception as exc:
+            self.failed = True
+            raise FmuCallError(self, str(exc)) from exc
+
+    def open(self, start_time, stop_time):
+        """Instantiate (logging on), set up the experiment, apply the scenario's start values."""
+        md = self.md
+        try:
+            self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extracted(self.path),
+                                   modelIdentifier=md.coSimulation.modelIdentifier,
+                                   instanceName=self.role)
+        except Exception as exc:
+            self.failed = True
+            raise FmuCallError(self, f"cannot load the FMU's binary: {exc}") from exc
+        callbacks = fmi2CallbackFunctions()
+        _LOG_ROUTES[self.role] = self
+        callbacks.logger = _LOG_ROUTER
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(callbacks))
+        except Exception:  # no proxy: messages arrive unformatted, still useful
+            pass
+        self._callbacks = callbacks  # keep the ctypes callbacks alive
+        self.call("instantiate", callbacks=callbacks, loggingOn=True)
+        self.call("setupExperiment", startTime=start_time, stopTime=stop_time)
+        for name, value in effective_start(self.spec, self.md).items():
+            self.set(name, value)
+
+    def set(self, name, value):
+        """Set one variable of any type (start values, non-Real connections)."""
+        var = self.vars[name]
+        vr = [var.valueReference]
+        if var.type == "Real":
+            self.call("setReal", vr, [float(value)])
+        elif var.type in ("Integer", "Enumeration"):
+            self.call("setInteger", vr, [int(value)])
+        elif var.type == "Boolean":
+            self.call("setBoolean", vr, [bool(value)])
+        else:
+            self.call("setString", vr, [str(value)])
+
+    def get(self, name):
+        """One variable of any non-String type, as a float."""
+        var = self.vars[name]
+        vr = [var.valueReference]
+        getter = {"Real": "getReal", "Integer": "getInteger", "Enumeration": "getInteger",
+                  "Boolean": "getBoolean"}[var.type]
+        return float(self.call(getter, vr)[0])
+
+    def do_step(self, t, h):
+        """``fmi2DoStep(t, h)`` through the raw binding (the hot path)."""
+        status = self.slave.dll.fmi2DoStep(self.slave.component, t, h, 1)
+        if status > 1:
+            self.failed = True
+            raise FmuCallError(self, f"fmi2DoStep(t = {t:.9g}, h = {h:.6g}) returned status "
+                                     f"{status} ({status_label(status)})")
+
+    def step_error(self, t, exc):
+        """The :class:`FmuStepError` for a failure ``exc`` of this instance at ``t``."""
+        detail = str(exc)
+        log = self.problem_log()
+        if log:
+            detail += "\nFMU log:\n" + "\n".join(log[-20:])
+        return FmuStepError(self.role, self.path, t, detail)
+
+    def close(self):
+        """Terminate (unless the instance failed), free it and unload its binary.
+
+        FMI 2.0 allows ``fmi2FreeInstance`` in any state, after ``fmi2Error`` too; an FMU
+        whose terminate or free raises is left behind, reported by nothing more.
+        """
+        if self.slave is not None and self.slave.component is not None:
+            if not self.failed:
+                try:
+                    self.slave.terminate()
+                except Exception:
+                    pass
+            try:
+                self.slave.freeInstance()       # fmi2FreeInstance, then fmpy unloads the binary
+            except Exception:
+                pass
+        elif self.slave is not None:
+            self.slave.freeLibrary()            # instantiate failed: only unload
+        self.slave = None

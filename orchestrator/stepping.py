@@ -1,0 +1,129 @@
+"""The step policy: when the next communication point is, and in which order the FMUs step
+and exchange (fixed or event stepping x Gauss-Seidel or Jacobi).
+
+Gauss-Seidel runs the FMUs in the order ``controller`` -> ``plant`` -> other roles
+(``reference``, any extra FMU), each passing its outputs on after it steps. The controller
+thus samples the plant's state and the reference at the start of a step, and the plant
+integrates over the same step with the command computed from them: a sampled-data
+controller without added delay (the plant has no direct feedthrough, so there is no
+algebraic loop). Sources step last, so their values at t + h reach the others at the start
+of the next step, not a step early. Jacobi steps every FMU from the values exchanged at the
+start of the step and exchanges after all have stepped, which delays every connection by
+one communication step (it is what libcosim's fixed-step algorithm does).
+
+``stepping = "events"`` steps to just past the plant's next psi crossing of a multiple of
+pi (:func:`event_step`), capped by ``step`` and the stop time: one communication step a half
+wingbeat. With Gauss-Seidel the controller's update at the start of the step reaches the
+plant before it steps; ``event_slack`` (default 1e-3) lengthens the step so that the
+crossing is passed even if that update lowered f (a lower f by more than the slack gives a
+short extra step, still correct); the controller then acts at most a fraction ``slack`` of a
+half wingbeat late. With Jacobi the command would reach the plant a whole step late, so each
+event step is followed by a *settle* step of one margin, in which the command arrives; the
+next H is computed with the f the plant will fly.
+
+The same crossing formula is ``fwmav_fmu.plant.Plant.time_to_next_crossing`` on the physics
+side (the orchestrator imports nothing from ``fwmav_fmu``); a test checks they agree.
+"""
+
+import math
+
+__all__ = ["gauss_seidel_order", "event_step", "StepPolicy", "EVENT_READS"]
+
+EVENT_READS = {"plant": ["psi"]}
+"""Outputs the event policy reads at every step (besides the plant's ``f`` input)."""
+
+
+def gauss_seidel_order(roles):
+    """Gauss-Seidel stepping order: controller, then plant, then the other roles (sources).
+
+    Parameters
+    ----------
+    roles : iterable of str
+
+    Returns
+    -------
+    list of str
+    """
+    roles = list(roles)
+    head = [r for r in ("controller", "plant") if r in roles]
+    return head + [r for r in roles if r not in head]
+
+
+def event_step(psi, f, max_step, margin, slack=0.0):
+    """Length of the step that takes the plant just past its next crossing of k pi.
+
+    Parameters
+    ----------
+    psi : float
+        Current wing phase, rad.
+    f : float
+        Current stroke frequency, Hz; if not > 0 the step is ``max_step``.
+    max_step : float
+        Cap on the step, s.
+    margin : float
+        Added to the time to the crossing, s.
+    slack : float, optional
+        Relative lengthening of the time to the crossing (0: none).
+
+    Returns
+    -------
+    float
+        ``min(max_step, (k pi - psi) / (2 pi f) (1 + slack) + margin)`` with
+        ``k = floor(psi/pi) + 1``.
+    """
+    if not (f > 0.0 and math.isfinite(psi)):
+        return max_step
+    k = math.floor(psi / math.pi) + 1
+    return min(max_step, (k * math.pi - psi) / (2.0 * math.pi * f) * (1.0 + slack) + margin)
+
+
+class StepPolicy:
+    """Communication points and the stepping order of one run.
+
+    Parameters
+    ----------
+    scenario : scenario.Scenario
+    """
+
+    def __init__(self, scenario):
+        self.scenario = scenario
+        self.events = scenario.stepping == "events"
+        self.jacobi = scenario.algorithm == "jacobi"
+        self.also_read = EVENT_READS if self.events else {}
+        self._settle = False
+        t0, step, stop = scenario.start_time, scenario.step, scenario.stop_time
+        self._n_fixed = max(1, int(round((stop - t0) / step)))
+        if t0 + self._n_fixed * step < stop - 1e-9 * step:
+            self._n_fixed += 1
+
+    def next_time(self, t, n_steps, exchange):
+        """The communication point after ``t`` (the ``n_steps``-th step just taken)."""
+        sc = self.scenario
+        if not self.events:
+            t_next = min(sc.start_time + (n_steps + 1) * sc.step, sc.stop_time)
+            return sc.stop_time if n_steps + 1 >= self._n_fixed else t_next
+        psi = exchange.output("plant", "psi")
+        f = exchange.input("plant", "f")
+        if self.jacobi:
+            # after a crossing, a settle step of one margin lets the controller act on it
+            # and its command reach the plant, so the next H uses the f the plant will fly
+            h = sc.event_margin if self._settle else event_step(psi, f, sc.step, sc.event_margin)
+            self._settle = not self._settle and h < sc.step
+        else:
+            h = event_step(psi, f, sc.step, sc.event_margin, sc.event_slack)
+        t_next = t + h
+        return sc.stop_time if t_next > sc.stop_time - sc.event_margin else t_next
+
+    def advance(self, order, exchange, t, h):
+        """Step every instance of ``order`` over [t, t + h] and exchange, per the algorithm."""
+        if self.jacobi:
+            for inst in order:
+                inst.do_step(t, h)
+            for inst in order:
+                exchange.fetch(inst.role)
+            for inst in order:
+                exchange.push(inst.role)
+        else:
+            for inst in order:
+                inst.do_step(t, h)
+                exchange.transfer(inst.role)
