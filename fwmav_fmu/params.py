@@ -34,7 +34,7 @@ VEHICLE_FIELDS = {
 }
 COEFFICIENT_COLUMNS = ("K_PL", "K_VL", "K_PD", "K_VD", "K_PM", "K_VM")
 
-# Layout of the parameter vector handed to the numerical core (see core.py).
+# Layout of the parameter vector handed to the numerical core (aero.py, dynamics.py).
 P_MASS, P_IYY, P_SPAN, P_XH, P_ZH, P_RHO, P_G, P_BETA, P_PHIAMP, P_ALPHAAMP, P_CALPHA, \
     P_AEROSCALE = range(12)
 N_PARAMS = 12

@@ -121,9 +121,12 @@ def trim_at(model: Model, speed: float, guess=None, steps_per_beat=DEFAULT_STEPS
     z = np.array(guess, float) if guess is not None else _initial_guess(speed, chi_ref)
     r = _residual(z, speed, chi_ref, arrays, steps_per_beat)
     norm = float(np.max(np.abs(r)))
-    for iteration in range(1, max_iter + 1):
-        if norm < tol:
-            break
+    iteration = 0                       # Newton steps taken
+    while norm >= tol:
+        if iteration == max_iter:
+            raise TrimError(f"U = {speed:g} m/s: no convergence in {max_iter} iterations "
+                            f"(residual {norm:.3g} > {tol:g})", residual=norm)
+        iteration += 1
         jac = np.empty((7, 7))
         for j in range(7):
             dz = np.zeros(7)
@@ -149,11 +152,6 @@ def trim_at(model: Model, speed: float, guess=None, steps_per_beat=DEFAULT_STEPS
                             f"after {iteration} iterations", residual=norm)
         z, r, norm = z_new, r_new, norm_new
         _check_controls(z, speed, norm)
-    else:
-        raise TrimError(f"U = {speed:g} m/s: no convergence in {max_iter} iterations "
-                        f"(residual {norm:.3g} > {tol:g})", residual=norm)
-    if norm >= tol:
-        raise TrimError(f"U = {speed:g} m/s: residual {norm:.3g} > {tol:g}", residual=norm)
     _, means = simulate_wingbeat(arrays, z[:4], z[4:], steps_per_beat)
     return TrimPoint(speed=float(speed), chi_ref=chi_ref, f=z[4], phi0=z[5], alpha0=z[6],
                      u=z[0], w=z[1], q=z[2], chi=z[3],

@@ -131,7 +131,7 @@ class Scenario:
     description : str
     disturbance : dict or None
         The ``[disturbance]`` table (keys ``wind_role``, ``start_time``, ``end_time``,
-        ``vx_tolerance``; see ``orchestrator/disturbance.py``), None if absent.
+        ``vx_tolerance``; see ``orchestrator/metrics.py``), None if absent.
     montecarlo : dict or None
         The raw ``[montecarlo]`` table, validated by ``orchestrator/montecarlo.py``; None if
         absent. A plain ``run`` ignores it.

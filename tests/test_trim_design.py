@@ -36,6 +36,19 @@ def test_failed_trim_is_reported_not_raised(model):
     assert failures[0].speed == 5.0 and "U = 5 m/s" in failures[0].reason
 
 
+def test_trim_converging_on_its_last_allowed_iteration_is_a_success(model, hover_trim):
+    """max_iter is the number of Newton steps allowed: a solve that needs exactly that many
+    converges; one fewer is reported as no convergence."""
+    from fwmav_fmu.errors import TrimError
+    from fwmav_fmu.trim import trim_at
+    needed = hover_trim.iterations
+    assert needed >= 2
+    exact = trim_at(model, 0.0, max_iter=needed)
+    assert exact.iterations == needed and exact.residual < 1e-9
+    with pytest.raises(TrimError, match=f"no convergence in {needed - 1} iterations"):
+        trim_at(model, 0.0, max_iter=needed - 1)
+
+
 def test_hover_linear_model_structure(model, hover_trim):
     A, B = linearize(model, hover_trim)
     g = model.vehicle.g

@@ -7,6 +7,7 @@ import fwmav_boot
 fwmav_boot.activate(Path(__file__).parent)
 
 from fwmav_fmu.slaves.base import ThinSlave  # noqa: E402
+from fwmav_fmu.plant import SIMULATION_STEPS_PER_BEAT  # noqa: E402
 from fwmav_fmu.slaves.interface import PLANT, PLANT_STEPS_PER_BEAT  # noqa: E402
 
 VEHICLE_PARAMETERS = ("phi_amp", "alpha_amp", "C_alpha", "mass", "Iyy", "x_hinge", "z_hinge")
@@ -20,7 +21,8 @@ class FwmavPlant(ThinSlave):
     def __init__(self, **kwargs):
         super().__init__(PLANT, **kwargs)
         self.register_integer_parameter(PLANT_STEPS_PER_BEAT,
-                                        self.config.get("start", {}).get("steps_per_beat", 100))
+                                        self.config.get("start", {}).get("steps_per_beat",
+                                                                         SIMULATION_STEPS_PER_BEAT))
         self.plant = None
 
     def initialize(self):
