@@ -82,11 +82,11 @@ def write_results(result, out_dir, plots=True):
     return target
 
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+def _figure(**kwargs):
+    """A matplotlib Figure drawn straight to PNG (no pyplot: its import costs more than
+    drawing both figures)."""
+    from matplotlib.figure import Figure
+    return Figure(**kwargs)
 
 
 def plot_controls(result, path):
@@ -98,9 +98,9 @@ def plot_controls(result, path):
     path : str or pathlib.Path
         PNG file to write.
     """
-    plt = _pyplot()
     t = result.time
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(6.4, 6.4))
+    fig = _figure(figsize=(6.4, 6.4))
+    axes = fig.subplots(3, 1, sharex=True)
     panels = [("f", "f [Hz]", 1.0), ("phi0", r"$\phi_0$ [deg]", 180 / math.pi),
               ("alpha0", r"$\alpha_0$ [deg]", 180 / math.pi)]
     for ax, (name, label, scale) in zip(axes, panels):
@@ -116,7 +116,6 @@ def plot_controls(result, path):
     axes[0].set_title(f"{result.scenario.name}: wing kinematics commands ({result.status})")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def plot_tracking(result, path):
@@ -131,9 +130,9 @@ def plot_tracking(result, path):
     path : str or pathlib.Path
         PNG file to write.
     """
-    plt = _pyplot()
     sig = tracking_signals(result)
-    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 5.6))
+    fig = _figure(figsize=(6.4, 5.6))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t = result.time
     events = result.scenario.stepping == "events"
     if sig is not None:
@@ -161,4 +160,3 @@ def plot_tracking(result, path):
     ax1.set_title(f"{result.scenario.name}: tracking ({result.status})")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
