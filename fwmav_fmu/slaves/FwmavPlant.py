@@ -8,11 +8,8 @@ fwmav_boot.activate(Path(__file__).parent)
 
 from fwmav_fmu.slaves.base import ThinSlave  # noqa: E402
 from fwmav_fmu.plant import SIMULATION_STEPS_PER_BEAT  # noqa: E402
-from fwmav_fmu.slaves.interface import PLANT, PLANT_STEPS_PER_BEAT  # noqa: E402
-
-VEHICLE_PARAMETERS = ("phi_amp", "alpha_amp", "C_alpha", "mass", "Iyy", "x_hinge", "z_hinge")
-INPUTS = ("f", "phi0", "alpha0", "wind_x", "wind_z")
-START = ("u_start", "w_start", "q_start", "chi_start", "x_start", "z_start", "psi_start")
+from fwmav_fmu.slaves.interface import (PLANT, PLANT_INPUTS, PLANT_START,  # noqa: E402
+                                        PLANT_STEPS_PER_BEAT, PLANT_VEHICLE)
 
 
 class FwmavPlant(ThinSlave):
@@ -29,7 +26,7 @@ class FwmavPlant(ThinSlave):
         from fwmav_fmu.errors import FwmavError
         from fwmav_fmu.params import load_model
         from fwmav_fmu.plant import Plant
-        self.require_finite(START + VEHICLE_PARAMETERS + ("aero_scale",) + INPUTS)
+        self.require_finite(PLANT_START + PLANT_VEHICLE + ("aero_scale",) + PLANT_INPUTS)
         if self.steps_per_beat < 2 or self.steps_per_beat % 2:
             self.fail(f"steps_per_beat = {self.steps_per_beat}: must be an even integer >= 2")
         if not self.aero_scale > 0:
@@ -38,12 +35,12 @@ class FwmavPlant(ThinSlave):
             model = load_model(self.resources_dir / self.config["vehicle"],
                                self.resources_dir / self.config["coefficients"],
                                aero_scale=self.aero_scale)
-            model = model.with_(**{name: getattr(self, name) for name in VEHICLE_PARAMETERS})
+            model = model.with_(**{name: getattr(self, name) for name in PLANT_VEHICLE})
             self.plant = Plant(model, self.steps_per_beat)
         except FwmavError as exc:
             self.fail(str(exc))
-        self.plant.reset([getattr(self, name) for name in START])
-        self.require_finite(INPUTS)
+        self.plant.reset([getattr(self, name) for name in PLANT_START])
+        self.require_finite(PLANT_INPUTS)
         if not self.f > 0:
             self.fail(f"f = {self.f!r} Hz: the stroke frequency must be > 0")
         self._read_inputs()

@@ -1,9 +1,6 @@
 """The controller FMUs' shared adapter over :class:`fwmav_fmu.control_law.ScheduledController`."""
 from fwmav_fmu.slaves.base import ThinSlave
-from fwmav_fmu.slaves.interface import CONTROLLER
-
-INPUTS = ("vx_ref", "u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean", "psi")
-MEANS = ("u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean")
+from fwmav_fmu.slaves.interface import CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS
 
 
 class ControllerSlave(ThinSlave):
@@ -20,7 +17,7 @@ class ControllerSlave(ThinSlave):
         from fwmav_fmu.control_law import GainSchedule
         from fwmav_fmu.errors import FwmavError
         from fwmav_fmu.reference import chi_reference
-        self.require_finite(INPUTS)
+        self.require_finite(CONTROLLER_INPUTS)
         try:
             schedule = GainSchedule.from_json(self.resources_dir / self.config["schedule"])
         except FwmavError as exc:
@@ -32,11 +29,11 @@ class ControllerSlave(ThinSlave):
         self._chi_reference = chi_reference
 
     def advance(self, t, h):
-        self.require_finite(INPUTS)
+        self.require_finite(CONTROLLER_INPUTS)
         if not self.started:
             self.controller.reset(t, self.psi, self.vx_ref)
             self.started = True
-        self.controller.step(t, self.psi, [getattr(self, n) for n in MEANS], self.vx_ref)
+        self.controller.step(t, self.psi, [getattr(self, n) for n in CONTROLLER_MEANS], self.vx_ref)
         self.f, self.phi0, self.alpha0 = self.controller.controls.tolist()
         self.chi_ref = self._chi_reference(self.vx_ref)
 

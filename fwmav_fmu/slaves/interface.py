@@ -1,7 +1,10 @@
 """The FMU variables of docs/interface.md as data: name, causality, unit, description.
 
-Used by the slaves to register their ports and by the packaging to complete each
-modelDescription (units, ModelStructure). SI units; angles in rad.
+The single source on the FMU side: the slaves register their ports from these tables and
+take their name lists from :func:`names` (or the lists below); the packaging completes each
+modelDescription (units, ModelStructure) from them. SI units; angles in rad. The
+orchestrator's own copy of the contract (``orchestrator/contract.py``) is checked against
+these tables and against docs/interface.md by ``tests/test_orchestrator_contract.py``.
 """
 
 # unit name -> SI base-unit exponents (kg, m, s, rad) for <UnitDefinitions>
@@ -93,3 +96,16 @@ WIND = [
 ]
 WIND_SHAPE = ("shape", "parameter", None,
               "gust shape: 'none', 'step' or 'one_minus_cosine'")
+
+
+def names(table, causality, suffix=None):
+    """Names of ``table``'s variables of ``causality`` (optionally ending in ``suffix``)."""
+    return tuple(n for n, c, *_ in table if c == causality and (suffix is None or n.endswith(suffix)))
+
+
+PLANT_INPUTS = names(PLANT, "input")                    # f, phi0, alpha0, wind_x, wind_z
+PLANT_START = names(PLANT, "parameter", "_start")       # the initial state (u .. psi)
+PLANT_VEHICLE = tuple(n for n in names(PLANT, "parameter")
+                      if n not in PLANT_START and n != "aero_scale")   # from the vehicle file
+CONTROLLER_INPUTS = names(CONTROLLER, "input")
+CONTROLLER_MEANS = names(CONTROLLER, "input", "_mean")  # the plant's wingbeat means

@@ -102,8 +102,7 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
                  "chi_start": trim["chi"], "x_start": 0.0, "z_start": 0.0, "psi_start": 0.0,
                  "f": trim["f"], "phi0": trim["phi0"], "alpha0": trim["alpha0"],
                  "aero_scale": 1.0, "steps_per_beat": SIMULATION_STEPS_PER_BEAT}
-        start.update({k: getattr(vehicle_data, k) for k in
-                      ("phi_amp", "alpha_amp", "C_alpha", "mass", "Iyy", "x_hinge", "z_hinge")})
+        start.update({k: getattr(vehicle_data, k) for k in interface.PLANT_VEHICLE})
         config = {"vehicle": "vehicle.toml", "coefficients": "coefficients.csv", "start": start}
         written.append(_build("FwmavPlant", stage, config,
                               [stage / "vehicle.toml", stage / "coefficients.csv"], Path(out_dir),
