@@ -83,8 +83,9 @@ def write_results(result, out_dir, plots=True):
 
 
 def _figure(**kwargs):
-    """A matplotlib Figure drawn straight to PNG (no pyplot: its import costs more than
-    drawing both figures)."""
+    """A matplotlib Figure drawn straight to PNG: no pyplot (its import costs more than
+    drawing), and fixed margins instead of tight_layout (which draws the figure once more
+    to measure it: half the drawing time)."""
     from matplotlib.figure import Figure
     return Figure(**kwargs)
 
@@ -114,7 +115,7 @@ def plot_controls(result, path):
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(f"{result.scenario.name}: wing kinematics commands ({result.status})")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.13, right=0.97, top=0.94, bottom=0.08, hspace=0.12)
     fig.savefig(path, dpi=120)
 
 
@@ -134,9 +135,10 @@ def plot_tracking(result, path):
     fig = _figure(figsize=(6.4, 5.6))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t = result.time
-    events = result.scenario.stepping == "events"
+    sc = result.scenario
+    instantaneous = sc.stepping != "events" or getattr(sc, "record_step", None)
     if sig is not None:
-        if not events:
+        if instantaneous:
             for name, color in (("plant.vx", "C0"), ("plant.vz", "C1")):
                 y = result.column(name)
                 if y is not None:
@@ -158,5 +160,5 @@ def plot_tracking(result, path):
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
     ax1.set_title(f"{result.scenario.name}: tracking ({result.status})")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.12, right=0.97, top=0.94, bottom=0.09, hspace=0.1)
     fig.savefig(path, dpi=120)

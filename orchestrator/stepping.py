@@ -21,6 +21,12 @@ half wingbeat late. With Jacobi the command would reach the plant a whole step l
 event step is followed by a *settle* step of one margin, in which the command arrives; the
 next H is computed with the f the plant will fly.
 
+``record_step`` (event stepping only) adds communication points on a fixed grid
+t0 + k record_step, so the instantaneous outputs are recorded within the wingbeat (the
+paper's Fig. 6). The controller still acts at its half-wingbeat events: it updates when psi
+has passed a multiple of pi, and a grid point cut into an event step only shortens it (the
+next step is computed from there and still ends just past the crossing).
+
 The same crossing formula is ``fwmav_fmu.plant.Plant.time_to_next_crossing`` on the physics
 side (the orchestrator imports nothing from ``fwmav_fmu``); a test checks they agree.
 """
@@ -90,6 +96,7 @@ class StepPolicy:
         self.events = scenario.stepping == "events"
         self.jacobi = scenario.algorithm == "jacobi"
         self.also_read = EVENT_READS if self.events else {}
+        self.record_step = getattr(scenario, "record_step", None) if self.events else None
         self._settle = False
         t0, step, stop = scenario.start_time, scenario.step, scenario.stop_time
         self._n_fixed = max(1, int(round((stop - t0) / step)))
@@ -104,14 +111,21 @@ class StepPolicy:
             return sc.stop_time if n_steps + 1 >= self._n_fixed else t_next
         psi = exchange.output("plant", "psi")
         f = exchange.input("plant", "f")
+        settle = self._settle
         if self.jacobi:
             # after a crossing, a settle step of one margin lets the controller act on it
             # and its command reach the plant, so the next H uses the f the plant will fly
-            h = sc.event_margin if self._settle else event_step(psi, f, sc.step, sc.event_margin)
-            self._settle = not self._settle and h < sc.step
+            h = sc.event_margin if settle else event_step(psi, f, sc.step, sc.event_margin)
+            settle = not settle and h < sc.step
         else:
             h = event_step(psi, f, sc.step, sc.event_margin, sc.event_slack)
         t_next = t + h
+        if self.record_step:
+            grid = sc.start_time + (math.floor((t - sc.start_time) / self.record_step + 1e-9) + 1) \
+                * self.record_step
+            if grid < t_next - 1e-12:
+                return min(grid, sc.stop_time)      # a recording point: the event step waits
+        self._settle = settle
         return sc.stop_time if t_next > sc.stop_time - sc.event_margin else t_next
 
     def advance(self, order, exchange, t, h):
