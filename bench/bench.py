@@ -217,6 +217,7 @@ def closed_loop_rk45(model, schedule, profile, stop, start, max_step=1e-4):
     from scipy.integrate import solve_ivp
     from fwmav_fmu.control_law import ScheduledController
     from fwmav_fmu.dynamics import N_STATE, global_velocity, rhs
+    from orchestrator.stepping import event_step
     arrays = model.arrays()
     y = np.zeros(N_STATE)
     y[:7] = start
@@ -236,8 +237,8 @@ def closed_loop_rk45(model, schedule, profile, stop, start, max_step=1e-4):
             rhs(state, f, phi0, alpha0, 0.0, 0.0, *arrays, dy)
             return dy.copy()
         psi = y[6]
-        k = math.floor(psi / math.pi + 1e-12) + 1
-        t_cross = t + (k * math.pi - psi) / (2 * math.pi * f)
+        k = math.floor(psi / math.pi) + 1
+        t_cross = t + event_step(psi, f, math.inf, 0.0)      # the orchestrator's formula
         t_end = min(t_cross, stop)
         sol = solve_ivp(fun, (t, t_end), y, method="RK45", max_step=max_step)
         y = sol.y[:, -1].copy()
