@@ -349,6 +349,14 @@ class _Instance:
 
     def open(self, start_time, stop_time):
         md = self.md
+        if self.slave is not None:      # kept from an earlier run (run_scenario's `instances`)
+            self.log.clear()
+            _LOG_ROUTES[self.role] = self
+            self.slave.reset()          # fmi2Reset: pythonfmu re-creates the Python slave
+            self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
+            for name, value in effective_start(self.spec, self.md).items():
+                self.set(name, value)
+            return
         self.unzipdir = _extracted(self.path)
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=md.coSimulation.modelIdentifier,
@@ -382,15 +390,18 @@ class _Instance:
         else:
             self.slave.setString(vr, [str(value)])
 
-    def close(self):
+    def close(self, keep=False):
         # After fmi2Error/fmi2Fatal the FMI 2.0 standard allows no further call on the failed
         # instance (pythonfmu crashes the process on freeInstance after a fatal): it is
         # left allocated, and only its extraction directory is removed.
+        # keep: terminate a healthy instance but keep it for fmi2Reset by the next run.
         if self.slave is not None and self.instantiated and not self.failed:
             try:
                 self.slave.terminate()
             except Exception:
-                pass
+                keep = False
+            if keep:
+                return
             try:
                 # fmi2FreeInstance without fmpy's dlclose of the binary: pythonfmu's binary
                 # embeds Python objects, and unloading it can crash the interpreter later
@@ -577,7 +588,7 @@ def _fmu_error(inst, t, exc):
     return FmuStepError(inst.role, inst.path, t, detail)
 
 
-def run_scenario(scenario, progress=False, prepared=None):
+def run_scenario(scenario, progress=False, prepared=None, instances=None):
     """Run a scenario to its stop time (or until an FMU fails or a bound is exceeded).
 
     Parameters
@@ -588,6 +599,12 @@ def run_scenario(scenario, progress=False, prepared=None):
         False never.
     prepared : tuple, optional
         The result of :func:`prepare`; None means call it.
+    instances : dict, optional
+        A dict the caller keeps across runs of scenarios with the same FMU files (e.g. a
+        Monte Carlo worker), initially empty: after the run it holds the healthy instances,
+        terminated but not freed, and the next run resets them (``fmi2Reset``) instead of
+        instantiating anew. An instance that failed is dropped from it. None: fresh
+        instances, freed after the run.
 
     Returns
     -------
@@ -602,7 +619,21 @@ def run_scenario(scenario, progress=False, prepared=None):
         From :func:`prepare`, before anything is instantiated.
     """
     mds, recorded, warnings = prepared if prepared is not None else prepare(scenario)
-    instances = {role: _Instance(spec, mds[role]) for role, spec in scenario.fmus.items()}
+    kept = instances
+    instances = {}
+    for role, spec in scenario.fmus.items():
+        inst = kept.pop(role, None) if kept is not None else None
+        if inst is not None and (inst.path != spec.path or inst.md.guid != mds[role].guid):
+            inst.close()
+            inst = None
+        if inst is None:
+            inst = _Instance(spec, mds[role])
+        inst.spec = spec
+        instances[role] = inst
+    if kept:                            # roles the scenario no longer has
+        for inst in kept.values():
+            inst.close()
+        kept.clear()
     order = [instances[r] for r in gauss_seidel_order(instances)]
     links = {}
     for inst in order:
@@ -728,7 +759,9 @@ def run_scenario(scenario, progress=False, prepared=None):
         if bar is not None:
             bar.close()
         for inst in instances.values():
-            inst.close()
+            inst.close(keep=kept is not None)
+        if kept is not None:
+            kept.update({r: inst for r, inst in instances.items() if inst.slave is not None})
     wall = _time.perf_counter() - wall0
     if recorder is None:
         columns, units = list(recorded), [""] * len(recorded)
