@@ -2,7 +2,8 @@
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
-still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file.
+still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130 a
+Monte Carlo campaign interrupted (Ctrl-C; what finished is on disk, ``--resume`` continues).
 """
 
 import argparse
@@ -18,7 +19,7 @@ from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, list_scenarios, load
 
 __all__ = ["main", "build_parser"]
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def _positive_float(text):
@@ -94,30 +95,50 @@ def build_parser():
         "montecarlo", help="run a Monte Carlo campaign of a scenario on dask.distributed",
         description="Sample the uncertain start values declared in the scenario's "
                     "[montecarlo.parameters] table (docs/montecarlo.md) up front from "
-                    "numpy's Generator(PCG64(seed)), one row per run, and run each sample "
-                    "as a dask task (each worker process loads its own FMUs). Results go to "
-                    "OUT/<scenario name>_montecarlo/: runs.csv (index, sampled parameters, "
-                    "status, message, tracking metrics, wall time; failed and diverged runs "
-                    "included), summary.json (success rate, statistics of the tracking "
-                    "errors), histograms.png and scatter.png. Exit code 0 if every run "
-                    "completed or diverged, 1 if some run failed (an FMU error) or was lost, "
-                    "2 for a bad scenario, [montecarlo] table or option.",
-        epilog="Example: python -m orchestrator montecarlo montecarlo_hover --runs 64 "
-               "--workers 2 --seed 7")
+                    "numpy's Generator(PCG64(seed)), one row per run, and run the samples "
+                    "in dask tasks on a local cluster or an existing one (--scheduler; the "
+                    "FMU files travel with the work). Finished runs are written to "
+                    "OUT/<scenario name>_montecarlo/parts/ as they come: after Ctrl-C or a "
+                    "lost client, --resume runs only the missing runs. At the end: "
+                    "runs.parquet (units in the schema metadata) and runs.csv (index, "
+                    "sampled parameters, status, message, tracking metrics, wall time; "
+                    "failed and diverged runs included), summary.json (success rate, "
+                    "statistics of the tracking errors), histograms.png and scatter.png. "
+                    "Exit code 0 if every run completed or diverged, 1 if some run failed "
+                    "(an FMU error) or was lost, 2 for a bad scenario, [montecarlo] table, "
+                    "option, output folder or cluster, 130 if interrupted.",
+        epilog="Examples: python -m orchestrator montecarlo montecarlo_hover --runs 64 "
+               "--workers 2 --seed 7;  python -m orchestrator montecarlo my.toml --runs 5000 "
+               "--scheduler tcp://10.0.0.1:8786 --out /data/mc (and the same with --resume "
+               "after an interruption)")
     mc.add_argument("scenario", help="scenario file or shipped scenario name, with a "
                                      "[montecarlo] table")
     mc.add_argument("--runs", type=_positive_int, default=None,
-                    help="number of runs (default: [montecarlo] runs)")
+                    help="number of runs (default: [montecarlo] runs; on --resume the "
+                         "stored campaign's)")
     mc.add_argument("--seed", type=_nonnegative_int, default=None,
-                    help="seed of the PCG64 generator (default: [montecarlo] seed, else 0)")
+                    help="seed of the PCG64 generator (default: [montecarlo] seed, else 0; "
+                         "on --resume the stored campaign's)")
     where = mc.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_positive_int, default=2,
                        help="worker processes of the local dask cluster, one thread each "
                             "(default: %(default)s)")
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help="use an existing dask cluster, e.g. tcp://10.0.0.1:8786 (its "
-                            "workers must import 'orchestrator' and see the FMU files at the "
-                            "same paths)")
+                       help="use an existing dask cluster: tcp://HOST:PORT, or tls://HOST:PORT "
+                            "for a TLS-secured one (see --tls-*); its workers need this "
+                            "package installed, not the FMU files (docs/montecarlo.md)")
+    mc.add_argument("--tls-ca-file", default=None, metavar="PEM",
+                    help="with a tls:// scheduler: the certificate authority (else dask's "
+                         "distributed.comm.tls configuration applies)")
+    mc.add_argument("--tls-cert", default=None, metavar="PEM",
+                    help="with a tls:// scheduler: this client's certificate")
+    mc.add_argument("--tls-key", default=None, metavar="PEM",
+                    help="with a tls:// scheduler: this client's private key")
+    mc.add_argument("--resume", action="store_true",
+                    help="continue the campaign in OUT/<name>_montecarlo: run only the runs "
+                         "not on disk yet (same scenario, FMUs, runs, seed and stop time)")
+    mc.add_argument("--batch-size", type=_positive_int, default=None, metavar="N",
+                    help="runs per dask task (default: up to 8, fewer for small campaigns)")
     mc.add_argument("--out", default="results", type=Path,
                     help="parent directory of the results (default: %(default)s)")
     mc.add_argument("--fmu-dir", type=Path, default=None,
@@ -198,26 +219,62 @@ def _cmd_run(args):
     return EXIT_FAILED if result.status == "failed" else EXIT_OK
 
 
+def _resume_command(args):
+    import shlex
+    words = ["python", "-m", "orchestrator", "montecarlo", str(args.scenario),
+             "--out", str(args.out)]
+    for option, value in (("--fmu-dir", args.fmu_dir), ("--stop-time", args.stop_time),
+                          ("--scheduler", args.scheduler), ("--tls-ca-file", args.tls_ca_file),
+                          ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
+        if value is not None:
+            words += [option, str(value)]
+    if args.scheduler is None:
+        words += ["--workers", str(args.workers)]
+    return shlex.join(words + ["--resume"])
+
+
 def _cmd_montecarlo(args):
-    from .montecarlo import run_montecarlo, summarize, write_montecarlo
+    import signal
+
+    from .montecarlo import CampaignInterrupted, run_montecarlo, summarize, write_montecarlo
     scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
     if args.stop_time is not None:
         scenario = with_overrides(scenario, stop_time=args.stop_time)
     prepared = prepare(scenario)
-    mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
-                        scheduler=args.scheduler, progress=False if args.quiet else None,
-                        prepared=prepared)
+    resume = _resume_command(args)
+    tls = dict(tls_ca_file=args.tls_ca_file, tls_cert=args.tls_cert, tls_key=args.tls_key)
+
+    def terminate(signum, frame):       # a polite kill stops like Ctrl-C
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
+                            scheduler=args.scheduler, progress=False if args.quiet else None,
+                            prepared=prepared, out_dir=args.out, resume=args.resume,
+                            resume_command=resume, batch_size=args.batch_size, tls=tls)
+    except CampaignInterrupted as exc:
+        print(f"{exc}; resume with:\n  {resume}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     target = write_montecarlo(mc, args.out, plots=not args.no_plots)
     s = summarize(mc)
     if not args.quiet:
-        print(f"{scenario.name}: {s['runs']} runs on {s['workers']} worker(s) in "
-              f"{mc.wall_time:.3g} s ({s['runs_per_second']:.3g} runs/s), seed {mc.seed}; "
-              f"success rate {s['success_rate']:.3g} ({s['status_counts']})")
+        ran = sum(x["runs"] for x in mc.sessions[-1:])
+        done_before = f", {mc.resumed} found done on disk" if mc.resumed else ""
+        print(f"{scenario.name}: {s['runs']} runs ({ran} run now on {mc.workers} worker(s) in "
+              f"{mc.wall_time:.3g} s{done_before}), seed {mc.seed}; success rate "
+              f"{s['success_rate']:.3g} ({s['status_counts']})")
         for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz", "max_abs_chi_error_deg"):
             st = s["statistics"][key]
             if st["n"]:
                 print(f"  {key}: mean {st['mean']:.3g}, std {st['std']:.3g}, p5 {st['p5']:.3g}, "
                       f"p50 {st['p50']:.3g}, p95 {st['p95']:.3g}")
+    lost = [r for r in mc.rows if r["status"] == "lost"]
+    if lost:
+        print(f"{len(lost)} run(s) lost with their workers (not written as done); run them "
+              f"again with:\n  {resume}", file=sys.stderr)
     print(f"results written to {target}")
     bad = [r for r in mc.rows if r["status"] in ("failed", "error", "lost")]
     return EXIT_FAILED if bad else EXIT_OK

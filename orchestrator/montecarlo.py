@@ -16,16 +16,17 @@ Every parameter is sampled up front in the client from ``numpy.random.Generator(
 one row per run index (row i is drawn before row i + 1, so the first k rows do not depend
 on the number of runs, and nothing depends on the number of workers or the completion
 order). Each run is the scenario with those start values, run by
-:func:`orchestrator.master.run_scenario` inside a dask task: each worker process loads its
-own FMU instances. A run that fails, diverges or is lost with its worker is recorded with
-its status and message. Results: ``<out>/<name>_montecarlo/runs.csv``, ``summary.json``,
-``histograms.png``, ``scatter.png``.
+:func:`orchestrator.master.run_scenario` inside a dask task of a batch of runs
+(:mod:`orchestrator.montecarlo_cluster`: the FMUs' bytes travel to the workers, each worker
+keeps its FMU instances and resets them between runs). A run that fails, diverges or is
+lost with its worker is recorded with its status and message. Finished runs are written to
+``<out>/<name>_montecarlo/parts/`` as they come (:mod:`orchestrator.montecarlo_store`), so
+an interrupted campaign resumes where it stopped; at the end ``runs.parquet``,
+``runs.csv``, ``summary.json``, ``histograms.png`` and ``scatter.png``.
 """
 
-import csv
 import dataclasses
 import json
-import logging
 import math
 import time as _time
 from dataclasses import dataclass
@@ -34,11 +35,13 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OrchestratorError, ScenarioError
+from .montecarlo_store import METRIC_UNITS
 from .scenario import closest, effective_start
 
 __all__ = ["DISTRIBUTIONS", "MonteCarloParameter", "MonteCarloPlan", "MonteCarloResult",
-           "parse_montecarlo", "sample", "scenario_for_run", "run_one", "run_montecarlo",
-           "write_montecarlo", "runs_per_second", "METRIC_KEYS"]
+           "CampaignInterrupted", "parse_montecarlo", "sample", "scenario_for_run", "run_one",
+           "run_montecarlo", "write_montecarlo", "summarize", "runs_per_second",
+           "default_batch_size", "METRIC_KEYS", "DISTURBANCE_KEYS"]
 
 # dist -> form -> (required keys, optional keys with defaults)
 DISTRIBUTIONS = {
@@ -300,8 +303,23 @@ def _short(text):
     return text if len(text) <= _MESSAGE_CHARS else text[:_MESSAGE_CHARS - 3] + "..."
 
 
-def run_one(index, scenario, names, values):
+def run_one(index, scenario, names, values, prepared=None, instances=None):
     """One Monte Carlo run (executed in a dask worker; also callable directly).
+
+    Parameters
+    ----------
+    index : int
+    scenario : Scenario
+    names : list of str
+        Sampled parameters, ``role.variable``.
+    values : sequence of float
+        Their values for this run.
+    prepared : tuple, optional
+        :func:`orchestrator.master.prepare` of ``scenario`` (valid for every run: the
+        samples change start values only); None means call it.
+    instances : dict, optional
+        FMU instances kept between runs (:func:`orchestrator.master.run_scenario`); None:
+        fresh instances.
 
     Returns
     -------
@@ -322,7 +340,7 @@ def run_one(index, scenario, names, values):
     metrics = dict.fromkeys(METRIC_KEYS + (DISTURBANCE_KEYS if gust else ()))
     try:
         sc = scenario_for_run(scenario, names, values)
-        result = run_scenario(sc, progress=False)
+        result = run_scenario(sc, progress=False, prepared=prepared, instances=instances)
         row.update(status=result.status, message=_short(result.message),
                    end_time=result.end_time,
                    failed_fmu=result.error.role if result.error is not None else "")
@@ -339,11 +357,49 @@ def run_one(index, scenario, names, values):
     return row
 
 
+class CampaignInterrupted(OrchestratorError):
+    """The campaign was stopped (Ctrl-C); what finished is on disk.
+
+    Attributes: ``target`` (the campaign's folder), ``done`` and ``runs`` (runs finished of
+    the campaign's total)."""
+
+    def __init__(self, target, done, runs):
+        self.target, self.done, self.runs = target, done, runs
+        super().__init__(f"interrupted: {done} of {runs} runs are on disk in {target}")
+
+
 @dataclass
 class MonteCarloResult:
-    """A campaign: ``rows`` (one dict per run, sorted by index), ``names`` (sampled
-    parameters), ``samples`` (runs x parameters), ``seed``, ``wall_time`` (s, from the first
-    submission to the last result), ``workers`` and ``scenario``."""
+    """A campaign.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    names : list of str
+        Sampled parameters.
+    samples : numpy.ndarray
+        Runs x parameters.
+    seed : int
+    rows : list of dict
+        One per run, sorted by index (read back from the campaign's folder).
+    wall_time : float
+        Seconds of this session from the first submission to the last result.
+    workers : int
+        Workers when the session started.
+    target : pathlib.Path or None
+        The campaign's folder (None: run without ``out_dir``, in a temporary folder).
+    schema : pyarrow.Schema
+        Of the runs table, with the units.
+    sessions : list of dict
+        Every session of the campaign (``campaign.json``), this one last.
+    resumed : int
+        Runs found done on disk when this session started.
+    duplicates : int
+        Results of a run that arrived more than once and were dropped (dask may deliver
+        a result twice only in rare failure cases; a run is written once).
+    time_to_first_run : float or None
+        Seconds from the start of :func:`run_montecarlo` to the first finished run.
+    """
 
     scenario: object
     names: list
@@ -352,86 +408,168 @@ class MonteCarloResult:
     rows: list
     wall_time: float
     workers: int
+    target: Path | None = None
+    schema: object = None
+    sessions: list = dataclasses.field(default_factory=list)
+    resumed: int = 0
+    duplicates: int = 0
+    time_to_first_run: float | None = None
 
     @property
     def statuses(self):
         return [r["status"] for r in self.rows]
 
 
-def _client(workers, scheduler):
-    from dask.distributed import Client, LocalCluster
-    if scheduler:
-        return Client(scheduler), None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+def _columns(names, gust):
+    return (["index"] + list(names) + ["status", "message", "end_time", "failed_fmu"]
+            + list(METRIC_KEYS) + (list(DISTURBANCE_KEYS) if gust else []) + ["wall_time_s"])
 
 
-def _n_workers(client):
-    try:
-        return len(client.scheduler_info(n_workers=-1)["workers"])
-    except TypeError:                           # older distributed
-        return len(client.scheduler_info()["workers"])
+def _units(names, mds):
+    from .master import _unit
+    units = {"end_time": "s", "wall_time_s": "s", **METRIC_UNITS}
+    for name in names:
+        role, var = name.split(".")
+        units[name] = _unit({v.name: v for v in mds[role].modelVariables}, role, var)
+    return units
 
 
-def _execute(client, scenario, names, samples, progress):
-    from dask.distributed import as_completed
-    futures = {}
-    for i, values in enumerate(samples):
-        fut = client.submit(run_one, i, scenario, names, values.tolist(), pure=False,
-                            key=f"mc-{scenario.name}-{i}-{_time.monotonic_ns()}")
-        futures[fut] = i
-    rows = {}
+def _lost_row(index, names, values, exc):
+    return {"index": int(index), **{n: float(v) for n, v in zip(names, values)},
+            "status": "lost", "message": _short(f"{type(exc).__name__}: {exc}"),
+            "end_time": None, "failed_fmu": "", "wall_time_s": None}
+
+
+def default_batch_size(runs, threads):
+    """Runs per dask task: enough to make the per-task overhead small (up to 8), few enough
+    that every worker thread gets about 16 tasks (so a small campaign still spreads)."""
+    return max(1, min(8, runs // max(1, 16 * threads)))
+
+
+def _execute(client, bundle, samples, todo, store, batch_size, progress, label,
+             flush_seconds, on_first):
+    from collections import deque
+
+    from dask.distributed import wait
+
+    from .montecarlo_cluster import cluster_threads, run_batch
+    queue = deque(todo[i:i + batch_size] for i in range(0, len(todo), batch_size))
+    inflight = {}
+    lost = {}
+    counts = {}
+    session = f"{bundle.token[:12]}-{_time.time_ns():x}"
+    serial = [0]
+
+    def submit(batch):
+        serial[0] += 1
+        items = [(int(i), samples[i].tolist()) for i in batch]
+        fut = client.submit(run_batch, bundle.plugin_name, items, pure=False,
+                            key=f"fwmav-mc-{session}-{serial[0]}-{batch[0]}")
+        inflight[fut] = batch
+
     bar = None
     if progress is not False:
         import sys
 
         from tqdm import tqdm
-        bar = tqdm(total=len(futures), unit="run", file=sys.stderr, desc=scenario.name,
-                   disable=None if progress is None else False)
+        bar = tqdm(total=store.runs, initial=store.n_done, unit="run", file=sys.stderr,
+                   desc=label, disable=None if progress is None else False)
     try:
-        for fut in as_completed(list(futures)):
-            i = futures[fut]
+        while queue or inflight:
+            slots = 2 * cluster_threads(client)[1] + 2
+            while queue and len(inflight) < slots:
+                submit(queue.popleft())
             try:
-                row = fut.result()
-            except Exception as exc:            # the worker died (KilledWorker) or similar
-                row = {"index": i, **{n: float(v) for n, v in zip(names, samples[i])},
-                       "status": "lost", "message": _short(f"{type(exc).__name__}: {exc}"),
-                       "end_time": None, "failed_fmu": "", "wall_time_s": None}
-            rows[i] = row
-            if bar is not None:
-                bar.update(1)
-                done = sum(r["status"] == "completed" for r in rows.values())
-                bar.set_postfix_str(f"{done}/{len(rows)} completed")
+                done = wait(list(inflight), timeout=flush_seconds,
+                            return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                done = ()
+            for fut in done:
+                batch = inflight.pop(fut)
+                try:
+                    rows = fut.result()
+                except Exception as exc:        # its worker died (KilledWorker) or similar
+                    if len(batch) > 1:          # again one run per task: lose only the culprit
+                        queue.extendleft([i] for i in reversed(batch))
+                    else:
+                        lost[batch[0]] = _lost_row(batch[0], bundle.names, samples[batch[0]],
+                                                   exc)
+                        counts["lost"] = counts.get("lost", 0) + 1
+                        if bar is not None:
+                            bar.update(1)
+                    continue
+                finally:
+                    fut.release()
+                for row in rows:
+                    if store.add(row):
+                        counts[row["status"]] = counts.get(row["status"], 0) + 1
+                        if bar is not None:
+                            bar.update(1)
+                on_first()
+            store.flush()
+            if bar is not None and done:
+                bar.set_postfix_str(", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    except KeyboardInterrupt:
+        if inflight:
+            try:
+                client.cancel(list(inflight), force=True)
+            except Exception:
+                pass
+        raise
     finally:
         if bar is not None:
             bar.close()
-    return [rows[i] for i in sorted(rows)]
+    return lost
+
+
+def _stored_campaign(out_dir, name):
+    import json
+    path = Path(out_dir) / f"{name}_montecarlo" / "campaign.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, client=None,
-                   progress=None, prepared=None):
-    """Run a Monte Carlo campaign.
+                   progress=None, prepared=None, out_dir=None, resume=False,
+                   resume_command=None, batch_size=None, tls=None, flush_seconds=1.0):
+    """Run a Monte Carlo campaign, writing each batch of finished runs to disk.
 
     Parameters
     ----------
     scenario : Scenario
     runs : int, optional
-        Number of runs; None means ``[montecarlo] runs``.
+        Number of runs; None means ``[montecarlo] runs`` (on resume: the stored campaign's).
     seed : int, optional
-        None means ``[montecarlo] seed`` (default 0).
+        None means ``[montecarlo] seed``, default 0 (on resume: the stored campaign's).
     workers : int, optional
         Worker processes of the LocalCluster started when neither ``scheduler`` nor
         ``client`` is given (one thread each).
     scheduler : str, optional
-        Address of an existing dask scheduler (``tcp://host:port``); its workers must be
-        able to import ``orchestrator`` and read the FMU files at the same paths.
+        Address of an existing dask scheduler, ``tcp://host:port`` or ``tls://host:port``.
+        Its workers need this package installed; the FMU files travel with the work.
     client : dask.distributed.Client, optional
         Use this client (and its cluster) as is.
     progress : bool or None, optional
-        tqdm bar over the completed runs: True always, None if stderr is a TTY, False never.
+        tqdm bar over the finished runs: True always, None if stderr is a TTY, False never.
     prepared : tuple, optional
         :func:`orchestrator.master.prepare` of the scenario; None means call it.
+    out_dir : str or pathlib.Path, optional
+        Parent of the campaign's folder ``<name>_montecarlo`` (parts written as runs
+        finish, ``campaign.json``; see :mod:`orchestrator.montecarlo_store`). None: a
+        temporary folder, removed at the end.
+    resume : bool, optional
+        Continue the campaign in ``out_dir``: run only the runs not on disk yet.
+    resume_command : str, optional
+        The command line that resumes, for the messages.
+    batch_size : int, optional
+        Runs per dask task; None means :func:`default_batch_size`.
+    tls : dict, optional
+        ``tls_ca_file``, ``tls_cert``, ``tls_key`` for a ``tls://`` scheduler
+        (:func:`orchestrator.montecarlo_cluster.open_client`).
+    flush_seconds : float, optional
+        Finished runs wait at most about this long in memory before they are written.
 
     Returns
     -------
@@ -441,10 +579,26 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
     ------
     ScenarioError
         On a bad ``[montecarlo]`` table, or no number of runs.
+    OrchestratorError
+        A bad cluster option, an unreachable scheduler, or a campaign folder that does not
+        fit (``resume`` without a campaign, or another campaign).
+    CampaignInterrupted
+        On Ctrl-C (KeyboardInterrupt): the finished runs are on disk.
     """
+    import hashlib
+    import shutil
+    import tempfile
+
     from .master import prepare
+    from .montecarlo_cluster import BundlePlugin, CampaignBundle, cluster_threads, open_client
+    from .montecarlo_store import RunStore, table_schema
+    t_start = _time.perf_counter()
     mds = (prepared or prepare(scenario))[0]
     plan = parse_montecarlo(scenario, mds)
+    stored = _stored_campaign(out_dir, scenario.name) if resume and out_dir is not None else None
+    if stored is not None:
+        runs = stored.get("runs") if runs is None else runs
+        seed = stored.get("seed") if seed is None else seed
     runs = runs if runs is not None else plan.runs
     if runs is None or isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ScenarioError(f"{scenario.label}: number of runs {runs!r}: give --runs N (>= 1) "
@@ -452,25 +606,90 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
     seed = plan.seed if seed is None else seed
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"seed = {seed!r}: must be an integer >= 0")
-    if client is None and scheduler is None and (not isinstance(workers, int) or workers < 1):
+    if client is None and scheduler is None and (
+            isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
+    if batch_size is not None and (isinstance(batch_size, bool) or
+                                   not isinstance(batch_size, int) or batch_size < 1):
+        raise OrchestratorError(f"batch_size = {batch_size!r}: must be an integer >= 1")
     samples = sample(plan, runs, seed)
-    own = client is None
-    cluster = None
-    if own:
-        client, cluster = _client(workers, scheduler)
+    bundle = CampaignBundle.from_scenario(scenario, plan.names,
+                                          hashlib.sha256(samples.tobytes()).hexdigest())
+    gust = _has_gust(scenario)
+    columns = _columns(plan.names, gust)
+    units = _units(plan.names, mds)
+    identity = dict(scenario=scenario.name, fingerprint=bundle.token, runs=runs, seed=seed,
+                    parameters=plan.names, columns=columns)
+    schema = table_schema(columns, units, metadata=dict(
+        scenario=scenario.name, seed=seed, runs=runs, fingerprint=bundle.token,
+        parameters=[dict(name=p.name, dist=p.dist, form=p.form, args=p.args,
+                         nominal=p.nominal) for p in plan.parameters]))
+    scratch = None
+    if out_dir is None:
+        scratch = Path(tempfile.mkdtemp(prefix="fwmav-mc-"))
+        target = scratch / f"{scenario.name}_montecarlo"
+    else:
+        target = Path(out_dir) / f"{scenario.name}_montecarlo"
     try:
-        n_workers = _n_workers(client)
-        t0 = _time.perf_counter()
-        rows = _execute(client, scenario, plan.names, samples, progress)
-        wall = _time.perf_counter() - t0
+        store = RunStore(target, identity, schema, resume, resume_command, flush_seconds)
+        resumed = store.n_done
+        todo = [i for i in range(runs) if not store.done[i]]
+        first = [None]
+
+        def on_first():
+            if first[0] is None:
+                first[0] = _time.perf_counter() - t_start
+
+        own = client is None
+        cluster = None
+        lost, n_workers, wall, interrupted = {}, 0, 0.0, False
+        try:
+            if todo:
+                if own:
+                    client, cluster = open_client(workers, scheduler, **(tls or {}))
+                n_workers, threads, _ = cluster_threads(client)
+                client.register_plugin(BundlePlugin(bundle), name=bundle.plugin_name)
+                try:
+                    t0 = _time.perf_counter()
+                    lost = _execute(client, bundle, samples, todo, store,
+                                    batch_size or default_batch_size(len(todo), threads),
+                                    progress, scenario.name, flush_seconds, on_first)
+                    wall = _time.perf_counter() - t0
+                finally:
+                    try:
+                        client.unregister_worker_plugin(bundle.plugin_name)
+                    except Exception:
+                        pass
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            complete = not interrupted and not lost and store.n_done == runs
+            store.finish_session(wall if not interrupted else _time.perf_counter() - t_start,
+                                 n_workers, interrupted, complete)
+            if own and client is not None:
+                try:
+                    client.close()
+                    if cluster is not None:
+                        cluster.close()
+                except Exception:
+                    pass
+        if interrupted:
+            raise CampaignInterrupted(target, store.n_done, runs)
+        rows = {r["index"]: r for r in store.read_rows()}
+        rows.update({i: r for i, r in lost.items() if i not in rows})
+        return MonteCarloResult(
+            scenario=scenario, names=plan.names, samples=samples, seed=seed,
+            rows=[rows[i] for i in sorted(rows)], wall_time=wall, workers=n_workers,
+            target=None if scratch else target, schema=schema, sessions=store.sessions,
+            resumed=resumed, duplicates=store.duplicates, time_to_first_run=first[0])
     finally:
-        if own:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    return MonteCarloResult(scenario=scenario, names=plan.names, samples=samples, seed=seed,
-                            rows=rows, wall_time=wall, workers=n_workers)
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _has_gust(scenario):
+    from .disturbance import has_disturbance
+    return has_disturbance(scenario)
 
 
 def _stats(values):
@@ -494,19 +713,24 @@ def metric_columns(mc):
 
 def summarize(mc):
     """The ``summary.json`` content of a campaign, as a dict: counts by status, success
-    rate (share of ``completed`` runs), wall time, runs/s, and the statistics (n, mean,
-    std, min, p5, p25, p50, p75, p95, max) of each metric over the completed runs."""
+    rate (share of ``completed`` runs), wall time and runs/s (over every session of the
+    campaign: runs run / seconds), the sessions, and the statistics (n, mean, std, min, p5,
+    p25, p50, p75, p95, max) of each metric over the completed runs."""
     n = len(mc.rows)
     counts = {}
     for s in mc.statuses:
         counts[s] = counts.get(s, 0) + 1
     completed = [r for r in mc.rows if r["status"] == "completed"]
     sc = mc.scenario
+    sessions = mc.sessions or [dict(runs=n, wall_time_s=mc.wall_time, workers=mc.workers)]
+    wall = sum(s["wall_time_s"] or 0.0 for s in sessions)
+    ran = sum(s["runs"] for s in sessions)
     return dict(
         scenario=sc.name, source=str(sc.source) if sc.source else None, runs=n,
         seed=mc.seed, workers=mc.workers, parameters=mc.names,
         status_counts=counts, success_rate=(len(completed) / n) if n else None,
-        wall_time_s=mc.wall_time, runs_per_second=(n / mc.wall_time) if mc.wall_time else None,
+        wall_time_s=wall, runs_per_second=(ran / wall) if wall else None,
+        sessions=len(sessions), time_to_first_run_s=mc.time_to_first_run,
         stop_time=sc.stop_time, stepping=sc.stepping, step=sc.step,
         statistics_over="completed runs",
         statistics={k: _stats([r.get(k) for r in completed]) for k in metric_columns(mc)},
@@ -515,40 +739,27 @@ def summarize(mc):
     )
 
 
-def _cell(value):
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return "" if not math.isfinite(value) else repr(value)
-    return str(value)
-
-
 def write_montecarlo(mc, out_dir, plots=True):
-    """Write ``<out_dir>/<name>_montecarlo/`` : ``runs.csv`` (one row per run: index,
-    sampled parameters, status, message, end time, failed FMU role, metrics, wall time),
-    ``summary.json`` and, if ``plots``, ``histograms.png`` and ``scatter.png``.
+    """Write ``<out_dir>/<name>_montecarlo/``: ``runs.parquet`` (units in the schema's
+    metadata) and ``runs.csv`` (one row per run: index, sampled parameters, status, message,
+    end time, failed FMU role, metrics, wall time), ``summary.json`` and, if ``plots``,
+    ``histograms.png`` and ``scatter.png``.
 
     Returns
     -------
     pathlib.Path
         The campaign's directory.
     """
+    from .montecarlo_store import write_table_files
     target = Path(out_dir) / f"{mc.scenario.name}_montecarlo"
     target.mkdir(parents=True, exist_ok=True)
-    columns = (["index"] + mc.names + ["status", "message", "end_time", "failed_fmu"]
-               + metric_columns(mc) + ["wall_time_s"])
-    with open(target / "runs.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(columns)
-        for r in mc.rows:
-            writer.writerow([_cell(r.get(c)) for c in columns])
+    write_table_files(mc.rows, target, mc.schema)
     with open(target / "summary.json", "w") as fh:
         json.dump(summarize(mc), fh, indent=2, allow_nan=False, default=str)
         fh.write("\n")
     if plots and mc.rows:
         _plot(mc, target)
     return target
-
 
 def _plot(mc, target):
     import matplotlib
@@ -597,8 +808,8 @@ def _plot(mc, target):
     plt.close(fig)
 
 
-def runs_per_second(scenario, runs, workers):
-    """Throughput of Monte Carlo runs on a LocalCluster of ``workers`` processes.
+def runs_per_second(scenario, runs, workers=2, scheduler=None, batch_size=None):
+    """Throughput of Monte Carlo runs.
 
     Parameters
     ----------
@@ -608,29 +819,37 @@ def runs_per_second(scenario, runs, workers):
         Runs to time (the scenario's ``[montecarlo]`` parameters are sampled, or the
         nominal scenario if it has none).
     workers : int
+        Worker processes of a new LocalCluster (when ``scheduler`` is None).
+    scheduler : str, optional
+        An existing cluster's address instead.
+    batch_size : int, optional
+        Runs per task (:func:`default_batch_size` if None).
 
     Returns
     -------
     float
         ``runs`` / seconds from the first submission to the last result. Not counted: the
-        cluster's start-up and one warm-up run per worker (each worker's first FMU load:
-        imports and the numba cache), so this is the steady-state rate.
+        cluster's start-up and a warm-up campaign of two runs per worker thread (each
+        worker's first FMU load: imports and the numba cache); counted: the campaign's own
+        set-up on each worker (FMU bytes written, scenario prepared, FMUs instantiated).
     """
     from .master import prepare
+    from .montecarlo_cluster import cluster_threads, open_client
     from .scenario import load_scenario
     if not hasattr(scenario, "fmus"):
         scenario = load_scenario(scenario)
     prepared = prepare(scenario)
-    client, cluster = _client(workers, None)
+    client, cluster = open_client(workers, scheduler)
     try:
-        client.wait_for_workers(workers)
-        nominal = dataclasses.replace(scenario, montecarlo=None)
-        for addr in list(client.scheduler_info()["workers"]):
-            client.submit(run_one, -1, nominal, [], [], pure=False, workers=[addr],
-                          allow_other_workers=False).result()
+        if cluster is not None:
+            client.wait_for_workers(workers)
+        threads = cluster_threads(client)[1]
+        run_montecarlo(scenario, runs=2 * threads, client=client, progress=False,
+                       prepared=prepared, batch_size=1)
         mc = run_montecarlo(scenario, runs=runs, client=client, progress=False,
-                            prepared=prepared)
+                            prepared=prepared, batch_size=batch_size)
     finally:
         client.close()
-        cluster.close()
+        if cluster is not None:
+            cluster.close()
     return runs / mc.wall_time

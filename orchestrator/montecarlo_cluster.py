@@ -1,0 +1,267 @@
+"""Monte Carlo on dask.distributed: the cluster, the FMUs' bytes and the worker's side.
+
+- :func:`open_client` starts a ``LocalCluster`` or connects to an existing scheduler
+  (``tcp://`` or TLS-secured ``tls://``, with dask's own :class:`distributed.Security`).
+- :class:`CampaignBundle` is what a worker needs to run the campaign's samples: the
+  scenario with each FMU path replaced by its file name, the sampled parameters' names, and
+  each FMU file's bytes keyed by their SHA-256. It travels in a :class:`BundlePlugin` (a
+  dask ``WorkerPlugin``): the scheduler keeps it and hands it to every worker once, also to
+  workers that join or are restarted later. So a worker needs the installed package but
+  none of the client's paths.
+- :func:`run_batch` is the task: it runs a batch of samples on one worker. Each worker
+  writes each FMU once into its local directory (by SHA-256), prepares the scenario once
+  per campaign, and keeps its FMU instances from run to run (``fmi2Reset`` between runs,
+  :func:`orchestrator.master.run_scenario`'s ``instances``), one set per worker thread.
+"""
+
+import dataclasses
+import hashlib
+import os
+import re
+import threading
+from pathlib import Path
+
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from .errors import OrchestratorError
+
+__all__ = ["CampaignBundle", "BundlePlugin", "open_client", "run_batch", "cluster_threads",
+           "check_address"]
+
+_ADDRESS = re.compile(r"^(?:(tcp|tls)://)?(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})$")
+
+
+@dataclasses.dataclass(frozen=True)
+class CampaignBundle:
+    """What the workers need to run a campaign's samples.
+
+    Parameters
+    ----------
+    token : str
+        Identifies the campaign (the fingerprint of the scenario, FMUs and samples).
+    scenario : Scenario
+        With every ``fmus.<role>.path`` replaced by the bare file name and ``source`` by
+        its file name (labels only): no path of the client.
+    names : list of str
+        Sampled parameters, ``role.variable``.
+    fmu_digests : dict of str to str
+        SHA-256 of each role's FMU file.
+    blobs : dict of str to bytes
+        The FMU files' bytes by SHA-256.
+    """
+
+    token: str
+    scenario: object
+    names: list
+    fmu_digests: dict
+    blobs: dict
+
+    @classmethod
+    def from_scenario(cls, scenario, names, samples_digest):
+        """Read the scenario's FMU files; the token hashes the portable scenario, the FMUs'
+        bytes, the parameter names and ``samples_digest``."""
+        blobs, digests, fmus = {}, {}, {}
+        for role, spec in scenario.fmus.items():
+            data = Path(spec.path).read_bytes()
+            sha = hashlib.sha256(data).hexdigest()
+            blobs[sha] = data
+            digests[role] = sha
+            fmus[role] = dataclasses.replace(spec, path=Path(Path(spec.path).name))
+        source = Path(scenario.source.name) if scenario.source is not None else None
+        portable = dataclasses.replace(scenario, fmus=fmus, source=source)
+        h = hashlib.sha256()
+        h.update(repr(dataclasses.replace(portable, source=None)).encode())
+        h.update(repr(sorted(digests.items())).encode())
+        h.update(repr(list(names)).encode())
+        h.update(samples_digest.encode())
+        return cls(h.hexdigest(), portable, list(names), digests, blobs)
+
+    @property
+    def plugin_name(self):
+        return f"fwmav-campaign-{self.token[:24]}"
+
+
+class BundlePlugin(WorkerPlugin):
+    """Carries a :class:`CampaignBundle` to every worker (see the module's docstring)."""
+
+    idempotent = True
+
+    def __init__(self, bundle):
+        self.bundle = bundle
+
+    def teardown(self, worker):
+        _CAMPAIGNS.pop(self.bundle.token, None)
+
+
+class _WorkerCampaign:
+    """A campaign on one worker: the scenario at the worker's FMU copies, prepared once."""
+
+    def __init__(self, bundle, local_directory):
+        from .master import prepare
+        cache = Path(local_directory) / "fwmav-fmus"
+        fmus = {}
+        for role, spec in bundle.scenario.fmus.items():
+            sha = bundle.fmu_digests[role]
+            path = cache / sha / spec.path.name
+            data = bundle.blobs[sha]
+            if not (path.is_file() and path.stat().st_size == len(data)):
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+                tmp.write_bytes(data)
+                os.replace(tmp, path)
+            fmus[role] = dataclasses.replace(spec, path=path)
+        self.scenario = dataclasses.replace(bundle.scenario, fmus=fmus)
+        self.names = bundle.names
+        self.prepared = prepare(self.scenario)
+
+
+_CAMPAIGNS = {}                 # token -> _WorkerCampaign, in this worker process
+_CAMPAIGNS_LOCK = threading.Lock()
+_KEPT = threading.local()       # .instances: this thread's FMU instances, kept between runs
+
+
+def _worker_campaign(plugin_name):
+    from distributed import get_worker
+    worker = get_worker()
+    plugin = worker.plugins.get(plugin_name)
+    if plugin is None:
+        raise RuntimeError(f"worker {worker.address} has no plugin {plugin_name!r} (the "
+                           "campaign's FMUs): was it unregistered?")
+    bundle = plugin.bundle
+    with _CAMPAIGNS_LOCK:
+        state = _CAMPAIGNS.get(bundle.token)
+        if state is None:
+            while len(_CAMPAIGNS) >= 4:             # older campaigns of a long-lived worker
+                _CAMPAIGNS.pop(next(iter(_CAMPAIGNS)))
+            state = _CAMPAIGNS[bundle.token] = _WorkerCampaign(bundle, worker.local_directory)
+    return state
+
+
+def run_batch(plugin_name, items):
+    """The dask task: run ``items`` ((index, sampled values) pairs) on this worker.
+
+    Returns
+    -------
+    list of dict
+        :func:`orchestrator.montecarlo.run_one`'s row of each item, in order.
+    """
+    from .montecarlo import run_one
+    state = _worker_campaign(plugin_name)
+    if not hasattr(_KEPT, "instances"):
+        _KEPT.instances = {}
+    return [run_one(index, state.scenario, state.names, values, prepared=state.prepared,
+                    instances=_KEPT.instances) for index, values in items]
+
+
+def _probe():
+    import orchestrator.montecarlo  # noqa: F401  (the workers must import the package)
+    return True
+
+
+def check_address(address):
+    """``address`` if it is ``tcp://HOST:PORT``, ``tls://HOST:PORT`` or ``HOST:PORT`` (tcp),
+    else OrchestratorError naming it."""
+    if not isinstance(address, str) or not _ADDRESS.match(address.strip()):
+        raise OrchestratorError(f"--scheduler {address!r}: must be tcp://HOST:PORT or "
+                                "tls://HOST:PORT (e.g. tcp://10.0.0.1:8786)")
+    return address.strip()
+
+
+def _security(address, tls_ca_file, tls_cert, tls_key):
+    given = {"--tls-ca-file": tls_ca_file, "--tls-cert": tls_cert, "--tls-key": tls_key}
+    if not any(given.values()):
+        return None                     # tcp://, or tls:// with dask's configuration
+    if not address.startswith("tls://"):
+        raise OrchestratorError(f"{', '.join(k for k, v in given.items() if v)} need a "
+                                f"tls:// scheduler address (got {address!r})")
+    missing = [k for k, v in given.items() if not v]
+    if missing:
+        raise OrchestratorError(f"TLS needs --tls-ca-file, --tls-cert and --tls-key "
+                                f"(missing {', '.join(missing)})")
+    for option, path in given.items():
+        if not Path(path).is_file():
+            raise OrchestratorError(f"{option} {str(path)!r}: file not found")
+    from distributed import Security
+    return Security(tls_ca_file=str(tls_ca_file), tls_client_cert=str(tls_cert),
+                    tls_client_key=str(tls_key), require_encryption=True)
+
+
+def cluster_threads(client):
+    """Worker threads of the cluster now: (number of workers, total threads, workers with
+    more than one thread)."""
+    try:
+        workers = client.scheduler_info(n_workers=-1)["workers"]
+    except TypeError:                           # older distributed
+        workers = client.scheduler_info()["workers"]
+    threads = [w.get("nthreads", 1) for w in workers.values()]
+    return len(workers), sum(threads), [a for a, w in workers.items() if w.get("nthreads", 1) > 1]
+
+
+def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_key=None,
+                connect_timeout=20.0, workers_timeout=60.0):
+    """A dask client: a new ``LocalCluster`` of ``workers`` processes (one thread each), or
+    the existing cluster at ``scheduler``.
+
+    Parameters
+    ----------
+    workers : int
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` or ``tls://HOST:PORT``. With ``tls://`` and no ``tls_*`` file,
+        dask's configuration applies (``distributed.comm.tls.ca-file``,
+        ``distributed.comm.tls.client.cert`` / ``.key``, e.g. from
+        ``DASK_DISTRIBUTED__COMM__TLS__CA_FILE``).
+    tls_ca_file, tls_cert, tls_key : str or pathlib.Path, optional
+        PEM files: the certificate authority, and this client's certificate and key
+        (:class:`distributed.Security`, encryption required).
+    connect_timeout, workers_timeout : float
+        Seconds to reach the scheduler, and for a first worker to be there.
+
+    Returns
+    -------
+    (client, cluster)
+        ``cluster`` is None for an existing scheduler.
+
+    Raises
+    ------
+    OrchestratorError
+        A bad address or TLS file, the scheduler unreachable, no worker, or workers that
+        cannot import this package.
+    """
+    import logging
+
+    from distributed import Client, LocalCluster
+    if scheduler is None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+        return Client(cluster), cluster
+    address = check_address(scheduler)
+    security = _security(address, tls_ca_file, tls_cert, tls_key)
+    try:
+        client = Client(address, security=security, timeout=connect_timeout)
+    except Exception as exc:
+        tls = " (tls://: give --tls-ca-file, --tls-cert and --tls-key, or dask's " \
+              "distributed.comm.tls configuration)" if address.startswith("tls://") else ""
+        raise OrchestratorError(f"cannot connect to the dask scheduler at {address} within "
+                                f"{connect_timeout:g} s{tls}: {type(exc).__name__}: "
+                                f"{exc}") from None
+    try:
+        try:
+            client.wait_for_workers(1, timeout=workers_timeout)
+        except Exception:
+            raise OrchestratorError(
+                f"no dask worker joined the scheduler at {address} within "
+                f"{workers_timeout:g} s: start workers with 'dask worker {address} "
+                "--nthreads 1' (docs/montecarlo.md)") from None
+        try:
+            client.run(_probe)
+        except Exception as exc:
+            raise OrchestratorError(
+                f"the workers of {address} cannot run this package's code ({type(exc).__name__}: "
+                f"{exc}); install fwmav-cosim (pip install) in every worker's Python "
+                "environment (docs/montecarlo.md)") from None
+    except BaseException:
+        client.close()
+        raise
+    return client, None

@@ -1,0 +1,295 @@
+"""A Monte Carlo campaign's results on disk, written as the runs finish.
+
+``<out>/<name>_montecarlo/``:
+
+- ``campaign.json``: what the campaign is (scenario, ``fingerprint`` of the scenario, FMUs
+  and samples, runs, seed, parameters, columns), whether it is ``complete``, and one entry
+  per session (a command that ran part of it: start, runs finished, wall time, workers,
+  interrupted or not).
+- ``parts/part-SSS-NNNNNN.parquet``: the finished runs, one file per batch (session SSS,
+  batch NNNNNN), each written to a temporary name and renamed, so a file on disk is whole.
+  A batch is written at most ``flush_seconds`` (1 s) after its first run finished; the first
+  finished run of a session is written at once.
+- ``runs.parquet`` and ``runs.csv``: the final table, one row per run sorted by index, with
+  the units in the Parquet schema's metadata (per field ``unit``, and ``fwmav.units`` for the
+  whole table as JSON).
+
+Runs ``lost`` with their worker (after dask's retries) are not written to the parts: they
+are not results, and ``--resume`` runs them again. They appear in the final table.
+"""
+
+import csv
+import json
+import math
+import os
+import time as _time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import OrchestratorError
+
+__all__ = ["FORMAT", "METRIC_UNITS", "RunStore", "table_schema", "write_table_files",
+           "read_parquet_rows"]
+
+FORMAT = 1
+"""Version of the campaign folder's layout (``campaign.json`` ``format``)."""
+
+METRIC_UNITS = {
+    "max_abs_vx_error": "m/s", "rms_vx_error": "m/s", "max_abs_vz": "m/s", "rms_vz": "m/s",
+    "max_abs_chi_error_deg": "deg", "rms_chi_error_deg": "deg",
+    "peak_vx_error": "m/s", "peak_vz": "m/s", "peak_chi_error_deg": "deg",
+    "recovery_time_after_start": "s", "recovery_time_after_end": "s",
+}
+"""Units of the metric columns (:data:`orchestrator.montecarlo.METRIC_KEYS`,
+:data:`orchestrator.montecarlo.DISTURBANCE_KEYS`)."""
+
+_STRING_COLUMNS = ("status", "message", "failed_fmu")
+
+
+def table_schema(columns, units, metadata=None):
+    """The Parquet schema of the runs table.
+
+    Parameters
+    ----------
+    columns : list of str
+        ``index``, the parameters, ``status``, ``message``, ``end_time``, ``failed_fmu``,
+        the metrics, ``wall_time_s``.
+    units : dict of str to str
+        Unit by column ("" or absent: none).
+    metadata : dict, optional
+        Extra schema metadata (str to JSON-able), stored as JSON under ``fwmav.<key>``.
+
+    Returns
+    -------
+    pyarrow.Schema
+        ``index`` int64, ``status``/``message``/``failed_fmu`` strings, the rest float64
+        (nullable: null where a value is not available); per-field metadata ``unit``.
+    """
+    import pyarrow as pa
+    fields = []
+    for c in columns:
+        kind = pa.int64() if c == "index" else pa.string() if c in _STRING_COLUMNS else \
+            pa.float64()
+        unit = units.get(c, "")
+        fields.append(pa.field(c, kind, nullable=c != "index",
+                               metadata={"unit": unit} if unit else None))
+    meta = {"fwmav.units": json.dumps({c: units.get(c, "") for c in columns})}
+    for key, value in (metadata or {}).items():
+        meta[f"fwmav.{key}"] = json.dumps(value)
+    return pa.schema(fields, metadata=meta)
+
+
+def _clean(row, columns):
+    out = {}
+    for c in columns:
+        v = row.get(c)
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[c] = v
+    return out
+
+
+class RunStore:
+    """The campaign folder: parts written in batches as runs finish, read back on resume.
+
+    Parameters
+    ----------
+    target : pathlib.Path
+        ``<out>/<name>_montecarlo``.
+    identity : dict
+        What the campaign is (JSON-able): ``scenario``, ``fingerprint``, ``runs``, ``seed``,
+        ``parameters``, ``columns``. Resuming needs the same ``fingerprint``.
+    schema : pyarrow.Schema
+        :func:`table_schema`.
+    resume : bool
+        Continue the campaign already in ``target``. Without it, a folder holding an
+        unfinished campaign is refused; a finished one is replaced.
+    resume_command : str, optional
+        Shown in the messages that suggest resuming.
+    flush_seconds : float, optional
+        A batch of finished runs is written at most this long after its first run finished.
+
+    Raises
+    ------
+    OrchestratorError
+        ``resume`` and ``target`` holds another campaign (named difference) or none; not
+        ``resume`` and ``target`` holds an unfinished one.
+    """
+
+    def __init__(self, target, identity, schema, resume, resume_command=None,
+                 flush_seconds=1.0):
+        self.target = Path(target)
+        self.parts = self.target / "parts"
+        self.identity = dict(identity)
+        self.schema = schema
+        self.columns = list(identity["columns"])
+        self.flush_seconds = flush_seconds
+        self.runs = int(identity["runs"])
+        self.done = np.zeros(self.runs, bool)
+        self.pending = []
+        self.first_pending = None
+        self.written = 0
+        self.batches = 0
+        self.duplicates = 0
+        state_file = self.target / "campaign.json"
+        old = None
+        if state_file.is_file():
+            try:
+                old = json.loads(state_file.read_text())
+            except (OSError, ValueError) as exc:
+                raise OrchestratorError(f"{state_file}: unreadable ({exc}); remove the folder "
+                                        "to start the campaign again") from exc
+        hint = f" ({resume_command})" if resume_command else ""
+        if resume:
+            if old is None:
+                raise OrchestratorError(f"--resume: {self.target} holds no campaign to resume "
+                                        "(no campaign.json); run without --resume to start it")
+            for key in ("scenario", "runs", "seed", "parameters", "columns", "fingerprint"):
+                if old.get(key) != self.identity.get(key):
+                    what = "the scenario, its FMU files or the sampled values differ" \
+                        if key == "fingerprint" else \
+                        f"{key} is {old.get(key)!r} there, {self.identity.get(key)!r} now"
+                    raise OrchestratorError(
+                        f"--resume: {self.target} holds another campaign: {what}. Resume "
+                        "with the same scenario, FMUs, --runs, --seed and --stop-time, or "
+                        "choose another --out")
+            self.sessions = list(old.get("sessions", []))
+            for index in self._stored_indices():
+                self.done[index] = True
+        else:
+            if old is not None and not old.get("complete", False):
+                n = len(self._stored_indices())
+                raise OrchestratorError(
+                    f"{self.target} holds an unfinished campaign ({n} of {old.get('runs')} "
+                    f"runs done): add --resume to continue it{hint}, or remove the folder "
+                    "to start again")
+            self._remove_old()
+            self.sessions = []
+        self.session = len(self.sessions)
+        self.sessions.append(dict(started=_time.strftime("%Y-%m-%dT%H:%M:%S%z"), runs=0,
+                                  wall_time_s=None, workers=None, interrupted=False))
+        self.parts.mkdir(parents=True, exist_ok=True)
+        self._save_state(complete=False)
+
+    # -- reading --------------------------------------------------------------------------
+    def _part_files(self):
+        if not self.parts.is_dir():
+            return []
+        return sorted(p for p in self.parts.iterdir()
+                      if p.name.startswith("part-") and p.suffix == ".parquet")
+
+    def _stored_indices(self):
+        import pyarrow.parquet as pq
+        indices = []
+        for path in self._part_files():
+            indices += pq.read_table(path, columns=["index"]).column("index").to_pylist()
+        return [i for i in indices if 0 <= i < self.runs]
+
+    def read_rows(self):
+        """The stored runs (parts of every session), one dict per index, sorted by index.
+        An index stored twice (not expected) is kept once, the first stored, and counted in
+        ``duplicates``."""
+        import pyarrow.parquet as pq
+        rows = {}
+        self.duplicates = 0
+        for path in self._part_files():
+            for row in pq.read_table(path, schema=self.schema).to_pylist():
+                if row["index"] in rows:
+                    self.duplicates += 1
+                    continue
+                rows[row["index"]] = row
+        return [rows[i] for i in sorted(rows)]
+
+    # -- writing --------------------------------------------------------------------------
+    def _remove_old(self):
+        for path in self._part_files():
+            path.unlink()
+        for name in ("runs.parquet", "runs.csv", "summary.json"):
+            (self.target / name).unlink(missing_ok=True)
+
+    def add(self, row):
+        """Queue a finished run (written by :meth:`flush`); a run already stored or queued
+        is ignored (returns False)."""
+        index = row["index"]
+        if self.done[index]:
+            self.duplicates += 1
+            return False
+        self.done[index] = True
+        if not self.pending:
+            self.first_pending = _time.monotonic()
+        self.pending.append(_clean(row, self.columns))
+        return True
+
+    def flush(self, force=False):
+        """Write the queued runs as one part if ``force``, if this session has written
+        nothing yet, or if the oldest queued run waited ``flush_seconds``."""
+        if not self.pending:
+            return
+        if not (force or self.written == 0 or
+                _time.monotonic() - self.first_pending >= self.flush_seconds):
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        table = pa.Table.from_pylist(self.pending, schema=self.schema)
+        path = self.parts / f"part-{self.session:03d}-{self.batches:06d}.parquet"
+        self.batches += 1
+        tmp = path.with_suffix(".tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+        self.written += len(self.pending)
+        self.sessions[-1]["runs"] = self.written
+        self.pending = []
+
+    def finish_session(self, wall_time, workers, interrupted, complete):
+        """Write what is queued and record the session in ``campaign.json``."""
+        self.flush(force=True)
+        self.sessions[-1].update(wall_time_s=wall_time, workers=workers,
+                                 interrupted=bool(interrupted))
+        self._save_state(complete=complete)
+
+    def _save_state(self, complete):
+        state = dict(format=FORMAT, **self.identity, complete=bool(complete),
+                     sessions=self.sessions)
+        tmp = self.target / "campaign.json.tmp"
+        self.target.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(state, indent=2) + "\n")
+        os.replace(tmp, self.target / "campaign.json")
+
+    @property
+    def n_done(self):
+        return int(self.done.sum())
+
+
+def _cell(value):
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "" if not math.isfinite(value) else repr(value)
+    return str(value)
+
+
+def write_table_files(rows, target, schema):
+    """Write ``runs.parquet`` (the schema with its units) and ``runs.csv`` (floats as
+    ``repr``, so they read back exactly; empty cells: not available) into ``target``."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    columns = schema.names
+    table = pa.Table.from_pylist([_clean(r, columns) for r in rows], schema=schema)
+    tmp = Path(target) / "runs.parquet.tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, Path(target) / "runs.parquet")
+    with open(Path(target) / "runs.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(columns)
+        for r in rows:
+            writer.writerow([_cell(r.get(c)) for c in columns])
+
+
+def read_parquet_rows(path):
+    """``runs.parquet`` as (rows: list of dicts, units: dict of column to unit)."""
+    import pyarrow.parquet as pq
+    table = pq.read_table(path)
+    meta = table.schema.metadata or {}
+    units = json.loads(meta.get(b"fwmav.units", b"{}"))
+    return table.to_pylist(), units
