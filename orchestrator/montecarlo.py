@@ -303,6 +303,17 @@ def _short(text):
     return text if len(text) <= _MESSAGE_CHARS else text[:_MESSAGE_CHARS - 3] + "..."
 
 
+def _portable_message(text, scenario):
+    """``text`` with each FMU's path (a worker's copy) replaced by its file name and each
+    extraction folder by ``<file name>``: the same message on every worker."""
+    from .master import _EXTRACTED
+    for (path, *_), folder in list(_EXTRACTED.items()):
+        text = text.replace(str(folder), f"<{Path(path).name}>")
+    for spec in scenario.fmus.values():
+        text = text.replace(str(spec.path), spec.path.name)
+    return text
+
+
 def run_one(index, scenario, names, values, prepared=None, instances=None):
     """One Monte Carlo run (executed in a dask worker; also callable directly).
 
@@ -325,10 +336,10 @@ def run_one(index, scenario, names, values, prepared=None, instances=None):
     -------
     dict
         ``index``, the sampled values by name, ``status`` (``completed``, ``diverged``,
-        ``failed``: an FMU error, or ``error``: anything else raised), ``message``,
-        ``end_time``, ``failed_fmu``, the tracking metrics (:data:`METRIC_KEYS`), the
-        disturbance figures (:data:`DISTURBANCE_KEYS`) when the scenario has a gust, and
-        ``wall_time_s``.
+        ``failed``: an FMU error, or ``error``: anything else raised), ``message`` (FMUs
+        named by file name, not by a worker's copy), ``end_time``, ``failed_fmu``, the
+        tracking metrics (:data:`METRIC_KEYS`), the disturbance figures
+        (:data:`DISTURBANCE_KEYS`) when the scenario has a gust, and ``wall_time_s``.
     """
     from .disturbance import disturbance_metrics, has_disturbance
     from .master import run_scenario
@@ -341,7 +352,8 @@ def run_one(index, scenario, names, values, prepared=None, instances=None):
     try:
         sc = scenario_for_run(scenario, names, values)
         result = run_scenario(sc, progress=False, prepared=prepared, instances=instances)
-        row.update(status=result.status, message=_short(result.message),
+        row.update(status=result.status,
+                   message=_short(_portable_message(result.message, scenario)),
                    end_time=result.end_time,
                    failed_fmu=result.error.role if result.error is not None else "")
         m = tracking_metrics(result)
@@ -350,7 +362,8 @@ def run_one(index, scenario, names, values, prepared=None, instances=None):
             d = disturbance_metrics(result)
             metrics.update({k: d.get(k) for k in DISTURBANCE_KEYS})
     except Exception as exc:                # never lose a run: record why it did not run
-        row.update(status="error", message=_short(f"{type(exc).__name__}: {exc}"),
+        row.update(status="error",
+                   message=_short(_portable_message(f"{type(exc).__name__}: {exc}", scenario)),
                    end_time=None, failed_fmu="")
     row.update(metrics)
     row["wall_time_s"] = _time.perf_counter() - wall0
@@ -647,6 +660,7 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
             if todo:
                 if own:
                     client, cluster = open_client(workers, scheduler, **(tls or {}))
+                store.begin()               # nothing is written before the cluster is there
                 n_workers, threads, _ = cluster_threads(client)
                 client.register_plugin(BundlePlugin(bundle), name=bundle.plugin_name)
                 try:
@@ -660,12 +674,16 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
                         client.unregister_worker_plugin(bundle.plugin_name)
                     except Exception:
                         pass
+            else:
+                store.begin()
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            complete = not interrupted and not lost and store.n_done == runs
-            store.finish_session(wall if not interrupted else _time.perf_counter() - t_start,
-                                 n_workers, interrupted, complete)
+            if store.begun:
+                complete = not interrupted and not lost and store.n_done == runs
+                store.finish_session(wall if not interrupted else
+                                     _time.perf_counter() - t_start, n_workers, interrupted,
+                                     complete)
             if own and client is not None:
                 try:
                     client.close()

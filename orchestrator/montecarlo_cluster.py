@@ -93,6 +93,19 @@ class BundlePlugin(WorkerPlugin):
         _CAMPAIGNS.pop(self.bundle.token, None)
 
 
+class _IgnoreInterrupt(WorkerPlugin):
+    """The workers of our own LocalCluster ignore SIGINT: Ctrl-C in a terminal reaches the
+    whole process group, and the client stops the campaign and the cluster itself (without a
+    traceback from every worker)."""
+
+    idempotent = True
+
+    def setup(self, worker):
+        import signal
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class _WorkerCampaign:
     """A campaign on one worker: the scenario at the worker's FMU copies, prepared once."""
 
@@ -198,7 +211,7 @@ def cluster_threads(client):
 
 
 def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_key=None,
-                connect_timeout=20.0, workers_timeout=60.0):
+                connect_timeout=None, workers_timeout=60.0):
     """A dask client: a new ``LocalCluster`` of ``workers`` processes (one thread each), or
     the existing cluster at ``scheduler``.
 
@@ -213,8 +226,11 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
     tls_ca_file, tls_cert, tls_key : str or pathlib.Path, optional
         PEM files: the certificate authority, and this client's certificate and key
         (:class:`distributed.Security`, encryption required).
-    connect_timeout, workers_timeout : float
-        Seconds to reach the scheduler, and for a first worker to be there.
+    connect_timeout : float, optional
+        Seconds to reach the scheduler; None means dask's
+        ``distributed.comm.timeouts.connect`` (30 s by default).
+    workers_timeout : float
+        Seconds for a first worker to be there.
 
     Returns
     -------
@@ -235,9 +251,16 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
             raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.ERROR)
-        return Client(cluster), cluster
+        client = Client(cluster)
+        client.register_plugin(_IgnoreInterrupt(), name="fwmav-ignore-sigint")
+        return client, cluster
     address = check_address(scheduler)
     security = _security(address, tls_ca_file, tls_cert, tls_key)
+    if connect_timeout is None:
+        import dask
+        from dask.utils import parse_timedelta
+        connect_timeout = parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"),
+                                          default="seconds")
     try:
         client = Client(address, security=security, timeout=connect_timeout)
     except Exception as exc:

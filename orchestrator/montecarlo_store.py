@@ -104,7 +104,8 @@ class RunStore:
         :func:`table_schema`.
     resume : bool
         Continue the campaign already in ``target``. Without it, a folder holding an
-        unfinished campaign is refused; a finished one is replaced.
+        unfinished campaign is refused; a finished one is replaced (when :meth:`begin` is
+        called: nothing is written or removed before).
     resume_command : str, optional
         Shown in the messages that suggest resuming.
     flush_seconds : float, optional
@@ -164,13 +165,21 @@ class RunStore:
                     f"{self.target} holds an unfinished campaign ({n} of {old.get('runs')} "
                     f"runs done): add --resume to continue it{hint}, or remove the folder "
                     "to start again")
-            self._remove_old()
             self.sessions = []
+        self.resume = resume
+        self.begun = False
+
+    def begin(self):
+        """Start this session on disk: without resume, remove a finished earlier campaign's
+        files; record the session (``complete`` false until :meth:`finish_session`)."""
+        if not self.resume:
+            self._remove_old()
         self.session = len(self.sessions)
         self.sessions.append(dict(started=_time.strftime("%Y-%m-%dT%H:%M:%S%z"), runs=0,
                                   wall_time_s=None, workers=None, interrupted=False))
         self.parts.mkdir(parents=True, exist_ok=True)
         self._save_state(complete=False)
+        self.begun = True
 
     # -- reading --------------------------------------------------------------------------
     def _part_files(self):
