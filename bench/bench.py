@@ -16,7 +16,9 @@ Sections
             FMI cost ratio; peak memory; growth with simulated time; fixed 1 ms stepping
   rk45      the paper's integration: scipy RK45 with max_step 1e-4 s (ode45), same loop
   profile   where a warm FMU run spends its time
-  montecarlo runs per second with 1 and 2 dask workers
+  montecarlo Monte Carlo scale figures (bench/montecarlo_scale.py): runs/s on 1 and 2
+            LocalCluster workers and a separate-process cluster, client memory, time to the
+            first finished run
 Timings are wall-clock on a shared machine: read medians and ratios, not single numbers.
 """
 from __future__ import annotations
@@ -358,16 +360,9 @@ def bench_profile(repeat):
 
 
 def bench_montecarlo(repeat):
-    """Monte Carlo throughput on dask LocalClusters of 1 and 2 worker processes."""
-    from orchestrator.montecarlo import runs_per_second
-    from orchestrator.scenario import load_scenario, with_overrides
-    sc = with_overrides(load_scenario("montecarlo_hover", fmu_dir=ROOT / "fmus"), stop_time=3.0)
-    rates = {}
-    for workers in (1, 2):
-        rates[workers] = runs_per_second(sc, 16, workers)
-        row("montecarlo", f"montecarlo_hover (3 s flights), {workers} worker(s)", rates[workers], "runs/s",
-            "steady state: cluster start and each worker's first load not counted")
-    row("montecarlo", "speed-up 2 workers / 1 worker", rates[2] / rates[1], "x")
+    """Monte Carlo scale figures: bench/montecarlo_scale.py, which prints its own table."""
+    import montecarlo_scale
+    montecarlo_scale.main(["--repeat", str(min(repeat, 3))])
 
 
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,

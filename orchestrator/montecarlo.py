@@ -655,7 +655,8 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
 
         own = client is None
         cluster = None
-        lost, n_workers, wall, interrupted = {}, 0, 0.0, False
+        lost, n_workers, interrupted = {}, 0, False
+        t0 = [None]                     # the first submission
         try:
             if todo:
                 if own:
@@ -664,11 +665,10 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
                 n_workers, threads, _ = cluster_threads(client)
                 client.register_plugin(BundlePlugin(bundle), name=bundle.plugin_name)
                 try:
-                    t0 = _time.perf_counter()
+                    t0[0] = _time.perf_counter()
                     lost = _execute(client, bundle, samples, todo, store,
                                     batch_size or default_batch_size(len(todo), threads),
                                     progress, scenario.name, flush_seconds, on_first)
-                    wall = _time.perf_counter() - t0
                 finally:
                     try:
                         client.unregister_worker_plugin(bundle.plugin_name)
@@ -679,11 +679,10 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
         except KeyboardInterrupt:
             interrupted = True
         finally:
+            wall = _time.perf_counter() - t0[0] if t0[0] is not None else 0.0
             if store.begun:
                 complete = not interrupted and not lost and store.n_done == runs
-                store.finish_session(wall if not interrupted else
-                                     _time.perf_counter() - t_start, n_workers, interrupted,
-                                     complete)
+                store.finish_session(wall, n_workers, interrupted, complete)
             if own and client is not None:
                 try:
                     client.close()
@@ -741,8 +740,9 @@ def summarize(mc):
     completed = [r for r in mc.rows if r["status"] == "completed"]
     sc = mc.scenario
     sessions = mc.sessions or [dict(runs=n, wall_time_s=mc.wall_time, workers=mc.workers)]
-    wall = sum(s["wall_time_s"] or 0.0 for s in sessions)
-    ran = sum(s["runs"] for s in sessions)
+    timed = [s for s in sessions if s.get("wall_time_s") is not None]   # not: a killed one
+    wall = sum(s["wall_time_s"] for s in timed)
+    ran = sum(s["runs"] for s in timed)
     return dict(
         scenario=sc.name, source=str(sc.source) if sc.source else None, runs=n,
         seed=mc.seed, workers=mc.workers, parameters=mc.names,

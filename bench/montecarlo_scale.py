@@ -1,0 +1,219 @@
+#!/usr/bin/env python
+"""Monte Carlo scale figures (montecarlo_hover, 3 s flights), printed as a table.
+
+    python bench/montecarlo_scale.py                  # everything, medians of 3
+    python bench/montecarlo_scale.py --repeat 5 --memory-runs 2000
+
+- one run's cost in one process, as a task ran it before (model descriptions read, FMUs
+  instantiated per run) and now (prepared once, instances kept and reset), interleaved;
+- runs/s on a LocalCluster of 1 and 2 workers (steady state: after a warm-up campaign on
+  the same cluster; the campaign's own set-up on each worker is counted), and the speed-up;
+- runs/s on a separate-process cluster (``dask scheduler`` + 2 ``dask worker`` processes
+  started in a temporary folder, not the project's), same measurement;
+- the client's peak memory (maximum resident set size of the ``python -m orchestrator
+  montecarlo --scheduler ...`` process, from ``wait4``) for a 200- and a 2000-run campaign
+  on that cluster: it must not grow with the number of runs beyond the results table;
+- time from the command to the first finished run on disk (first Parquet part), for the
+  default command (its LocalCluster starts first) and through ``--scheduler``.
+The 1-minute load average is printed with every figure: the machine is shared, so read the
+ratios and the medians, not single numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+STOP_TIME = 3.0
+ROWS = []
+
+
+def row(what, value, unit, note=""):
+    load = os.getloadavg()[0]
+    ROWS.append((what, value, unit, load, note))
+    print(f"  {what:<58} {value:>10.4g} {unit:<6} load {load:4.1f}  {note}", flush=True)
+
+
+def scenario():
+    from orchestrator.scenario import load_scenario, with_overrides
+    return with_overrides(load_scenario("montecarlo_hover", fmu_dir=ROOT / "fmus"),
+                          stop_time=STOP_TIME)
+
+
+class ProcessCluster:
+    """``dask scheduler`` and ``dask worker`` x n as processes in a temporary folder."""
+
+    def __init__(self, n_workers=2, timeout=120):
+        self.base = Path(tempfile.mkdtemp(prefix="fwmav-bench-dask-"))
+        env = dict(os.environ)
+        env.pop("PYTHONPATH", None)
+        self.env = env
+        sched_file = self.base / "scheduler.json"
+        logs = open(self.base / "log.txt", "w")
+        self.logs = logs
+        self.procs = [subprocess.Popen(
+            [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+             "--no-dashboard", "--scheduler-file", str(sched_file), "--idle-timeout", "3600"],
+            cwd=self.base, env=env, stdout=logs, stderr=subprocess.STDOUT)]
+        deadline = time.monotonic() + timeout
+        while not sched_file.is_file():
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("dask scheduler did not start")
+            time.sleep(0.1)
+        time.sleep(0.2)
+        self.address = json.loads(sched_file.read_text())["address"]
+        for k in range(n_workers):
+            wdir = self.base / f"worker{k}"
+            wdir.mkdir()
+            self.procs.append(subprocess.Popen(
+                [sys.executable, "-m", "dask", "worker", self.address, "--nthreads", "1",
+                 "--nworkers", "1", "--no-dashboard", "--host", "127.0.0.1",
+                 "--death-timeout", "60"], cwd=wdir, env=env, stdout=logs,
+                stderr=subprocess.STDOUT))
+        from distributed import Client
+        with Client(self.address, timeout=30) as c:
+            c.wait_for_workers(n_workers, timeout=timeout)
+
+    def stop(self):
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.logs.close()
+        shutil.rmtree(self.base, ignore_errors=True)
+
+
+def cli_campaign(runs, extra, env=None, stop_time=STOP_TIME):
+    """Run ``python -m orchestrator montecarlo`` in a fresh process; returns (seconds to the
+    first Parquet part on disk, peak RSS of that process in MiB, summary.json)."""
+    out = Path(tempfile.mkdtemp(prefix="fwmav-bench-mc-"))
+    parts = out / "montecarlo_hover_montecarlo" / "parts"
+    cmd = [sys.executable, "-m", "orchestrator", "montecarlo", "montecarlo_hover",
+           "--fmu-dir", str(ROOT / "fmus"), "--stop-time", str(stop_time), "--runs", str(runs),
+           "--out", str(out), "--no-plots", "--quiet", *extra]
+    err = open(out / "stderr.txt", "w+")
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=out, env=env, stdout=subprocess.DEVNULL, stderr=err)
+    first = None
+    while True:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if first is None and parts.is_dir() and any(parts.glob("part-*.parquet")):
+            first = time.perf_counter() - t0
+        if pid:
+            break
+        time.sleep(0.005)
+    err.seek(0)
+    stderr = err.read()
+    err.close()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode not in (0, 1):
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {stderr[-2000:]}")
+    summary = json.loads((out / "montecarlo_hover_montecarlo" / "summary.json").read_text())
+    shutil.rmtree(out, ignore_errors=True)
+    return first, usage.ru_maxrss / 1024.0, summary
+
+
+def bench_per_run(repeat, n=20):
+    """In one process, interleaved: a run as the tasks ran it before (model descriptions
+    read and FMUs instantiated per run) and as now (prepared once, instances kept and reset
+    with fmi2Reset)."""
+    from orchestrator.master import prepare
+    from orchestrator.montecarlo import parse_montecarlo, run_one, sample
+    sc = scenario()
+    prepared = prepare(sc)
+    plan = parse_montecarlo(sc, prepared[0])
+    samples = sample(plan, n, 1)
+    kept = {}
+    run_one(0, sc, plan.names, samples[0])                  # imports, numba cache
+    run_one(0, sc, plan.names, samples[0], prepared=prepared, instances=kept)
+    before, now = [], []
+    for _ in range(repeat):
+        for i in range(n):
+            t = time.perf_counter()
+            run_one(i, sc, plan.names, samples[i])
+            before.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            run_one(i, sc, plan.names, samples[i], prepared=prepared, instances=kept)
+            now.append(time.perf_counter() - t)
+    b, k = statistics.median(before) * 1e3, statistics.median(now) * 1e3
+    row("one run in-process, fresh FMUs + prepare per run (before)", b, "ms",
+        f"median of {len(before)}")
+    row("one run in-process, kept FMUs + fmi2Reset (now)", k, "ms", f"median of {len(now)}")
+    row("per-run cost now / before", k / b, "x")
+
+
+def bench_local(repeat, runs):
+    from orchestrator.montecarlo import runs_per_second
+    sc = scenario()
+    rates = {}
+    for workers in (1, 2):
+        rates[workers] = statistics.median(runs_per_second(sc, runs, workers)
+                                           for _ in range(repeat))
+        row(f"LocalCluster, {workers} worker(s), {runs} runs", rates[workers], "runs/s",
+            f"median of {repeat}")
+    row("LocalCluster speed-up 2 workers / 1 worker", rates[2] / rates[1], "x")
+    return rates
+
+
+def bench_separate(repeat, runs, memory_runs):
+    from orchestrator.montecarlo import runs_per_second
+    cluster = ProcessCluster(2)
+    try:
+        sc = scenario()
+        rate = statistics.median(runs_per_second(sc, runs, scheduler=cluster.address)
+                                 for _ in range(repeat))
+        row(f"separate processes (dask scheduler + 2 dask worker), {runs} runs", rate,
+            "runs/s", f"median of {repeat}")
+        firsts = []
+        for n in (200, memory_runs):
+            first, rss, summary = cli_campaign(n, ["--scheduler", cluster.address],
+                                               env=cluster.env)
+            firsts.append(first)
+            row(f"client peak RSS, {n}-run campaign via --scheduler", rss, "MiB",
+                f"campaign {summary['runs_per_second']:.3g} runs/s incl. set-up")
+        row("command to first finished run on disk, --scheduler", statistics.median(firsts),
+            "s", "median of 2: imports, connection, FMU bytes to the workers, first batch")
+    finally:
+        cluster.stop()
+
+
+def bench_first_run(repeat):
+    firsts = [cli_campaign(16, ["--workers", "2"])[0] for _ in range(repeat)]
+    row("command to first finished run on disk, default LocalCluster", statistics.median(firsts),
+        "s", f"median of {repeat}: includes starting the 2-worker cluster")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeat", type=int, default=3, help="repetitions (median taken)")
+    parser.add_argument("--runs", type=int, default=400, help="runs per throughput campaign")
+    parser.add_argument("--memory-runs", type=int, default=2000,
+                        help="runs of the large campaign whose client memory is measured")
+    args = parser.parse_args(argv)
+    print(f"Monte Carlo scale, montecarlo_hover {STOP_TIME:g} s flights, {os.cpu_count()} "
+          f"cores, Python {sys.version.split()[0]}")
+    bench_per_run(args.repeat)
+    bench_local(args.repeat, args.runs)
+    bench_separate(args.repeat, args.runs, args.memory_runs)
+    bench_first_run(args.repeat)
+
+
+if __name__ == "__main__":
+    main()
