@@ -10,8 +10,8 @@
   the same cluster; the campaign's own set-up on each worker is counted), and the speed-up;
 - runs/s on a separate-process cluster (``dask scheduler`` + 2 ``dask worker`` processes
   started in a temporary folder, not the project's), same measurement;
-- the client's peak memory (maximum resident set size of the ``python -m orchestrator
-  montecarlo --scheduler ...`` process, from ``wait4``) for a 200- and a 2000-run campaign
+- the client's peak memory (peak resident set, ``VmHWM``, of the ``python -m orchestrator
+  montecarlo --scheduler ...`` process) for a 200- and a 2000-run campaign
   on that cluster: it must not grow with the number of runs beyond the results table;
 - time from the command to the first finished run on disk (first Parquet part), for the
   default command (its LocalCluster starts first) and through ``--scheduler``.
@@ -101,7 +101,8 @@ class ProcessCluster:
 
 def cli_campaign(runs, extra, env=None, stop_time=STOP_TIME):
     """Run ``python -m orchestrator montecarlo`` in a fresh process; returns (seconds to the
-    first Parquet part on disk, peak RSS of that process in MiB, summary.json)."""
+    first Parquet part on disk, peak resident memory of that process in MiB (``VmHWM``,
+    sampled every 5 ms), summary.json)."""
     out = Path(tempfile.mkdtemp(prefix="fwmav-bench-mc-"))
     parts = out / "montecarlo_hover_montecarlo" / "parts"
     cmd = [sys.executable, "-m", "orchestrator", "montecarlo", "montecarlo_hover",
@@ -111,8 +112,18 @@ def cli_campaign(runs, extra, env=None, stop_time=STOP_TIME):
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=out, env=env, stdout=subprocess.DEVNULL, stderr=err)
     first = None
+    peak_kib = 0
     while True:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        # VmHWM: the peak resident set of the command's own address space (ru_maxrss of a
+        # child would include this big parent's pages, copied at fork, before the exec)
+        try:
+            with open(f"/proc/{proc.pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("VmHWM:"):
+                        peak_kib = max(peak_kib, int(line.split()[1]))
+        except (OSError, ValueError):
+            pass
+        pid, status, _ = os.wait4(proc.pid, os.WNOHANG)
         if first is None and parts.is_dir() and any(parts.glob("part-*.parquet")):
             first = time.perf_counter() - t0
         if pid:
@@ -126,7 +137,7 @@ def cli_campaign(runs, extra, env=None, stop_time=STOP_TIME):
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {stderr[-2000:]}")
     summary = json.loads((out / "montecarlo_hover_montecarlo" / "summary.json").read_text())
     shutil.rmtree(out, ignore_errors=True)
-    return first, usage.ru_maxrss / 1024.0, summary
+    return first, peak_kib / 1024.0, summary
 
 
 def bench_per_run(repeat, n=20):

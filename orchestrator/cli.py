@@ -247,7 +247,9 @@ def _cmd_montecarlo(args):
     def terminate(signum, frame):       # a polite kill stops like Ctrl-C
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, terminate)
+    import threading
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, terminate) if main_thread else None
     try:
         mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
                             scheduler=args.scheduler, progress=False if args.quiet else None,
@@ -257,13 +259,15 @@ def _cmd_montecarlo(args):
         print(f"{exc}; resume with:\n  {resume}", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     target = write_montecarlo(mc, args.out, plots=not args.no_plots)
     s = summarize(mc)
     if not args.quiet:
         ran = sum(x["runs"] for x in mc.sessions[-1:])
         done_before = f", {mc.resumed} found done on disk" if mc.resumed else ""
-        print(f"{scenario.name}: {s['runs']} runs ({ran} run now on {mc.workers} worker(s) in "
+        print(f"{scenario.name}: {s['runs']} runs ({ran} of them run now on {mc.workers} "
+              f"worker(s) in "
               f"{mc.wall_time:.3g} s{done_before}), seed {mc.seed}; success rate "
               f"{s['success_rate']:.3g} ({s['status_counts']})")
         for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz", "max_abs_chi_error_deg"):

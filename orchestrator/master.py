@@ -10,7 +10,8 @@ Order of operations (FMI 2.0 Co-Simulation):
    (as many passes as there are FMUs, in the Gauss-Seidel order),
    ``exitInitializationMode`` and propagate once more;
 3. step until the stop time, recording the outputs at each communication point;
-4. ``terminate`` and ``freeInstance`` every FMU and delete its extraction in ``finally``.
+4. ``terminate`` and ``freeInstance`` every FMU in ``finally`` (with ``run_scenario``'s
+   ``instances``: ``terminate`` only, and the next run starts with ``fmi2Reset``).
 
 Gauss-Seidel runs the FMUs in the order ``controller`` -> ``plant`` -> other roles
 (``reference``, any extra FMU), each passing its outputs on after it steps. The controller

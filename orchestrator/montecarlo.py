@@ -412,6 +412,9 @@ class MonteCarloResult:
         a result twice only in rare failure cases; a run is written once).
     time_to_first_run : float or None
         Seconds from the start of :func:`run_montecarlo` to the first finished run.
+    task_failures : int
+        Tasks of this session that failed as a whole (their workers kept dying: dask's
+        ``KilledWorker``); their runs were run again one per task.
     """
 
     scenario: object
@@ -427,6 +430,7 @@ class MonteCarloResult:
     resumed: int = 0
     duplicates: int = 0
     time_to_first_run: float | None = None
+    task_failures: int = 0
 
     @property
     def statuses(self):
@@ -470,6 +474,7 @@ def _execute(client, bundle, samples, todo, store, batch_size, progress, label,
     inflight = {}
     lost = {}
     counts = {}
+    task_failures = [0]
     session = f"{bundle.token[:12]}-{_time.time_ns():x}"
     serial = [0]
 
@@ -502,6 +507,7 @@ def _execute(client, bundle, samples, todo, store, batch_size, progress, label,
                 try:
                     rows = fut.result()
                 except Exception as exc:        # its worker died (KilledWorker) or similar
+                    task_failures[0] += 1
                     if len(batch) > 1:          # again one run per task: lose only the culprit
                         queue.extendleft([i] for i in reversed(batch))
                     else:
@@ -532,7 +538,7 @@ def _execute(client, bundle, samples, todo, store, batch_size, progress, label,
     finally:
         if bar is not None:
             bar.close()
-    return lost
+    return lost, task_failures[0]
 
 
 def _stored_campaign(out_dir, name):
@@ -655,7 +661,7 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
 
         own = client is None
         cluster = None
-        lost, n_workers, interrupted = {}, 0, False
+        lost, n_workers, interrupted, task_failures = {}, 0, False, 0
         t0 = [None]                     # the first submission
         try:
             if todo:
@@ -666,7 +672,7 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
                 client.register_plugin(BundlePlugin(bundle), name=bundle.plugin_name)
                 try:
                     t0[0] = _time.perf_counter()
-                    lost = _execute(client, bundle, samples, todo, store,
+                    lost, task_failures = _execute(client, bundle, samples, todo, store,
                                     batch_size or default_batch_size(len(todo), threads),
                                     progress, scenario.name, flush_seconds, on_first)
                 finally:
@@ -698,7 +704,8 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
             scenario=scenario, names=plan.names, samples=samples, seed=seed,
             rows=[rows[i] for i in sorted(rows)], wall_time=wall, workers=n_workers,
             target=None if scratch else target, schema=schema, sessions=store.sessions,
-            resumed=resumed, duplicates=store.duplicates, time_to_first_run=first[0])
+            resumed=resumed, duplicates=store.duplicates, time_to_first_run=first[0],
+            task_failures=task_failures)
     finally:
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -749,6 +756,7 @@ def summarize(mc):
         status_counts=counts, success_rate=(len(completed) / n) if n else None,
         wall_time_s=wall, runs_per_second=(ran / wall) if wall else None,
         sessions=len(sessions), time_to_first_run_s=mc.time_to_first_run,
+        task_failures=mc.task_failures, duplicates_dropped=mc.duplicates,
         stop_time=sc.stop_time, stepping=sc.stepping, step=sc.step,
         statistics_over="completed runs",
         statistics={k: _stats([r.get(k) for r in completed]) for k in metric_columns(mc)},

@@ -249,8 +249,10 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
     if scheduler is None:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
+        # no dashboard; the scheduler's small HTTP server on a free port, not 8787
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address=None, silence_logs=logging.ERROR,
+                               scheduler_kwargs={"dashboard_address": ":0"})
         client = Client(cluster)
         client.register_plugin(_IgnoreInterrupt(), name="fwmav-ignore-sigint")
         return client, cluster

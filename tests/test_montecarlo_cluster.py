@@ -85,7 +85,7 @@ def _stop(procs):
 class Cluster:
     """``dask scheduler`` + ``dask worker`` x n, each a process started in its own folder."""
 
-    def __init__(self, base, n_workers=2, tls=None):
+    def __init__(self, base, n_workers=2, tls=None, scheduler_env=None):
         self.base = Path(base)
         self.procs = []
         self.file = self.base / "scheduler.json"
@@ -102,7 +102,8 @@ class Cluster:
             [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
              "--no-dashboard", "--scheduler-file", str(self.file), "--idle-timeout", "600",
              *(["--protocol", "tls"] if tls else []), *tls_args],
-            cwd=sched_dir, env=_clean_env(), stdout=log, stderr=subprocess.STDOUT))
+            cwd=sched_dir, env={**_clean_env(), **(scheduler_env or {})}, stdout=log,
+            stderr=subprocess.STDOUT))
         deadline = time.monotonic() + START_TIMEOUT
         while not self.file.is_file():
             if time.monotonic() > deadline or self.procs[0].poll() is not None:
@@ -216,7 +217,7 @@ def test_cli_campaign_of_8_runs_through_scheduler(cluster, tmp_path):
          "--scheduler", cluster.address, "--out", str(out), "--no-plots"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300, env=_clean_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "8 runs (8 run now on 2 worker(s)" in proc.stdout
+    assert "8 runs (8 of them run now on 2 worker(s)" in proc.stdout
     rows, units = read_parquet_rows(out / "mc_cluster_montecarlo" / "runs.parquet")
     assert [r["index"] for r in rows] == list(range(8))
     assert {r["status"] for r in rows} == {"completed"}
@@ -239,18 +240,7 @@ def test_worker_killed_mid_campaign_loses_and_duplicates_nothing(cluster, tmp_pa
             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             env=_clean_env())
         try:
-            victim = None
-            deadline = time.monotonic() + 120
-            while victim is None:               # a worker that holds a task of the campaign
-                assert proc.poll() is None, "campaign ended before a worker could be killed"
-                assert time.monotonic() < deadline, "campaign did not start"
-                if parts.is_dir() and any(parts.glob("part-*.parquet")):
-                    busy = [a for a, keys in c.processing().items()
-                            if any(str(k).startswith("fwmav-mc-") for k in keys)]
-                    if busy:
-                        victim = busy[0]
-                time.sleep(0.02)
-            os.kill(before[victim], signal.SIGKILL)
+            victim, _ = _kill_a_busy_worker_during(c, proc, parts)
             stdout, stderr = proc.communicate(timeout=300)
         finally:
             if proc.poll() is None:
@@ -267,6 +257,58 @@ def test_worker_killed_mid_campaign_loses_and_duplicates_nothing(cluster, tmp_pa
     rows, _ = read_parquet_rows(out / "mc_cluster_montecarlo" / "runs.parquet")
     assert [r["index"] for r in rows] == list(range(runs))
     assert _strip(rows) == _strip(_fresh_rows(path, runs))
+
+
+def _kill_a_busy_worker_during(client, proc, parts):
+    """Wait until the campaign has a run on disk and a worker holds one of its tasks, then
+    SIGKILL that worker process; returns (its address, its pid)."""
+    pids = client.run(os.getpid)
+    deadline = time.monotonic() + 120
+    while True:
+        assert proc.poll() is None, "campaign ended before a worker could be killed"
+        assert time.monotonic() < deadline, "campaign did not start"
+        if parts.is_dir() and any(parts.glob("part-*.parquet")):
+            busy = [a for a, keys in client.processing().items()
+                    if any(str(k).startswith("fwmav-mc-") for k in keys)]
+            if busy:
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                return busy[0], pids[busy[0]]
+        time.sleep(0.02)
+
+
+def test_batches_of_a_worker_that_keeps_dying_are_split_not_lost(tmp_path):
+    # allowed-failures = 0: the first death of a worker fails its tasks (KilledWorker) at
+    # once, so the client's own recovery runs: each run of those batches alone again
+    c = Cluster(tmp_path / "dask", n_workers=1,
+                scheduler_env={"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"})
+    try:
+        runs = 24
+        path = _write_scenario(tmp_path, FMU_DIR, stop=1.5)
+        out = tmp_path / "out"
+        parts = out / "mc_cluster_montecarlo" / "parts"
+        with c.client() as client:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "orchestrator", "montecarlo", str(path), "--runs",
+                 str(runs), "--scheduler", c.address, "--out", str(out), "--no-plots",
+                 "--quiet", "--batch-size", "4"],
+                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                env=_clean_env())
+            try:
+                _kill_a_busy_worker_during(client, proc, parts)
+                _, stderr = proc.communicate(timeout=300)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+        assert proc.returncode == 0, stderr[-3000:]
+        rows, _ = read_parquet_rows(out / "mc_cluster_montecarlo" / "runs.parquet")
+        assert [r["index"] for r in rows] == list(range(runs))
+        assert {r["status"] for r in rows} == {"completed"}
+        assert _strip(rows) == _strip(_fresh_rows(path, runs))
+        summary = json.loads((out / "mc_cluster_montecarlo" / "summary.json").read_text())
+        assert summary["task_failures"] >= 1 and summary["duplicates_dropped"] == 0
+    finally:
+        c.stop()
 
 
 def _openssl_certs(folder):
