@@ -8,8 +8,11 @@
   instantiated per run) and now (prepared once, instances kept and reset), interleaved;
 - runs/s on a LocalCluster of 1 and 2 workers (steady state: after a warm-up campaign on
   the same cluster; the campaign's own set-up on each worker is counted), and the speed-up;
-- runs/s on a separate-process cluster (``dask scheduler`` + 2 ``dask worker`` processes
-  started in a temporary folder, not the project's), same measurement;
+  with the CPU time per run of the workers, the scheduler and the client, and the rate the
+  workers would reach with a free core each (workers / worker CPU per run): on a shared
+  machine the wall-clock rate follows the other load, the CPU per run much less;
+- the same on a separate-process cluster (``dask scheduler`` + 2 ``dask worker`` processes
+  started in a temporary folder, not the project's);
 - the client's peak memory (peak resident set, ``VmHWM``, of the ``python -m orchestrator
   montecarlo --scheduler ...`` process) for a 200- and a 2000-run campaign
   on that cluster: it must not grow with the number of runs beyond the results table;
@@ -169,28 +172,79 @@ def bench_per_run(repeat, n=20):
     row("per-run cost now / before", k / b, "x")
 
 
-def bench_local(repeat, runs):
-    from orchestrator.montecarlo import runs_per_second
+def _cpu_seconds():
+    return time.process_time()
+
+
+def timed_campaign(client, runs):
+    """One campaign of ``runs`` runs on ``client``'s cluster after a warm-up campaign.
+
+    Returns
+    -------
+    dict
+        ``rate`` (runs/s, first submission to last result), ``worker_ms`` (CPU time of the
+        worker processes per run: the runs plus the workers' dask overhead),
+        ``scheduler_ms`` (CPU of the scheduler per run; None when it shares the client's
+        process), ``client_ms`` (CPU of this process per run) and ``free_core_rate``
+        (workers / worker CPU per run: the rate if each worker had a core of its own).
+    """
+    from orchestrator.montecarlo import run_montecarlo
+    from orchestrator.montecarlo_cluster import cluster_threads
     sc = scenario()
+    threads = cluster_threads(client)[1]
+    run_montecarlo(sc, runs=2 * threads, client=client, progress=False, batch_size=1)
+    separate = client.cluster is None
+    w0 = client.run(_cpu_seconds)
+    s0 = client.run_on_scheduler(_cpu_seconds) if separate else None
+    c0 = time.process_time()
+    mc = run_montecarlo(sc, runs=runs, client=client, progress=False)
+    c1 = time.process_time()
+    s1 = client.run_on_scheduler(_cpu_seconds) if separate else None
+    w1 = client.run(_cpu_seconds)
+    worker = sum(w1[a] - w0[a] for a in w1 if a in w0) / runs
+    return dict(rate=runs / mc.wall_time, worker_ms=worker * 1e3,
+                scheduler_ms=(s1 - s0) / runs * 1e3 if separate else None,
+                client_ms=(c1 - c0) / runs * 1e3, free_core_rate=len(w1) / worker)
+
+
+def _report(label, results, repeat):
+    med = {k: statistics.median(r[k] for r in results) if results[0][k] is not None else None
+           for k in results[0]}
+    row(f"{label}: runs/s", med["rate"], "runs/s", f"median of {repeat}")
+    row(f"{label}: worker CPU per run", med["worker_ms"], "ms", "runs + worker-side dask")
+    if med["scheduler_ms"] is not None:
+        row(f"{label}: scheduler CPU per run", med["scheduler_ms"], "ms")
+    row(f"{label}: client CPU per run", med["client_ms"], "ms",
+        "client" + (" + in-process scheduler and nannies" if med["scheduler_ms"] is None
+                    else ""))
+    row(f"{label}: runs/s with a free core per worker", med["free_core_rate"], "runs/s",
+        "workers / worker CPU per run")
+    return med
+
+
+def bench_local(repeat, runs):
+    from orchestrator.montecarlo_cluster import open_client
     rates = {}
     for workers in (1, 2):
-        rates[workers] = statistics.median(runs_per_second(sc, runs, workers)
-                                           for _ in range(repeat))
-        row(f"LocalCluster, {workers} worker(s), {runs} runs", rates[workers], "runs/s",
-            f"median of {repeat}")
-    row("LocalCluster speed-up 2 workers / 1 worker", rates[2] / rates[1], "x")
+        client, cluster = open_client(workers)
+        try:
+            client.wait_for_workers(workers)
+            results = [timed_campaign(client, runs) for _ in range(repeat)]
+        finally:
+            client.close()
+            cluster.close()
+        rates[workers] = _report(f"LocalCluster {workers} worker(s)", results, repeat)["rate"]
+    row("LocalCluster speed-up 2 workers / 1 worker (runs/s)", rates[2] / rates[1], "x")
     return rates
 
 
 def bench_separate(repeat, runs, memory_runs):
-    from orchestrator.montecarlo import runs_per_second
+    from distributed import Client
     cluster = ProcessCluster(2)
     try:
-        sc = scenario()
-        rate = statistics.median(runs_per_second(sc, runs, scheduler=cluster.address)
-                                 for _ in range(repeat))
-        row(f"separate processes (dask scheduler + 2 dask worker), {runs} runs", rate,
-            "runs/s", f"median of {repeat}")
+        with Client(cluster.address, timeout=30) as client:
+            results = [timed_campaign(client, runs) for _ in range(repeat)]
+        _report("separate processes (dask scheduler + 2 dask worker)", results, repeat)
         firsts = []
         for n in (200, memory_runs):
             first, rss, summary = cli_campaign(n, ["--scheduler", cluster.address],

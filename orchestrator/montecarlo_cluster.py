@@ -247,6 +247,11 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
 
     from distributed import Client, LocalCluster
     if scheduler is None:
+        given = [o for o, v in (("--tls-ca-file", tls_ca_file), ("--tls-cert", tls_cert),
+                                ("--tls-key", tls_key)) if v]
+        if given:
+            raise OrchestratorError(f"{', '.join(given)} need --scheduler tls://HOST:PORT "
+                                    "(a local cluster does not use TLS)")
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
         # no dashboard; the scheduler's small HTTP server on a free port, not 8787

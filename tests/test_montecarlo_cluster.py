@@ -351,7 +351,9 @@ def test_tls_scheduler_with_dask_security(tmp_path):
         assert bad.returncode == 2 and "need a tls:// scheduler address" in bad.stderr
         missing = run("--scheduler", c.address, "--tls-ca-file", str(tls["ca"]))
         assert missing.returncode == 2 and "missing --tls-cert, --tls-key" in missing.stderr
-        assert "Traceback" not in bad.stderr + missing.stderr
+        local = run("--tls-cert", str(tls["cert"]))
+        assert local.returncode == 2 and "--tls-cert need --scheduler tls://" in local.stderr
+        assert "Traceback" not in bad.stderr + missing.stderr + local.stderr
     finally:
         c.stop()
 
