@@ -492,9 +492,11 @@ def _execute(client, bundle, samples, todo, store, batch_size, progress, label,
         from tqdm import tqdm
         bar = tqdm(total=store.runs, initial=store.n_done, unit="run", file=sys.stderr,
                    desc=label, disable=None if progress is None else False)
+    slots, slots_at = 0, -math.inf
     try:
         while queue or inflight:
-            slots = 2 * cluster_threads(client)[1] + 2
+            if _time.monotonic() - slots_at > 5.0:  # workers may join or leave; ask now and then
+                slots, slots_at = 2 * cluster_threads(client)[1] + 2, _time.monotonic()
             while queue and len(inflight) < slots:
                 submit(queue.popleft())
             try:

@@ -249,6 +249,7 @@ class RunStore:
         self.written += len(self.pending)
         self.sessions[-1]["runs"] = self.written
         self.pending = []
+        self._save_state(complete=False)    # the session's count, right even after a kill
 
     def finish_session(self, wall_time, workers, interrupted, complete):
         """Write what is queued and record the session in ``campaign.json``."""
