@@ -543,6 +543,20 @@ def _execute(client, bundle, samples, todo, store, batch_size, progress, label,
     return lost, task_failures[0]
 
 
+def _hold_interrupts():
+    """Ignore SIGINT and SIGTERM (main thread only) until the returned function is called."""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore():
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return restore
+
+
 def _stored_campaign(out_dir, name):
     import json
     path = Path(out_dir) / f"{name}_montecarlo" / "campaign.json"
@@ -688,16 +702,20 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
             interrupted = True
         finally:
             wall = _time.perf_counter() - t0[0] if t0[0] is not None else 0.0
-            if store.begun:
-                complete = not interrupted and not lost and store.n_done == runs
-                store.finish_session(wall, n_workers, interrupted, complete)
-            if own and client is not None:
-                try:
-                    client.close()
-                    if cluster is not None:
-                        cluster.close()
-                except Exception:
-                    pass
+            restore = _hold_interrupts()    # a second Ctrl-C does not cut the clean-up short
+            try:
+                if store.begun:
+                    complete = not interrupted and not lost and store.n_done == runs
+                    store.finish_session(wall, n_workers, interrupted, complete)
+                if own and client is not None:
+                    try:
+                        client.close()
+                        if cluster is not None:
+                            cluster.close()
+                    except Exception:
+                        pass
+            finally:
+                restore()
         if interrupted:
             raise CampaignInterrupted(target, store.n_done, runs)
         rows = {r["index"]: r for r in store.read_rows()}
