@@ -86,6 +86,11 @@ def _pin_binary(folder):
             pass                 # fmpy reports a binary that cannot load when it loads it
 
 
+def extraction_folders():
+    """(FMU path, extraction folder) of every FMU extracted in this process."""
+    return [(path, folder) for (path, *_), folder in _EXTRACTED.items()]
+
+
 @atexit.register
 def release_process_resources():
     """Remove the FMU extraction folders kept for reuse (also run at interpreter exit)."""
@@ -146,7 +151,22 @@ class FmuInstance:
             raise FmuCallError(self, str(exc)) from exc
 
     def open(self, start_time, stop_time):
-        """Instantiate (logging on), set up the experiment, apply the scenario's start values."""
+        """Instantiate (logging on), set up the experiment, apply the scenario's start values.
+
+        An instance kept from an earlier run (:meth:`close` with ``keep``) is reset with
+        ``fmi2Reset`` instead, which gives a slave as fresh as a new instance's."""
+        md = self.md
+        if self.slave is not None:
+            self.log.clear()
+            _LOG_ROUTES[self.role] = self
+            self.call("reset")
+        else:
+            self._instantiate()
+        self.call("setupExperiment", startTime=start_time, stopTime=stop_time)
+        for name, value in effective_start(self.spec, self.md).items():
+            self.set(name, value)
+
+    def _instantiate(self):
         md = self.md
         try:
             self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extracted(self.path),
@@ -167,9 +187,6 @@ class FmuInstance:
             pass
         self._callbacks = callbacks  # keep the ctypes callbacks alive
         self.call("instantiate", callbacks=callbacks, loggingOn=True)
-        self.call("setupExperiment", startTime=start_time, stopTime=stop_time)
-        for name, value in effective_start(self.spec, self.md).items():
-            self.set(name, value)
 
     def set(self, name, value):
         """Set one variable of any type (start values, non-Real connections)."""
@@ -208,16 +225,20 @@ class FmuInstance:
             detail += "\nFMU log:\n" + "\n".join(log[-20:])
         return FmuStepError(self.role, self.path, t, detail)
 
-    def close(self):
+    def close(self, keep=False):
         """Terminate (unless the instance failed), free it and unload its binary.
 
         FMI 2.0 allows ``fmi2FreeInstance`` in any state, after ``fmi2Error`` too; an FMU
         whose terminate or free raises is left behind, reported by nothing more.
+        ``keep``: a healthy instance is only terminated, for :meth:`open` to reset it;
+        returns whether it was kept.
         """
         if self.slave is not None and self.slave.component is not None:
             if not self.failed:
                 try:
                     self.slave.terminate()
+                    if keep:
+                        return True
                 except Exception:
                     pass
             try:
@@ -227,3 +248,4 @@ class FmuInstance:
         elif self.slave is not None:
             self.slave.freeLibrary()            # instantiate failed: only unload
         self.slave = None
+        return False

@@ -13,7 +13,8 @@ Order of operations (FMI 2.0 Co-Simulation):
 3. step until the stop time (:class:`stepping.StepPolicy`: fixed or event stepping,
    Gauss-Seidel or Jacobi), recording the columns at each communication point and checking
    the bounds;
-4. ``terminate`` and ``freeInstance`` every FMU in ``finally``.
+4. ``terminate`` and ``freeInstance`` every FMU in ``finally`` (with ``run_scenario``'s
+   ``instances``: ``terminate`` only, and the next run starts with ``fmi2Reset``).
 
 Any failed FMI call raises :class:`fmu.FmuCallError`, which names its instance: the run
 ends ``failed`` with the data up to the last good communication point.
@@ -198,7 +199,27 @@ def _initialise(scenario, order, exchange):
         exchange.transfer(inst.role)
 
 
-def run_scenario(scenario, progress=False, prepared=None):
+def _instances(scenario, mds, kept):
+    """The run's FMU instances: those ``kept`` from an earlier run of the same FMU files,
+    new ones for the others; kept instances the scenario does not use are freed."""
+    instances = {}
+    for role, spec in scenario.fmus.items():
+        inst = kept.pop(role, None) if kept is not None else None
+        if inst is not None and (inst.path != spec.path or inst.md.guid != mds[role].guid):
+            inst.close()
+            inst = None
+        if inst is None:
+            inst = FmuInstance(spec, mds[role])
+        inst.spec = spec
+        instances[role] = inst
+    for inst in (kept or {}).values():
+        inst.close()
+    if kept:
+        kept.clear()
+    return instances
+
+
+def run_scenario(scenario, progress=False, prepared=None, instances=None):
     """Run a scenario to its stop time (or until an FMU fails or a bound is exceeded).
 
     Parameters
@@ -209,6 +230,12 @@ def run_scenario(scenario, progress=False, prepared=None):
         False never.
     prepared : tuple, optional
         The result of :func:`prepare`; None means call it.
+    instances : dict, optional
+        A dict the caller keeps across runs of scenarios with the same FMU files (e.g. a
+        Monte Carlo worker), initially empty: after the run it holds the healthy instances,
+        terminated but not freed, and the next run resets them (``fmi2Reset``) instead of
+        instantiating anew. An instance that failed is freed and dropped from it. None:
+        fresh instances, freed after the run.
 
     Returns
     -------
@@ -223,7 +250,8 @@ def run_scenario(scenario, progress=False, prepared=None):
         From :func:`prepare`, before anything is instantiated.
     """
     mds, recorded, warnings = prepared if prepared is not None else prepare(scenario)
-    instances = {role: FmuInstance(spec, mds[role]) for role, spec in scenario.fmus.items()}
+    kept = instances
+    instances = _instances(scenario, mds, kept)
     order = [instances[r] for r in gauss_seidel_order(instances)]
     policy = StepPolicy(scenario)
     exchange = Exchange(instances, scenario.connections, recorded, also_read=policy.also_read)
@@ -255,8 +283,9 @@ def run_scenario(scenario, progress=False, prepared=None):
     finally:
         if bar is not None:
             bar.close()
-        for inst in instances.values():
-            inst.close()
+        for role, inst in instances.items():
+            if inst.close(keep=kept is not None):
+                kept[role] = inst
     data = np.array(rows) if rows else np.zeros((0, len(recorded)))
     return RunResult(scenario=scenario, columns=list(recorded),
                      units=[variable_unit(instances[r].vars, r, v)
