@@ -28,14 +28,24 @@ _FMU_DIR_HELP = ("look every FMU up by the file name of its path in DIR instead 
                  "the file wins), e.g. --fmu-dir my_fmus --fmu-dir fmus")
 
 
-def _positive_float(text):
+OPTION_NAMES = {"algorithm": "--algorithm", "step": "--step", "stop_time": "--stop-time",
+                "stepping": "--stepping", "event_margin": "--event-margin",
+                "event_slack": "--event-slack"}
+"""How scenario overrides are named in messages: they are checked by the scenario's own
+checker (:func:`orchestrator.scenario.with_overrides`), so ``--stop-time nan`` reads
+``--stop-time = nan: must be finite``."""
+
+
+def _number(text):
+    """A number; its range (nan, inf, <= 0, ...) is checked with the scenario's rules."""
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
-    return value
+
+
+def _overrides(scenario, **overrides):
+    return with_overrides(scenario, names=OPTION_NAMES, **overrides)
 
 
 def _positive_int(text):
@@ -90,14 +100,20 @@ def build_parser():
                      help=_FMU_DIR_HELP)
     run.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                      help="override the scenario's master algorithm")
-    run.add_argument("--step", type=_positive_float, default=None,
-                     help="override the communication step, s (the maximum step with "
-                          "--stepping events)")
-    run.add_argument("--stop-time", type=float, default=None,
-                     help="override the stop time, s")
+    run.add_argument("--step", type=_number, default=None,
+                     help="override the communication step, s (> 0 and at most the run's "
+                          "length; the maximum step with --stepping events)")
+    run.add_argument("--stop-time", type=_number, default=None,
+                     help="override the stop time, s (> the start time)")
     run.add_argument("--stepping", choices=STEPPINGS, default=None,
                      help="fixed: every STEP; events: to just past each psi crossing of a "
                           "multiple of pi (capped by STEP)")
+    run.add_argument("--event-margin", type=_number, default=None, metavar="SECONDS",
+                     help="override how far past each psi crossing an event step goes "
+                          "(> 0 and < STEP; scenario default 1e-9)")
+    run.add_argument("--event-slack", type=_number, default=None, metavar="FRACTION",
+                     help="override the relative lengthening of Gauss-Seidel event steps "
+                          "(in [0, 0.1); scenario default 1e-3)")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     run.add_argument("--quiet", action="store_true",
                      help="no progress bar and no warnings; only the results path")
@@ -135,7 +151,7 @@ def build_parser():
                     help="parent directory of the results (default: %(default)s)")
     mc.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
                     help=_FMU_DIR_HELP)
-    mc.add_argument("--stop-time", type=float, default=None,
+    mc.add_argument("--stop-time", type=_number, default=None,
                     help="override the stop time of every run, s")
     mc.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     mc.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
@@ -186,7 +202,7 @@ def build_parser():
     ssp.add_argument("out", type=Path, help="the .ssp file to write")
     ssp.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
                      help=_FMU_DIR_HELP)
-    ssp.add_argument("--step", type=_positive_float, default=None,
+    ssp.add_argument("--step", type=_number, default=None,
                      help="the fixed communication step written to the SSP, s (default: the "
                           "scenario's step; 1e-3 if the scenario uses event stepping, whose "
                           "step is only a cap)")
@@ -200,8 +216,9 @@ def build_parser():
 
 def _cmd_run(args):
     scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
-    scenario = with_overrides(scenario, algorithm=args.algorithm, step=args.step,
-                              stop_time=args.stop_time, stepping=args.stepping)
+    scenario = _overrides(scenario, algorithm=args.algorithm, step=args.step,
+                          stop_time=args.stop_time, stepping=args.stepping,
+                          event_margin=args.event_margin, event_slack=args.event_slack)
     prepared = prepare(scenario)
     if not args.quiet:
         for w in prepared[2]:
@@ -239,7 +256,7 @@ def _cmd_montecarlo(args):
     from .montecarlo import run_montecarlo, summarize, write_montecarlo
     scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
     if args.stop_time is not None:
-        scenario = with_overrides(scenario, stop_time=args.stop_time)
+        scenario = _overrides(scenario, stop_time=args.stop_time)
     prepared = prepare(scenario)
     mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
                         scheduler=args.scheduler, progress=False if args.quiet else None,
@@ -305,7 +322,8 @@ def _cmd_export(args):
         print(f"note: {scenario.label} uses event stepping, which SSP cannot express; "
               "writing a fixed step of 1e-3 s (change it with --step)", file=sys.stderr)
     if step is not None:
-        scenario = with_overrides(scenario, step=step, stepping="fixed")
+        names = {"step": "--step"} if args.step is not None else None   # not the 1e-3 default
+        scenario = with_overrides(scenario, step=step, stepping="fixed", names=names)
     prepare(scenario)
     path = export_ssp(scenario, args.out)
     print(f"SSP written to {path} (fixed step {scenario.step:g} s)")

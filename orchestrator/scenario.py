@@ -7,11 +7,57 @@ the communication step, the master algorithm and what to record. See
 :func:`load_scenario` checks the file on its own (keys, types, ranges, FMU files);
 :func:`validate_against_fmus` checks it against the FMUs' model descriptions (variable names,
 start-value types, connection causalities). Every error names the file, the field and what is
-allowed.
+allowed. Command-line overrides go through the same checks (:func:`with_overrides`).
+
+How it is built
+---------------
+Each section of the file has one small reader (``_read_settings``, ``_read_fmus``,
+``_read_connections``, ``_read_outputs``, ``_read_bounds``, ``_read_disturbance``), and all
+of them check values with one :class:`Checker`. A rule that ties fields together is one
+public function, ``require_*(check, ...)``, listed in :data:`PRECONDITIONS`, so that other
+modules (the master, Monte Carlo) check the same rule with the same message::
+
+    require_stop_after_start(check, start_time, stop_time)
+    require_step_in_window(check, step, start_time, stop_time)
+    require_margin_below_step(check, event_margin, step)
+    require_event_plant(check, stepping, roles, plant_variables=None)
+    require_controller_in_loop(check, roles, default_connections)
+    require_bounds_plant(check, bounds, roles)
+    require_inputs_connected_once(check, connections)
+    require_disturbance_window(check, start_time, end_time)
+
+``check`` is a :class:`Checker` or just a label such as ``scenario.label``.
+
+The checker, for other schemas (e.g. ``[montecarlo]``)
+------------------------------------------------------
+``check = Checker(label, names=None)``; every failure raises :class:`ScenarioError`
+``"<label>: <message>"``. ``where`` is the dotted path of the enclosing table
+(``"bounds"``, ``'montecarlo.parameters."plant.mass"'``), so messages name the full field;
+``names`` maps a field to how it is shown (``{"stop_time": "--stop-time"}``). Each getter
+returns ``default`` when the key is absent (and fails with ``missing required key`` if
+``required=True``):
+
+- ``check.fail(msg)``: raise with the label.
+- ``check.unknown_keys(table, allowed, where="")``: the first unknown key, with close
+  matches and the allowed keys.
+- ``check.table(doc, key, where="", usage=None, what="a table", default=None)``: a dict;
+  the message shows ``usage`` (an example) or ``<name> = <value>: must be <what>``.
+- ``check.number(table, key, where="", default=None, required=False, unit=None,
+  positive=False, minimum=None, below=None)``: a finite float; refuses booleans, strings,
+  nan (``must be finite``), inf, and values outside ``> 0`` / ``>= minimum`` / ``< below``
+  (``must be in [0, 0.1)``).
+- ``check.integer(table, key, where="", default=None, required=False, minimum=None)``:
+  an int (``must be an integer >= 1``).
+- ``check.string(...)``, ``check.boolean(table, key, where="", default=None)``,
+  ``check.choice(table, key, allowed, default=None, where="")``.
+- ``check.reference(text, name)``: ``"role.variable"`` split in two;
+  ``check.role(role, roles, name, shown)``: a known role, with close matches.
+- ``Checker.hint(name, candidates)``: the ``" (did you mean ...?)"`` text alone.
 """
 
 import dataclasses
 import math
+import numbers
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -21,7 +67,10 @@ from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT, closest, contract_outpu
 from .errors import ScenarioError
 
 __all__ = [
-    "SCENARIO_DIR", "ALGORITHMS", "STEPPINGS", "FmuSpec", "Connection", "Bounds", "Scenario",
+    "SCENARIO_DIR", "ALGORITHMS", "STEPPINGS", "OVERRIDABLE", "FmuSpec", "Connection", "Bounds",
+    "Scenario", "Checker", "PRECONDITIONS", "require_stop_after_start", "require_step_in_window",
+    "require_margin_below_step", "require_event_plant", "require_controller_in_loop",
+    "require_bounds_plant", "require_inputs_connected_once", "require_disturbance_window",
     "resolve_scenario_path", "list_scenarios", "load_scenario", "with_overrides",
     "validate_against_fmus", "effective_start", "closest",
 ]
@@ -33,8 +82,8 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
-             "event_margin", "event_slack", "default_connections", "fmus", "outputs", "connections", "bounds",
-             "disturbance", "montecarlo"}
+             "event_margin", "event_slack", "default_connections", "fmus", "outputs",
+             "connections", "bounds", "disturbance", "montecarlo"}
 _FMU_KEYS = {"path", "role", "start", "perturb"}
 EXTRA_ROLE = "extra"
 """str: the ``role`` value that declares an FMU outside the contract (not checked)."""
@@ -199,70 +248,278 @@ def resolve_scenario_path(name_or_path):
         f"shipped: {', '.join(list_scenarios()) or 'none'})")
 
 
-class _Checker:
-    """Type/range checks that prefix messages with the file name."""
+class Checker:
+    """Type, range and reference checks of one document (see the module docstring).
 
-    def __init__(self, label):
+    Parameters
+    ----------
+    label : str
+        Prefix of every message, e.g. the file name ``speed_profile.toml``.
+    names : dict of str to str, optional
+        How to show a field in messages, by its dotted name: ``{"stop_time": "--stop-time"}``
+        makes a command-line override name its option. Fields not listed show as themselves.
+    """
+
+    def __init__(self, label, names=None):
         self.label = label
+        self.names = dict(names or {})
+
+    @classmethod
+    def of(cls, check):
+        """``check`` itself if it is a Checker, else a Checker labelled ``check`` (a str)."""
+        return check if isinstance(check, Checker) else cls(str(check))
 
     def fail(self, msg):
+        """Raise :class:`ScenarioError` ``"<label>: <msg>"``."""
         raise ScenarioError(f"{self.label}: {msg}")
 
-    def keys(self, table, allowed, where):
+    def name(self, key, where=""):
+        """How field ``where.key`` is shown in messages."""
+        full = f"{where}.{key}" if where else key
+        return self.names.get(full, full)
+
+    @staticmethod
+    def hint(name, candidates):
+        """``" (did you mean 'a', 'b'?)"`` for close matches of ``name``, else ``""``."""
+        return _hint(name, candidates)
+
+    def unknown_keys(self, table, allowed, where=""):
+        """Fail on the first key of ``table`` not in ``allowed``, with close matches."""
         for key in table:
             if key not in allowed:
                 prefix = f"{where}." if where else ""
                 self.fail(f"unknown key '{prefix}{key}'{_hint(key, allowed)}; allowed keys"
                           f"{' in [' + where + ']' if where else ''}: {', '.join(sorted(allowed))}")
 
-    def number(self, table, key, where="", default=None, required=False):
-        name = f"{where}.{key}" if where else key
-        if key not in table:
-            if required:
-                self.fail(f"missing required key '{name}' (a number, seconds)")
+    def table(self, doc, key, where="", usage=None, what="a table", default=None):
+        """``doc[key]`` if it is a table (dict), ``default`` if absent.
+
+        The failure reads ``"<name> must be a table: <usage>"`` if ``usage`` is given, else
+        ``"<name> = <value>: must be <what>"``.
+        """
+        if key not in doc:
+            return default
+        value = doc[key]
+        if not isinstance(value, dict):
+            name = self.name(key, where)
+            self.fail(f"{name} must be a table: {usage}" if usage is not None else
+                      f"{name} = {value!r}: must be {what}")
+        return value
+
+    def number(self, table, key, where="", default=None, required=False, unit=None,
+               positive=False, minimum=None, below=None):
+        """``table[key]`` as a finite float (``default`` if absent and not ``required``).
+
+        ``positive`` asks for > 0, ``minimum`` for >= minimum, ``below`` for < below; the
+        message says what is allowed (``must be > 0``, ``must be in [0, 0.1)``). Booleans,
+        strings, nan and inf are refused. ``unit`` is named in the missing-key message.
+        """
+        if not self._present(table, key, where, required, f"a number, {unit}" if unit
+                             else "a number"):
             return default
         value = table[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        name = self.name(key, where)
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
             self.fail(f"{name} = {value!r}: must be a number")
         if not math.isfinite(value):
             self.fail(f"{name} = {value!r}: must be finite")
-        return float(value)
+        value = float(value)
+        if (positive and not value > 0) or (minimum is not None and not value >= minimum) \
+                or (below is not None and not value < below):
+            self.fail(f"{name} = {value!r}: must be {_range_text(positive, minimum, below)}")
+        return value
 
-    def choice(self, table, key, allowed, default):
+    def integer(self, table, key, where="", default=None, required=False, minimum=None):
+        """``table[key]`` as an int >= ``minimum`` (``default`` if absent)."""
+        if not self._present(table, key, where, required, "an integer"):
+            return default
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or \
+                (minimum is not None and value < minimum):
+            at_least = f" >= {minimum}" if minimum is not None else ""
+            self.fail(f"{self.name(key, where)} = {value!r}: must be an integer{at_least}")
+        return int(value)
+
+    def boolean(self, table, key, where="", default=None):
+        """``table[key]`` if it is true or false (``default`` if absent)."""
         value = table.get(key, default)
-        if value not in allowed:
-            self.fail(f"{key} = {value!r}: must be one of {', '.join(repr(a) for a in allowed)}")
+        if not isinstance(value, bool):
+            self.fail(f"{self.name(key, where)} = {value!r}: must be true or false")
+        return value
+
+    def choice(self, table, key, allowed, default=None, where=""):
+        """``table[key]`` if it is one of ``allowed`` (``default`` if absent)."""
+        value = table.get(key, default)
+        if isinstance(value, bool) or value not in allowed:
+            self.fail(f"{self.name(key, where)} = {value!r}: must be one of "
+                      f"{', '.join(repr(a) for a in allowed)}")
         return value
 
     def string(self, table, key, where="", default=None, required=False):
-        name = f"{where}.{key}" if where else key
-        if key not in table:
-            if required:
-                self.fail(f"missing required key '{name}' (a string)")
+        """``table[key]`` if it is a string (``default`` if absent and not ``required``)."""
+        if not self._present(table, key, where, required, "a string"):
             return default
         value = table[key]
         if not isinstance(value, str):
-            self.fail(f"{name} = {value!r}: must be a string")
+            self.fail(f"{self.name(key, where)} = {value!r}: must be a string")
         return value
 
+    def reference(self, text, name):
+        """``"role.variable"`` split in two; ``name`` is the field shown in the message."""
+        if not isinstance(text, str) or text.count(".") != 1 or not all(text.split(".")):
+            self.fail(f"{name} = {text!r}: must be a string 'role.variable'")
+        return tuple(text.split("."))
 
-def _split_ref(check, text, field_name):
-    if not isinstance(text, str) or text.count(".") != 1 or not all(text.split(".")):
-        check.fail(f"{field_name} = {text!r}: must be a string 'role.variable'")
-    return tuple(text.split("."))
+    def role(self, role, roles, name, shown, quote=True):
+        """Fail unless ``role`` is one of the scenario's ``roles`` (close matches listed)."""
+        if role not in roles:
+            what = f" '{role}'" if quote else ""
+            self.fail(f"{name} = {shown!r}: unknown role{what}{_hint(role, roles)}; "
+                      f"roles: {', '.join(roles)}")
+        return role
+
+    def _present(self, table, key, where, required, what):
+        """Whether ``key`` is in ``table``; fails if it is not but is ``required``."""
+        if key not in table and required:
+            self.fail(f"missing required key '{where + '.' if where else ''}{key}' ({what})")
+        return key in table
 
 
-def _check_times(check, start_time, stop_time, step, event_margin):
-    if step <= 0:
-        check.fail(f"step = {step!r}: must be > 0")
-    if stop_time <= start_time:
-        check.fail(f"stop_time {stop_time!r} is before start_time {start_time!r}: "
-                   "stop_time must be > start_time")
+def _range_text(positive, minimum, below):
+    """``> 0``, ``>= 1``, ``< 0.1``, ``in [0, 0.1)``: what :meth:`Checker.number` allows."""
+    def short(x):                       # 0 rather than 0.0
+        return int(x) if float(x).is_integer() else x
+    low = ("(", ">", 0) if positive else ("[", ">=", minimum) if minimum is not None else None
+    if low and below is not None:
+        return f"in {low[0]}{short(low[2])}, {short(below)})"
+    return f"< {short(below)}" if below is not None else f"{low[1]} {short(low[2])}"
+
+
+# --- preconditions: one function per rule, callable from anywhere (Checker or label) ---
+
+def require_stop_after_start(check, start_time, stop_time):
+    """stop_time > start_time."""
+    check = Checker.of(check)
+    if not stop_time > start_time:
+        stop, start = check.name("stop_time"), check.name("start_time")
+        check.fail(f"{stop} {stop_time!r} is before {start} {start_time!r}: "
+                   f"{stop} must be > {start}")
+
+
+def require_step_in_window(check, step, start_time, stop_time):
+    """The communication step fits in the window: step <= stop_time - start_time."""
+    check = Checker.of(check)
     if step > stop_time - start_time:
-        check.fail(f"step = {step!r}: must not exceed stop_time - start_time = "
+        check.fail(f"{check.name('step')} = {step!r}: must not exceed "
+                   f"{check.name('stop_time')} - {check.name('start_time')} = "
                    f"{stop_time - start_time!r}")
-    if event_margin <= 0 or event_margin >= step:
-        check.fail(f"event_margin = {event_margin!r}: must be > 0 and < step")
+
+
+def require_margin_below_step(check, event_margin, step):
+    """0 < event_margin < step (the margin passes the psi crossing; the step caps it)."""
+    check = Checker.of(check)
+    if not 0 < event_margin < step:
+        check.fail(f"{check.name('event_margin')} = {event_margin!r}: must be > 0 and < "
+                   f"{check.name('step')}")
+
+
+def require_event_plant(check, stepping, roles, plant_variables=None):
+    """``stepping = 'events'`` needs a plant, and (once its model description is read) its
+    ``psi`` and ``f``, which time the steps.
+
+    Parameters
+    ----------
+    check : Checker or str
+        Or the label (e.g. ``scenario.label``).
+    stepping : str
+    roles : collection of str
+        The scenario's roles (``scenario.fmus``).
+    plant_variables : collection of str, optional
+        The plant FMU's variable names; None checks only that there is a plant.
+    """
+    check = Checker.of(check)
+    if stepping != "events":
+        return
+    if "plant" not in roles:
+        check.fail(f"{check.name('stepping')} = 'events' needs a [fmus.plant] (its psi and f "
+                   "time the steps)")
+    for var in ("psi", "f"):
+        if plant_variables is not None and var not in plant_variables:
+            check.fail(f"{check.name('stepping')} = 'events' needs 'plant.{var}'")
+
+
+def require_controller_in_loop(check, roles, default_connections):
+    """A plant and a reference without a controller would fly open loop, silently."""
+    check = Checker.of(check)
+    if default_connections and "plant" in roles and "reference" in roles \
+            and "controller" not in roles:
+        check.fail("the scenario has [fmus.plant] and [fmus.reference] but no "
+                   "[fmus.controller]: the closed loop has no controller and the plant would "
+                   "fly open loop. Add [fmus.controller] (check the spelling of the table "
+                   "name); for a deliberate open-loop run set default_connections = false")
+
+
+def require_bounds_plant(check, bounds, roles):
+    """A divergence bound needs the plant whose outputs it bounds."""
+    check = Checker.of(check)
+    if "plant" in roles:
+        return
+    if bounds.max_speed is not None:
+        check.fail("bounds.max_speed needs a [fmus.plant] (its vx, vz)")
+    if bounds.max_chi_error_deg is not None:
+        check.fail("bounds.max_chi_error_deg needs a [fmus.plant] (its chi)")
+
+
+def require_inputs_connected_once(check, connections):
+    """No FMU input has two sources."""
+    check = Checker.of(check)
+    seen = {}
+    for conn in connections:
+        key = (conn.dst_role, conn.dst_var)
+        if key in seen:
+            check.fail(f"input {conn.dst_role}.{conn.dst_var} is connected twice "
+                       f"({seen[key]} and {conn})")
+        seen[key] = conn
+
+
+def require_disturbance_window(check, start_time, end_time):
+    """A gust window ends no earlier than it starts (either may be unset: None)."""
+    check = Checker.of(check)
+    if start_time is not None and end_time is not None and end_time < start_time:
+        check.fail(f"disturbance.end_time = {end_time!r}: must be >= "
+                   f"disturbance.start_time = {start_time!r}")
+
+
+PRECONDITIONS = (require_stop_after_start, require_step_in_window, require_margin_below_step,
+                 require_event_plant, require_controller_in_loop, require_bounds_plant,
+                 require_inputs_connected_once, require_disturbance_window)
+"""tuple: every cross-field rule of a scenario, one function each."""
+
+
+# --- the sections of a scenario file, one reader each ---
+
+def _read_settings(check, doc):
+    """The top-level settings that command-line overrides can change, with their rules."""
+    start_time = check.number(doc, "start_time", default=0.0)
+    stop_time = check.number(doc, "stop_time", required=True, unit="seconds")
+    step = check.number(doc, "step", required=True, unit="seconds", positive=True)
+    event_margin = check.number(doc, "event_margin", default=1e-9)
+    require_stop_after_start(check, start_time, stop_time)
+    require_step_in_window(check, step, start_time, stop_time)
+    require_margin_below_step(check, event_margin, step)
+    return dict(start_time=start_time, stop_time=stop_time, step=step,
+                event_margin=event_margin,
+                event_slack=check.number(doc, "event_slack", default=1e-3, minimum=0,
+                                         below=0.1),
+                algorithm=check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel"),
+                stepping=check.choice(doc, "stepping", STEPPINGS, "fixed"))
+
+
+def _read_name(check, doc, default):
+    name = check.string(doc, "name", default=default)
+    if not _ROLE_RE.match(name.replace("-", "_")):
+        check.fail(f"name = {name!r}: must be letters, digits, '_' or '-' (used as a directory)")
+    return name
 
 
 def _check_role(check, name, spec, where):
@@ -282,16 +539,6 @@ def _check_role(check, name, spec, where):
     check.fail(f"[{where}]: unknown role '{name}'{_hint(name, CONTRACT)}; the contract roles "
                f"are {', '.join(CONTRACT)}. An FMU outside the contract (a gust source, "
                f"say) needs role = {EXTRA_ROLE!r} in its table")
-
-
-def _check_closed_loop(check, fmus, default_connections):
-    """A plant and a reference without a controller would fly open loop, silently."""
-    if default_connections and "plant" in fmus and "reference" in fmus \
-            and "controller" not in fmus:
-        check.fail("the scenario has [fmus.plant] and [fmus.reference] but no "
-                   "[fmus.controller]: the closed loop has no controller and the plant would "
-                   "fly open loop. Add [fmus.controller] (check the spelling of the table "
-                   "name); for a deliberate open-loop run set default_connections = false")
 
 
 def _fmu_dirs(fmu_dir):
@@ -319,6 +566,146 @@ def _find_fmu(check, where, rel, base, fmu_dir):
     check.fail(f"{where}.path = {rel!r}: FMU file not found (looked {how}: {tried})")
 
 
+def _read_start(check, spec, where):
+    start = check.table(spec, "start", where, what="a table of variable = value", default={})
+    for var, value in start.items():
+        if not isinstance(value, (bool, int, float, str)):
+            check.fail(f"{where}.start.{var} = {value!r}: must be a float, integer, "
+                       "boolean or string")
+    return dict(start)
+
+
+def _read_perturb(check, spec, where, start):
+    perturb = check.table(spec, "perturb", where, what="a table of variable = offset",
+                          default={})
+    for var, value in perturb.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            check.fail(f"{where}.perturb.{var} = {value!r}: must be a number (an offset "
+                       "added to the declared start value)")
+        if var in start:
+            check.fail(f"{where}.perturb.{var}: '{var}' is also in {where}.start; give "
+                       "either a start value or an offset")
+    return {var: float(value) for var, value in perturb.items()}
+
+
+def _read_fmu(check, role, spec, base, fmu_dir):
+    """One ``[fmus.<role>]`` table."""
+    where = f"fmus.{role}"
+    if not _ROLE_RE.match(role):
+        check.fail(f"[{where}]: role names must be identifiers")
+    if not isinstance(spec, dict):
+        check.fail(f"{where} = {spec!r}: must be a table with 'path'")
+    check.unknown_keys(spec, _FMU_KEYS, where)
+    _check_role(check, role, spec, where)
+    rel = check.string(spec, "path", where, required=True)
+    path = _find_fmu(check, where, rel, base, fmu_dir)
+    start = _read_start(check, spec, where)
+    return FmuSpec(role, path, start, _read_perturb(check, spec, where, start))
+
+
+def _read_fmus(check, doc, base, fmu_dir):
+    fmus_doc = doc.get("fmus")
+    if not isinstance(fmus_doc, dict) or not fmus_doc:
+        check.fail("missing required table [fmus] with at least one [fmus.<role>] "
+                   f"(contract roles: {', '.join(CONTRACT)})")
+    return {role: _read_fmu(check, role, spec, base, fmu_dir) for role, spec in fmus_doc.items()}
+
+
+def _read_connection(check, i, conn, fmus):
+    """One ``[[connections]]`` table, as a Connection."""
+    where = f"connections[{i}]"
+    if not isinstance(conn, dict):
+        check.fail(f"{where} = {conn!r}: must be a table with 'from' and 'to'")
+    check.unknown_keys(conn, _CONNECTION_KEYS, where)
+    for key in ("from", "to"):
+        if key not in conn:
+            check.fail(f"{where}: missing key '{key}' ('role.variable')")
+    src = check.reference(conn["from"], f"{where}.from")
+    dst = check.reference(conn["to"], f"{where}.to")
+    for ref, key in ((src, "from"), (dst, "to")):
+        check.role(ref[0], fmus, f"{where}.{key}", conn[key])
+    return Connection(*src, *dst)
+
+
+def _read_connections(check, doc, fmus, default_connections):
+    """The contract's closed loop (if enabled, between the roles present), then the extra
+    ``[[connections]]``; an extra connection to an input replaces a default one."""
+    connections = [Connection(*c) for c in CLOSED_LOOP_CONNECTIONS
+                   if default_connections and c[0] in fmus and c[2] in fmus]
+    extra = doc.get("connections", [])
+    if not isinstance(extra, list):
+        check.fail("connections must be an array of tables: [[connections]] from = "
+                   "'role.var', to = 'role.var'")
+    for i, conn in enumerate(extra):
+        new = _read_connection(check, i, conn, fmus)
+        connections = [c for c in connections
+                       if (c.dst_role, c.dst_var) != (new.dst_role, new.dst_var)]
+        connections.append(new)
+    require_inputs_connected_once(check, connections)
+    return connections
+
+
+def _read_outputs(check, doc, fmus):
+    """``[outputs] variables``, duplicates dropped; None (record the defaults) if absent."""
+    out_doc = check.table(doc, "outputs", usage="[outputs] variables = ['role.var', ...]")
+    if out_doc is None:
+        return None
+    check.unknown_keys(out_doc, _OUTPUT_KEYS, "outputs")
+    variables = out_doc.get("variables")
+    if variables is None:
+        return None
+    if not isinstance(variables, list) or not variables:
+        check.fail(f"outputs.variables = {variables!r}: must be a non-empty list of "
+                   "'role.variable' strings")
+    for i, ref in enumerate(variables):
+        role, _ = check.reference(ref, f"outputs.variables[{i}]")
+        check.role(role, fmus, f"outputs.variables[{i}]", ref)
+    return list(dict.fromkeys(variables))
+
+
+def _read_bounds(check, doc, fmus):
+    bounds_doc = check.table(doc, "bounds", default={},
+                             usage="[bounds] max_speed = ..., max_chi_error_deg = ...")
+    check.unknown_keys(bounds_doc, _BOUND_KEYS, "bounds")
+    bounds = Bounds(*(check.number(bounds_doc, key, "bounds", positive=True)
+                      for key in ("max_speed", "max_chi_error_deg")))
+    require_bounds_plant(check, bounds, fmus)
+    return bounds
+
+
+def _read_disturbance(check, doc, fmus):
+    dist_doc = check.table(doc, "disturbance", usage="[disturbance] wind_role = 'wind', "
+                           "start_time = ..., end_time = ..., vx_tolerance = ...")
+    if dist_doc is None:
+        return None
+    check.unknown_keys(dist_doc, _DISTURBANCE_KEYS, "disturbance")
+    wind_role = check.string(dist_doc, "wind_role", "disturbance")
+    if wind_role is not None:
+        check.role(wind_role, fmus, "disturbance.wind_role", wind_role, quote=False)
+    disturbance = dict(
+        wind_role=wind_role,
+        start_time=check.number(dist_doc, "start_time", "disturbance"),
+        end_time=check.number(dist_doc, "end_time", "disturbance"),
+        vx_tolerance=check.number(dist_doc, "vx_tolerance", "disturbance", default=0.02,
+                                  positive=True))
+    require_disturbance_window(check, disturbance["start_time"], disturbance["end_time"])
+    return disturbance
+
+
+def _read_montecarlo(check, doc):
+    """The raw ``[montecarlo]`` table (its contents: :mod:`orchestrator.montecarlo`)."""
+    return check.table(doc, "montecarlo", usage="[montecarlo] seed = ..., "
+                       "[montecarlo.parameters] 'role.var' = { dist = ... } (docs/montecarlo.md)")
+
+
+def _read_toml(path):
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
+
+
 def load_scenario(path, fmu_dir=None):
     """Read and validate a scenario file (without opening the FMUs).
 
@@ -342,201 +729,67 @@ def load_scenario(path, fmu_dir=None):
         inconsistent connections; the message names the file and the field.
     """
     path = resolve_scenario_path(path)
-    check = _Checker(path.name)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
-    check.keys(doc, _TOP_KEYS, "")
-
-    name = check.string(doc, "name", default=path.stem)
-    if not _ROLE_RE.match(name.replace("-", "_")):
-        check.fail(f"name = {name!r}: must be letters, digits, '_' or '-' (used as a directory)")
+    check = Checker(path.name)
+    doc = _read_toml(path)
+    check.unknown_keys(doc, _TOP_KEYS)
+    name = _read_name(check, doc, path.stem)
     description = check.string(doc, "description", default="")
-    start_time = check.number(doc, "start_time", default=0.0)
-    stop_time = check.number(doc, "stop_time", required=True)
-    step = check.number(doc, "step", required=True)
-    event_margin = check.number(doc, "event_margin", default=1e-9)
-    _check_times(check, start_time, stop_time, step, event_margin)
-    event_slack = check.number(doc, "event_slack", default=1e-3)
-    if not 0 <= event_slack < 0.1:
-        check.fail(f"event_slack = {event_slack!r}: must be in [0, 0.1)")
-    algorithm = check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel")
-    stepping = check.choice(doc, "stepping", STEPPINGS, "fixed")
-    default_connections = doc.get("default_connections", True)
-    if not isinstance(default_connections, bool):
-        check.fail(f"default_connections = {default_connections!r}: must be true or false")
-
-    fmus_doc = doc.get("fmus")
-    if not isinstance(fmus_doc, dict) or not fmus_doc:
-        check.fail("missing required table [fmus] with at least one [fmus.<role>] "
-                   f"(contract roles: {', '.join(CONTRACT)})")
-    fmus = {}
-    base = path.parent
-    for role, spec in fmus_doc.items():
-        where = f"fmus.{role}"
-        if not _ROLE_RE.match(role):
-            check.fail(f"[{where}]: role names must be identifiers")
-        if not isinstance(spec, dict):
-            check.fail(f"{where} = {spec!r}: must be a table with 'path'")
-        check.keys(spec, _FMU_KEYS, where)
-        _check_role(check, role, spec, where)
-        rel = check.string(spec, "path", where, required=True)
-        fmu_path = _find_fmu(check, where, rel, base, fmu_dir)
-        start = spec.get("start", {})
-        if not isinstance(start, dict):
-            check.fail(f"{where}.start = {start!r}: must be a table of variable = value")
-        for var, value in start.items():
-            if not isinstance(value, (bool, int, float, str)):
-                check.fail(f"{where}.start.{var} = {value!r}: must be a float, integer, "
-                           "boolean or string")
-        perturb = spec.get("perturb", {})
-        if not isinstance(perturb, dict):
-            check.fail(f"{where}.perturb = {perturb!r}: must be a table of variable = offset")
-        for var, value in perturb.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                check.fail(f"{where}.perturb.{var} = {value!r}: must be a number (an offset "
-                           "added to the declared start value)")
-            if var in start:
-                check.fail(f"{where}.perturb.{var}: '{var}' is also in {where}.start; give "
-                           "either a start value or an offset")
-        fmus[role] = FmuSpec(role, fmu_path, dict(start), {k: float(v) for k, v in
-                                                          perturb.items()})
-
-    if stepping == "events" and "plant" not in fmus:
-        check.fail("stepping = 'events' needs a [fmus.plant] (its psi and f time the steps)")
-    _check_closed_loop(check, fmus, default_connections)
-
-    connections = []
-    if default_connections:
-        for src_role, src_var, dst_role, dst_var in CLOSED_LOOP_CONNECTIONS:
-            if src_role in fmus and dst_role in fmus:
-                connections.append(Connection(src_role, src_var, dst_role, dst_var))
-    extra = doc.get("connections", [])
-    if not isinstance(extra, list):
-        check.fail("connections must be an array of tables: [[connections]] from = "
-                   "'role.var', to = 'role.var'")
-    for i, conn in enumerate(extra):
-        where = f"connections[{i}]"
-        if not isinstance(conn, dict):
-            check.fail(f"{where} = {conn!r}: must be a table with 'from' and 'to'")
-        check.keys(conn, _CONNECTION_KEYS, where)
-        for key in ("from", "to"):
-            if key not in conn:
-                check.fail(f"{where}: missing key '{key}' ('role.variable')")
-        src = _split_ref(check, conn["from"], f"{where}.from")
-        dst = _split_ref(check, conn["to"], f"{where}.to")
-        for ref, key in ((src, "from"), (dst, "to")):
-            if ref[0] not in fmus:
-                check.fail(f"{where}.{key} = {conn[key]!r}: unknown role '{ref[0]}'"
-                           f"{_hint(ref[0], fmus)}; roles: {', '.join(fmus)}")
-        # an extra connection to an input replaces a default one to the same input
-        connections = [c for c in connections if (c.dst_role, c.dst_var) != dst]
-        connections.append(Connection(*src, *dst))
-    seen = {}
-    for conn in connections:
-        key = (conn.dst_role, conn.dst_var)
-        if key in seen:
-            check.fail(f"input {conn.dst_role}.{conn.dst_var} is connected twice "
-                       f"({seen[key]} and {conn})")
-        seen[key] = conn
-
-    outputs = None
-    if "outputs" in doc:
-        out_doc = doc["outputs"]
-        if not isinstance(out_doc, dict):
-            check.fail("outputs must be a table: [outputs] variables = ['role.var', ...]")
-        check.keys(out_doc, _OUTPUT_KEYS, "outputs")
-        variables = out_doc.get("variables")
-        if variables is not None:
-            if not isinstance(variables, list) or not variables:
-                check.fail(f"outputs.variables = {variables!r}: must be a non-empty list of "
-                           "'role.variable' strings")
-            for i, ref in enumerate(variables):
-                role, _ = _split_ref(check, ref, f"outputs.variables[{i}]")
-                if role not in fmus:
-                    check.fail(f"outputs.variables[{i}] = {ref!r}: unknown role '{role}'"
-                               f"{_hint(role, fmus)}; roles: {', '.join(fmus)}")
-            outputs = list(dict.fromkeys(variables))
-
-    bounds_doc = doc.get("bounds", {})
-    if not isinstance(bounds_doc, dict):
-        check.fail("bounds must be a table: [bounds] max_speed = ..., max_chi_error_deg = ...")
-    check.keys(bounds_doc, _BOUND_KEYS, "bounds")
-    bounds = Bounds(check.number(bounds_doc, "max_speed", "bounds"),
-                    check.number(bounds_doc, "max_chi_error_deg", "bounds"))
-    for key in _BOUND_KEYS:
-        value = getattr(bounds, key)
-        if value is not None and value <= 0:
-            check.fail(f"bounds.{key} = {value!r}: must be > 0")
-    if bounds.max_speed is not None and "plant" not in fmus:
-        check.fail("bounds.max_speed needs a [fmus.plant] (its vx, vz)")
-    if bounds.max_chi_error_deg is not None and "plant" not in fmus:
-        check.fail("bounds.max_chi_error_deg needs a [fmus.plant] (its chi)")
-
-    disturbance = None
-    if "disturbance" in doc:
-        dist_doc = doc["disturbance"]
-        if not isinstance(dist_doc, dict):
-            check.fail("disturbance must be a table: [disturbance] wind_role = 'wind', "
-                       "start_time = ..., end_time = ..., vx_tolerance = ...")
-        check.keys(dist_doc, _DISTURBANCE_KEYS, "disturbance")
-        wind_role = check.string(dist_doc, "wind_role", "disturbance", default=None)
-        if wind_role is not None and wind_role not in fmus:
-            check.fail(f"disturbance.wind_role = {wind_role!r}: unknown role"
-                       f"{_hint(wind_role, fmus)}; roles: {', '.join(fmus)}")
-        disturbance = dict(
-            wind_role=wind_role,
-            start_time=check.number(dist_doc, "start_time", "disturbance"),
-            end_time=check.number(dist_doc, "end_time", "disturbance"),
-            vx_tolerance=check.number(dist_doc, "vx_tolerance", "disturbance", default=0.02))
-        if not disturbance["vx_tolerance"] > 0:
-            check.fail(f"disturbance.vx_tolerance = {disturbance['vx_tolerance']!r}: must be > 0")
-        if disturbance["start_time"] is not None and disturbance["end_time"] is not None \
-                and disturbance["end_time"] < disturbance["start_time"]:
-            check.fail(f"disturbance.end_time = {disturbance['end_time']!r}: must be >= "
-                       f"disturbance.start_time = {disturbance['start_time']!r}")
-    montecarlo = doc.get("montecarlo")
-    if montecarlo is not None and not isinstance(montecarlo, dict):
-        check.fail("montecarlo must be a table: [montecarlo] seed = ..., "
-                   "[montecarlo.parameters] 'role.var' = { dist = ... } (docs/montecarlo.md)")
-
-    return Scenario(name=name, source=path, start_time=start_time, stop_time=stop_time,
-                    step=step, algorithm=algorithm, stepping=stepping, fmus=fmus,
-                    connections=connections, outputs=outputs, bounds=bounds,
-                    event_margin=event_margin, event_slack=event_slack,
-                    description=description, disturbance=disturbance,
-                    montecarlo=montecarlo)
+    settings = _read_settings(check, doc)
+    default_connections = check.boolean(doc, "default_connections", default=True)
+    fmus = _read_fmus(check, doc, path.parent, fmu_dir)
+    require_event_plant(check, settings["stepping"], fmus)
+    require_controller_in_loop(check, fmus, default_connections)
+    connections = _read_connections(check, doc, fmus, default_connections)
+    outputs = _read_outputs(check, doc, fmus)
+    bounds = _read_bounds(check, doc, fmus)
+    disturbance = _read_disturbance(check, doc, fmus)
+    montecarlo = _read_montecarlo(check, doc)
+    return Scenario(name=name, source=path, fmus=fmus, connections=connections,
+                    outputs=outputs, bounds=bounds, description=description,
+                    disturbance=disturbance, montecarlo=montecarlo, **settings)
 
 
-def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping=None):
-    """A copy of a scenario with command-line overrides applied and re-checked.
+OVERRIDABLE = ("algorithm", "stepping", "step", "stop_time", "event_margin", "event_slack")
+"""tuple of str: the settings :func:`with_overrides` can change."""
+
+
+def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping=None,
+                   event_margin=None, event_slack=None, names=None):
+    """A copy of a scenario with (command-line) overrides applied and checked.
+
+    Each override goes through the same checks as the scenario file's value (type, nan,
+    inf, range) and the same cross-field rules (stop after start, step within the window,
+    event margin below the step, event stepping needs a plant).
 
     Parameters
     ----------
     scenario : Scenario
     algorithm, stepping : str, optional
         None keeps the scenario's value.
-    step, stop_time : float, optional
+    step, stop_time, event_margin, event_slack : float, optional
         None keeps the scenario's value.
+    names : dict of str to str, optional
+        How each override is named in messages, e.g. ``{"stop_time": "--stop-time"}``
+        (the command line); by default the scenario key.
 
     Returns
     -------
     Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Naming the override, its value and what is allowed.
     """
-    changes = {k: v for k, v in dict(algorithm=algorithm, step=step, stop_time=stop_time,
-                                      stepping=stepping).items() if v is not None}
-    new = dataclasses.replace(scenario, **changes)
-    check = _Checker(f"{new.label} (with overrides)")
-    if new.algorithm not in ALGORITHMS:
-        check.fail(f"algorithm = {new.algorithm!r}: must be one of {', '.join(ALGORITHMS)}")
-    if new.stepping not in STEPPINGS:
-        check.fail(f"stepping = {new.stepping!r}: must be one of {', '.join(STEPPINGS)}")
-    if new.stepping == "events" and "plant" not in new.fmus:
-        check.fail("stepping = 'events' needs a [fmus.plant]")
-    _check_times(check, new.start_time, new.stop_time, new.step, new.event_margin)
-    return new
+    given = {k: v for k, v in dict(algorithm=algorithm, step=step, stop_time=stop_time,
+                                   stepping=stepping, event_margin=event_margin,
+                                   event_slack=event_slack).items() if v is not None}
+    check = Checker(f"{scenario.label} (with overrides)",
+                    {k: v for k, v in (names or {}).items() if k in given})
+    doc = {key: getattr(scenario, key) for key in ("start_time",) + OVERRIDABLE} | given
+    settings = _read_settings(check, doc)
+    require_event_plant(check, settings["stepping"], scenario.fmus)
+    return dataclasses.replace(scenario, **settings)
 
 
 _PY_TYPES = {
@@ -553,6 +806,84 @@ def _value_matches(value, fmi_type):
     if isinstance(value, bool) and fmi_type != "Boolean":
         return False
     return isinstance(value, types)
+
+
+class _Variables:
+    """The FMUs' model variables by role, looked up with close-match hints."""
+
+    def __init__(self, check, scenario, model_descriptions):
+        self.check = check
+        self.scenario = scenario
+        self.by_role = {role: {v.name: v for v in md.modelVariables}
+                        for role, md in model_descriptions.items()}
+
+    def __call__(self, role, var, field_name, shown):
+        variables = self.by_role[role]
+        if var not in variables:
+            self.check.fail(f"{field_name} = {shown!r}: unknown variable '{role}.{var}' in "
+                            f"{self.scenario.fmus[role].path.name}{_hint(var, variables)}")
+        return variables[var]
+
+
+def _check_start_values(check, lookup, role, spec):
+    for var, value in spec.start.items():
+        v = lookup(role, var, f"fmus.{role}.start.{var}", value)
+        if v.causality in ("output", "local", "independent") or v.variability == "constant":
+            check.fail(f"fmus.{role}.start.{var} = {value!r}: '{role}.{var}' is a "
+                       f"{v.variability} {v.causality} and cannot be given a start value "
+                       "(only parameters and inputs can)")
+        if not _value_matches(value, v.type):
+            check.fail(f"fmus.{role}.start.{var} = {value!r}: '{role}.{var}' is declared "
+                       f"{v.type} in the modelDescription, so the value must be "
+                       f"{_PY_TYPES.get(v.type, ((), 'of type ' + v.type))[1]}")
+
+
+def _check_perturbations(check, lookup, role, spec):
+    for var, value in spec.perturb.items():
+        v = lookup(role, var, f"fmus.{role}.perturb.{var}", value)
+        if v.type not in ("Real", "Integer") or v.causality not in ("parameter", "input"):
+            check.fail(f"fmus.{role}.perturb.{var}: '{role}.{var}' is a {v.type} "
+                       f"{v.causality}; only Real or Integer parameters and inputs can be "
+                       "perturbed")
+        if v.start is None:
+            check.fail(f"fmus.{role}.perturb.{var}: '{role}.{var}' declares no start "
+                       f"value to perturb; use fmus.{role}.start instead")
+
+
+def _check_connection(check, lookup, conn):
+    src = lookup(conn.src_role, conn.src_var, f"connection {conn}",
+                 f"{conn.src_role}.{conn.src_var}")
+    dst = lookup(conn.dst_role, conn.dst_var, f"connection {conn}",
+                 f"{conn.dst_role}.{conn.dst_var}")
+    if src.causality != "output":
+        check.fail(f"connection {conn}: '{conn.src_role}.{conn.src_var}' has causality "
+                   f"'{src.causality}', a connection must start at an output")
+    if dst.causality != "input":
+        check.fail(f"connection {conn}: '{conn.dst_role}.{conn.dst_var}' has causality "
+                   f"'{dst.causality}', a connection must end at an input")
+    if src.type != dst.type or src.type == "String":
+        check.fail(f"connection {conn}: types {src.type} -> {dst.type}; only Real, "
+                   "Integer or Boolean variables of the same type can be connected")
+
+
+def _check_outputs(check, lookup, outputs):
+    for i, ref in enumerate(outputs):
+        role, var = ref.split(".")
+        if lookup(role, var, f"outputs.variables[{i}]", ref).type == "String":
+            check.fail(f"outputs.variables[{i}] = {ref!r}: String variables cannot be recorded")
+
+
+def _default_outputs(scenario, by_role):
+    """Every contract output the FMUs have, and every output of a non-contract role."""
+    recorded = []
+    for role in scenario.fmus:
+        if role in CONTRACT:
+            names = [n for n in contract_outputs(role) if n in by_role[role]]
+        else:
+            names = [n for n, v in by_role[role].items()
+                     if v.causality == "output" and v.type != "String"]
+        recorded += [f"{role}.{n}" for n in names]
+    return recorded
 
 
 def validate_against_fmus(scenario, model_descriptions):
@@ -577,70 +908,17 @@ def validate_against_fmus(scenario, model_descriptions):
         match the variable's declared type, a start value on an output, or a connection
         from a non-output / to a non-input / between different types.
     """
-    check = _Checker(scenario.label)
-    variables = {role: {v.name: v for v in md.modelVariables}
-                 for role, md in model_descriptions.items()}
-
-    def lookup(role, var, field_name, shown):
-        vars_ = variables[role]
-        if var not in vars_:
-            check.fail(f"{field_name} = {shown!r}: unknown variable '{role}.{var}' in "
-                       f"{scenario.fmus[role].path.name}"
-                       f"{_hint(var, vars_)}")
-        return vars_[var]
-
+    check = Checker(scenario.label)
+    lookup = _Variables(check, scenario, model_descriptions)
     for role, spec in scenario.fmus.items():
-        for var, value in spec.start.items():
-            v = lookup(role, var, f"fmus.{role}.start.{var}", value)
-            if v.causality in ("output", "local", "independent") or \
-                    v.variability == "constant":
-                check.fail(f"fmus.{role}.start.{var} = {value!r}: '{role}.{var}' is a "
-                           f"{v.variability} {v.causality} and cannot be given a start value "
-                           "(only parameters and inputs can)")
-            if not _value_matches(value, v.type):
-                check.fail(f"fmus.{role}.start.{var} = {value!r}: '{role}.{var}' is declared "
-                           f"{v.type} in the modelDescription, so the value must be "
-                           f"{_PY_TYPES.get(v.type, ((), 'of type ' + v.type))[1]}")
-        for var, value in spec.perturb.items():
-            v = lookup(role, var, f"fmus.{role}.perturb.{var}", value)
-            if v.type not in ("Real", "Integer") or v.causality not in ("parameter", "input"):
-                check.fail(f"fmus.{role}.perturb.{var}: '{role}.{var}' is a {v.type} "
-                           f"{v.causality}; only Real or Integer parameters and inputs can be "
-                           "perturbed")
-            if v.start is None:
-                check.fail(f"fmus.{role}.perturb.{var}: '{role}.{var}' declares no start "
-                           "value to perturb; use fmus.{role}.start instead")
-    for i, conn in enumerate(scenario.connections):
-        src = lookup(conn.src_role, conn.src_var, f"connection {conn}",
-                     f"{conn.src_role}.{conn.src_var}")
-        dst = lookup(conn.dst_role, conn.dst_var, f"connection {conn}",
-                     f"{conn.dst_role}.{conn.dst_var}")
-        if src.causality != "output":
-            check.fail(f"connection {conn}: '{conn.src_role}.{conn.src_var}' has causality "
-                       f"'{src.causality}', a connection must start at an output")
-        if dst.causality != "input":
-            check.fail(f"connection {conn}: '{conn.dst_role}.{conn.dst_var}' has causality "
-                       f"'{dst.causality}', a connection must end at an input")
-        if src.type != dst.type or src.type == "String":
-            check.fail(f"connection {conn}: types {src.type} -> {dst.type}; only Real, "
-                       "Integer or Boolean variables of the same type can be connected")
-    if scenario.outputs is not None:
-        for i, ref in enumerate(scenario.outputs):
-            role, var = ref.split(".")
-            v = lookup(role, var, f"outputs.variables[{i}]", ref)
-            if v.type == "String":
-                check.fail(f"outputs.variables[{i}] = {ref!r}: String variables cannot be "
-                           "recorded")
-        return list(scenario.outputs)
-    recorded = []
-    for role in scenario.fmus:
-        if role in CONTRACT:
-            names = [n for n in contract_outputs(role) if n in variables[role]]
-        else:
-            names = [n for n, v in variables[role].items()
-                     if v.causality == "output" and v.type != "String"]
-        recorded += [f"{role}.{n}" for n in names]
-    return recorded
+        _check_start_values(check, lookup, role, spec)
+        _check_perturbations(check, lookup, role, spec)
+    for conn in scenario.connections:
+        _check_connection(check, lookup, conn)
+    if scenario.outputs is None:
+        return _default_outputs(scenario, lookup.by_role)
+    _check_outputs(check, lookup, scenario.outputs)
+    return list(scenario.outputs)
 
 
 def effective_start(spec, model_description):
