@@ -342,13 +342,16 @@ class Checker:
 
     def boolean(self, table, key, where="", default=None):
         """``table[key]`` if it is true or false (``default`` if absent)."""
-        value = table.get(key, default)
+        if key not in table:
+            return default
+        value = table[key]
         if not isinstance(value, bool):
             self.fail(f"{self.name(key, where)} = {value!r}: must be true or false")
         return value
 
     def choice(self, table, key, allowed, default=None, where=""):
-        """``table[key]`` if it is one of ``allowed`` (``default`` if absent)."""
+        """``table[key]`` if it is one of ``allowed`` (``default`` if absent; with no default
+        a missing key fails as ``<name> = None: must be one of ...``)."""
         value = table.get(key, default)
         if isinstance(value, bool) or value not in allowed:
             self.fail(f"{self.name(key, where)} = {value!r}: must be one of "
