@@ -32,7 +32,7 @@ _FMU_DIR_HELP = ("look every FMU up by the file name of its path in DIR instead 
 
 OPTION_NAMES = {"algorithm": "--algorithm", "step": "--step", "stop_time": "--stop-time",
                 "stepping": "--stepping", "event_margin": "--event-margin",
-                "event_slack": "--event-slack"}
+                "event_slack": "--event-slack", "record_step": "--record-step"}
 """How scenario overrides are named in messages: they are checked by the scenario's own
 checker (:func:`orchestrator.scenario.with_overrides`), so ``--stop-time nan`` reads
 ``--stop-time = nan: must be finite``."""
@@ -116,6 +116,11 @@ def build_parser():
     run.add_argument("--event-slack", type=_number, default=None, metavar="FRACTION",
                      help="override the relative lengthening of Gauss-Seidel event steps "
                           "(in [0, 0.1); scenario default 1e-3)")
+    run.add_argument("--record-step", type=_number, default=None, metavar="SECONDS",
+                     help="with event stepping, also record on a fixed grid of SECONDS (e.g. "
+                          "1e-3): tracking.png then shows vx, vz and chi within each wingbeat "
+                          "under their wingbeat means, as the paper's Fig. 6; the controller "
+                          "still acts at its half-wingbeat events")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     run.add_argument("--quiet", action="store_true",
                      help="no progress bar and no warnings; only the results path")
@@ -240,7 +245,8 @@ def _cmd_run(args):
     scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
     scenario = _overrides(scenario, algorithm=args.algorithm, step=args.step,
                           stop_time=args.stop_time, stepping=args.stepping,
-                          event_margin=args.event_margin, event_slack=args.event_slack)
+                          event_margin=args.event_margin, event_slack=args.event_slack,
+                          record_step=args.record_step)
     prepared = prepare(scenario)
     if not args.quiet:
         for w in prepared[2]:

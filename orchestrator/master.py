@@ -33,7 +33,7 @@ from .errors import FmuStepError, ScenarioError
 from .exchange import Exchange
 from .fmu import FmuCallError, FmuInstance, release_process_resources, variable_unit
 from .metrics import chi_reference
-from .scenario import validate_against_fmus
+from .scenario import require_event_plant, validate_against_fmus
 from .stepping import StepPolicy, event_step, gauss_seidel_order
 
 __all__ = ["RunResult", "prepare", "run_scenario", "gauss_seidel_order", "event_step",
@@ -146,10 +146,9 @@ def prepare(scenario):
     available = {f"{r}.{v.name}" for r, md in mds.items() for v in md.modelVariables
                  if v.type != "String"}
     recorded += [n for n in _ANALYSIS_VARIABLES if n in available and n not in recorded]
-    if scenario.stepping == "events":
-        for name in ("plant.psi", "plant.f"):
-            if name not in available:
-                raise ScenarioError(f"{scenario.label}: stepping = 'events' needs '{name}'")
+    require_event_plant(scenario.label, scenario.stepping, scenario.fmus,
+                        plant_variables={v.name for v in mds["plant"].modelVariables}
+                        if "plant" in mds else None)
     return mds, recorded, warnings
 
 

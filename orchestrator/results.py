@@ -136,7 +136,7 @@ def plot_tracking(result, path):
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t = result.time
     sc = result.scenario
-    instantaneous = sc.stepping != "events" or getattr(sc, "record_step", None)
+    instantaneous = sc.stepping != "events" or sc.record_step
     if sig is not None:
         if instantaneous:
             for name, color in (("plant.vx", "C0"), ("plant.vz", "C1")):

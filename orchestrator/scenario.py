@@ -20,6 +20,7 @@ modules (the master, Monte Carlo) check the same rule with the same message::
     require_stop_after_start(check, start_time, stop_time)
     require_step_in_window(check, step, start_time, stop_time)
     require_margin_below_step(check, event_margin, step)
+    require_record_step_events(check, record_step, stepping, start_time, stop_time)
     require_event_plant(check, stepping, roles, plant_variables=None)
     require_controller_in_loop(check, roles, default_connections)
     require_bounds_plant(check, bounds, roles)
@@ -69,7 +70,8 @@ from .errors import ScenarioError
 __all__ = [
     "SCENARIO_DIR", "ALGORITHMS", "STEPPINGS", "OVERRIDABLE", "FmuSpec", "Connection", "Bounds",
     "Scenario", "Checker", "PRECONDITIONS", "require_stop_after_start", "require_step_in_window",
-    "require_margin_below_step", "require_event_plant", "require_controller_in_loop",
+    "require_margin_below_step", "require_record_step_events", "require_event_plant",
+    "require_controller_in_loop",
     "require_bounds_plant", "require_inputs_connected_once", "require_disturbance_window",
     "resolve_scenario_path", "list_scenarios", "load_scenario", "with_overrides",
     "validate_against_fmus", "effective_start", "closest",
@@ -82,7 +84,7 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
-             "event_margin", "event_slack", "default_connections", "fmus", "outputs",
+             "event_margin", "event_slack", "record_step", "default_connections", "fmus", "outputs",
              "connections", "bounds", "disturbance", "montecarlo"}
 _FMU_KEYS = {"path", "role", "start", "perturb"}
 EXTRA_ROLE = "extra"
@@ -184,6 +186,10 @@ class Scenario:
     montecarlo : dict or None
         The raw ``[montecarlo]`` table, validated by ``orchestrator/montecarlo.py``; None if
         absent. A plain ``run`` ignores it.
+    record_step : float or None
+        With event stepping: also record (and communicate) on the grid start_time + k
+        record_step, s, so the figures show the instantaneous signals within each wingbeat
+        (the controller still acts at its half-wingbeat events); None: at the events only.
     """
 
     name: str
@@ -202,6 +208,7 @@ class Scenario:
     description: str = ""
     disturbance: dict | None = None
     montecarlo: dict | None = None
+    record_step: float | None = None
 
     @property
     def label(self):
@@ -493,8 +500,23 @@ def require_disturbance_window(check, start_time, end_time):
                    f"disturbance.start_time = {start_time!r}")
 
 
+def require_record_step_events(check, record_step, stepping, start_time, stop_time):
+    """``record_step`` adds recording points to event stepping (with fixed stepping every
+    communication point is recorded already); it must fit in the run."""
+    check = Checker.of(check)
+    if record_step is None:
+        return
+    if stepping != "events":
+        check.fail(f"{check.name('record_step')} = {record_step!r}: only with stepping = "
+                   "'events' (with fixed stepping every step is recorded; choose the step)")
+    if record_step > stop_time - start_time:
+        check.fail(f"{check.name('record_step')} = {record_step!r}: must not exceed "
+                   f"stop_time - start_time = {stop_time - start_time:g}")
+
+
 PRECONDITIONS = (require_stop_after_start, require_step_in_window, require_margin_below_step,
-                 require_event_plant, require_controller_in_loop, require_bounds_plant,
+                 require_record_step_events, require_event_plant, require_controller_in_loop,
+                 require_bounds_plant,
                  require_inputs_connected_once, require_disturbance_window)
 """tuple: every cross-field rule of a scenario, one function each."""
 
@@ -510,12 +532,15 @@ def _read_settings(check, doc):
     require_stop_after_start(check, start_time, stop_time)
     require_step_in_window(check, step, start_time, stop_time)
     require_margin_below_step(check, event_margin, step)
+    stepping = check.choice(doc, "stepping", STEPPINGS, "fixed")
+    record_step = check.number(doc, "record_step", default=None, unit="seconds", positive=True)
+    require_record_step_events(check, record_step, stepping, start_time, stop_time)
     return dict(start_time=start_time, stop_time=stop_time, step=step,
                 event_margin=event_margin,
                 event_slack=check.number(doc, "event_slack", default=1e-3, minimum=0,
                                          below=0.1),
                 algorithm=check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel"),
-                stepping=check.choice(doc, "stepping", STEPPINGS, "fixed"))
+                stepping=stepping, record_step=record_step)
 
 
 def _read_name(check, doc, default):
@@ -752,12 +777,13 @@ def load_scenario(path, fmu_dir=None):
                     disturbance=disturbance, montecarlo=montecarlo, **settings)
 
 
-OVERRIDABLE = ("algorithm", "stepping", "step", "stop_time", "event_margin", "event_slack")
+OVERRIDABLE = ("algorithm", "stepping", "step", "stop_time", "event_margin", "event_slack",
+               "record_step")
 """tuple of str: the settings :func:`with_overrides` can change."""
 
 
 def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping=None,
-                   event_margin=None, event_slack=None, names=None):
+                   event_margin=None, event_slack=None, record_step=None, names=None):
     """A copy of a scenario with (command-line) overrides applied and checked.
 
     Each override goes through the same checks as the scenario file's value (type, nan,
@@ -769,7 +795,7 @@ def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping
     scenario : Scenario
     algorithm, stepping : str, optional
         None keeps the scenario's value.
-    step, stop_time, event_margin, event_slack : float, optional
+    step, stop_time, event_margin, event_slack, record_step : float, optional
         None keeps the scenario's value.
     names : dict of str to str, optional
         How each override is named in messages, e.g. ``{"stop_time": "--stop-time"}``
@@ -786,10 +812,12 @@ def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping
     """
     given = {k: v for k, v in dict(algorithm=algorithm, step=step, stop_time=stop_time,
                                    stepping=stepping, event_margin=event_margin,
-                                   event_slack=event_slack).items() if v is not None}
+                                   event_slack=event_slack, record_step=record_step).items()
+             if v is not None}
     check = Checker(f"{scenario.label} (with overrides)",
                     {k: v for k, v in (names or {}).items() if k in given})
-    doc = {key: getattr(scenario, key) for key in ("start_time",) + OVERRIDABLE} | given
+    doc = {key: getattr(scenario, key) for key in ("start_time",) + OVERRIDABLE
+           if getattr(scenario, key) is not None} | given
     settings = _read_settings(check, doc)
     require_event_plant(check, settings["stepping"], scenario.fmus)
     return dataclasses.replace(scenario, **settings)

@@ -96,7 +96,7 @@ class StepPolicy:
         self.events = scenario.stepping == "events"
         self.jacobi = scenario.algorithm == "jacobi"
         self.also_read = EVENT_READS if self.events else {}
-        self.record_step = getattr(scenario, "record_step", None) if self.events else None
+        self.record_step = scenario.record_step if self.events else None
         self._settle = False
         t0, step, stop = scenario.start_time, scenario.step, scenario.stop_time
         self._n_fixed = max(1, int(round((stop - t0) / step)))

@@ -26,6 +26,26 @@ CHANGED = {
 }
 
 
+# Fields added after the refactor, with the value that means "as before": left out of the
+# comparison when they have it.
+NEW_FIELDS = {"record_step": None}
+
+
+def _without_new_fields(answer):
+    if isinstance(answer, dict) and "error" in answer:     # the allowed keys list them too
+        return {"error": answer["error"].replace(
+            "outputs, record_step, start_time", "outputs, start_time")}
+    fields = answer.get("scenario") if isinstance(answer, dict) else None
+    if not isinstance(fields, dict):
+        return answer
+    fields = dict(fields)
+    for name, default in NEW_FIELDS.items():
+        if fields.get(name, default) == default:
+            fields.pop(name, None)
+            fields.get("types", {}).pop(name, None)
+    return {**answer, "scenario": fields}
+
+
 @pytest.fixture(scope="module")
 def golden():
     return json.loads(GOLDEN.read_text())
@@ -44,6 +64,6 @@ def test_same_answers_as_before_the_refactor(golden, ours, section):
     differ = []
     for case, expected in golden[section].items():
         expected = CHANGED.get((section, case), expected)
-        if ours[section][case] != expected:
+        if _without_new_fields(ours[section][case]) != expected:
             differ.append(f"{case}:\n  before: {expected}\n  now:    {ours[section][case]}")
     assert not differ, "\n".join(differ)

@@ -21,3 +21,28 @@ def test_master_and_plant_agree_on_the_time_to_the_next_crossing(model, psi, f):
     assert event_step(psi, f, math.inf, 0.0) == pytest.approx(expected, rel=1e-15, abs=1e-18)
     # and it is the time psi takes at 2 pi f to reach the next multiple of pi
     assert math.floor(psi / math.pi) + 1 == pytest.approx((psi + 2 * math.pi * f * expected) / math.pi)
+
+
+FMU_DIR = __import__("pathlib").Path(__file__).resolve().parent.parent / "fmus"
+
+
+@pytest.mark.skipif(not (FMU_DIR / "FwmavPlant.fmu").is_file(), reason="FMUs not built (build.py)")
+def test_record_step_records_within_the_wingbeat_and_keeps_the_events():
+    """record_step adds a 1 ms recording grid to event stepping; the controller still acts
+    at the half-wingbeat events, so the wingbeat means at the events are those of the
+    events-only run (up to the plant's RK4 steps cut at the extra points: measured ~1e-5)."""
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import load_scenario, with_overrides
+    base = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=4.0)
+    events = run_scenario(base)
+    fine = run_scenario(with_overrides(base, record_step=1e-3))
+    assert events.status == fine.status == "completed"
+    on_grid = np.abs(fine.time * 1e3 - np.round(fine.time * 1e3)) < 1e-6
+    assert on_grid.sum() >= 4000 and (~on_grid).sum() >= 0.95 * len(events.time)
+    # within a wingbeat the instantaneous vx swings (the plot's thin line): it is recorded
+    vx = fine.column("plant.vx")[(fine.time > 1.0) & (fine.time < 1.05)]
+    assert np.ptp(vx) > 0.05
+    matched = np.searchsorted(fine.time, events.time + 3e-5, side="right") - 1
+    for name in ("plant.vx_mean", "plant.chi_mean"):
+        np.testing.assert_allclose(fine.column(name)[matched], events.column(name), atol=1e-4,
+                                   err_msg=name)
