@@ -155,7 +155,6 @@ class FmuInstance:
 
         An instance kept from an earlier run (:meth:`close` with ``keep``) is reset with
         ``fmi2Reset`` instead, which gives a slave as fresh as a new instance's."""
-        md = self.md
         if self.slave is not None:
             self.log.clear()
             _LOG_ROUTES[self.role] = self

@@ -36,7 +36,7 @@ import numpy as np
 
 from .errors import OrchestratorError, ScenarioError
 from .montecarlo_store import METRIC_UNITS
-from .scenario import closest, effective_start
+from .scenario import Checker, effective_start
 
 __all__ = ["DISTRIBUTIONS", "MonteCarloParameter", "MonteCarloPlan", "MonteCarloResult",
            "CampaignInterrupted", "parse_montecarlo", "sample", "scenario_for_run", "run_one",
@@ -136,14 +136,6 @@ class MonteCarloPlan:
         return [p.name for p in self.parameters]
 
 
-def _number(fail, table, key, where):
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-            not math.isfinite(value):
-        fail(f"{where}.{key} = {value!r}: must be a finite number")
-    return float(value)
-
-
 def parse_montecarlo(scenario, model_descriptions):
     """Validate a scenario's ``[montecarlo]`` table against its FMUs.
 
@@ -161,99 +153,102 @@ def parse_montecarlo(scenario, model_descriptions):
     Raises
     ------
     ScenarioError
-        Naming the field and what is allowed: unknown keys, unknown distributions or
-        variables, a form mixed with another, std < 0, high < low, a relative form on a
-        variable whose nominal value is 0, a variable that is not a Real parameter or input.
+        Naming the field and what is allowed (the scenario's :class:`scenario.Checker`):
+        unknown keys, unknown distributions or variables, a form mixed with another,
+        std < 0, high < low, a relative form on a variable whose nominal value is 0, a
+        variable that is not a Real parameter or input.
     """
-    label = scenario.label
-
-    def fail(msg):
-        raise ScenarioError(f"{label}: {msg}")
-
+    check = Checker(scenario.label)
     doc = scenario.montecarlo or {}
-    for key in doc:
-        if key not in _TOP_KEYS:
-            hint = closest(key, _TOP_KEYS)
-            fail(f"unknown key 'montecarlo.{key}'"
-                 f"{' (did you mean ' + repr(hint[0]) + '?)' if hint else ''}; allowed keys in "
-                 f"[montecarlo]: {', '.join(sorted(_TOP_KEYS))}")
-    seed = doc.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        fail(f"montecarlo.seed = {seed!r}: must be an integer >= 0")
-    runs = doc.get("runs")
-    if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int) or runs < 1):
-        fail(f"montecarlo.runs = {runs!r}: must be an integer >= 1")
-    params_doc = doc.get("parameters", {})
-    if not isinstance(params_doc, dict):
-        fail("montecarlo.parameters must be a table: \"role.variable\" = { dist = ..., ... }")
-    parameters = []
-    for name, spec in params_doc.items():
-        where = f"montecarlo.parameters.\"{name}\""
-        if not isinstance(name, str) or name.count(".") != 1 or not all(name.split(".")):
-            fail(f"{where}: the key must be 'role.variable'")
-        role, var = name.split(".")
-        if role not in scenario.fmus:
-            fail(f"{where}: unknown role '{role}'; roles: {', '.join(scenario.fmus)}")
-        md = model_descriptions[role]
-        variables = {v.name: v for v in md.modelVariables}
-        if var not in variables:
-            hint = closest(var, variables)
-            fail(f"{where}: unknown variable '{name}' in {scenario.fmus[role].path.name}"
-                 f"{' (did you mean ' + ', '.join(repr(h) for h in hint) + '?)' if hint else ''}")
-        v = variables[var]
-        if v.type != "Real" or v.causality not in ("parameter", "input"):
-            fail(f"{where}: '{name}' is a {v.type} {v.causality}; only Real parameters and "
-                 "inputs can be sampled")
-        if not isinstance(spec, dict):
-            fail(f"{where} = {spec!r}: must be an inline table {{ dist = 'normal' | "
-                 "'uniform', ... }")
-        dist = spec.get("dist")
-        if dist not in DISTRIBUTIONS:
-            fail(f"{where}.dist = {dist!r}: must be one of "
-                 f"{', '.join(repr(d) for d in DISTRIBUTIONS)}")
-        forms = DISTRIBUTIONS[dist]
-        keys = set(spec) - {"dist"}
-        matching = [f for f, (req, opt) in forms.items() if keys & (set(req) | set(opt))]
+    check.unknown_keys(doc, _TOP_KEYS, "montecarlo")
+    seed = check.integer(doc, "seed", "montecarlo", default=0, minimum=0)
+    runs = check.integer(doc, "runs", "montecarlo", minimum=1)
+    params = check.table(doc, "parameters", "montecarlo", default={},
+                         usage='"role.variable" = { dist = ..., ... }')
+    parameters = tuple(_parameter(check, scenario, model_descriptions, name, spec)
+                       for name, spec in params.items())
+    return MonteCarloPlan(seed, runs, parameters)
+
+
+def _parameter(check, scenario, model_descriptions, name, spec):
+    """One ``montecarlo.parameters."role.variable" = { dist = ..., ... }`` entry."""
+    where = f'montecarlo.parameters."{name}"'
+    role, var = check.reference(name, where)
+    check.role(role, scenario.fmus, where, name)
+    md = model_descriptions[role]
+    variable = _sampled_variable(check, where, name, md, scenario.fmus[role].path.name, var)
+    if not isinstance(spec, dict):
+        check.fail(f"{where} = {spec!r}: must be an inline table {{ dist = 'normal' | "
+                   "'uniform', ... }")
+    dist = check.choice(spec, "dist", tuple(DISTRIBUTIONS), where=where)
+    form = _form(check, where, dist, spec)
+    required, optional = DISTRIBUTIONS[dist][form]
+    args = {k: check.number(spec, k, where, required=True,
+                            minimum=0 if k in _SPREADS else None) for k in required}
+    args.update({k: check.number(spec, k, where, default=d, minimum=0 if k in _SPREADS else None)
+                 for k, d in optional.items()})
+    for low, high in (("low", "high"), ("low_rel", "high_rel"), ("perturb_low", "perturb_high")):
+        if low in args and args[high] < args[low]:
+            check.fail(f"{where}.{high} = {args[high]!r}: must be >= {low} = {args[low]!r}")
+    nominal = _nominal(check, where, name, effective_start(scenario.fmus[role], md)
+                       .get(var, variable.start), dist, form)
+    return MonteCarloParameter(name, dist, form, args, nominal)
+
+
+_SPREADS = ("std", "std_rel", "perturb_std")     # >= 0
+
+
+def _sampled_variable(check, where, name, md, file_name, var):
+    """The model variable a parameter samples: a Real parameter or input of its FMU."""
+    variables = {v.name: v for v in md.modelVariables}
+    if var not in variables:
+        check.fail(f"{where}: unknown variable '{name}' in {file_name}"
+                   f"{Checker.hint(var, variables)}")
+    v = variables[var]
+    if v.type != "Real" or v.causality not in ("parameter", "input"):
+        check.fail(f"{where}: '{name}' is a {v.type} {v.causality}; only Real parameters and "
+                   "inputs can be sampled")
+    return v
+
+
+def _form(check, where, dist, spec):
+    """Which form of ``dist`` (absolute, relative, perturb) the keys of ``spec`` give."""
+    forms = DISTRIBUTIONS[dist]
+    keys = set(spec) - {"dist"}
+    matching = [f for f, (req, opt) in forms.items() if keys & (set(req) | set(opt))]
+    if len(matching) != 1:
         allowed = "; ".join(f"{f}: {', '.join(req + tuple(opt))}" for f, (req, opt) in
                             forms.items())
-        if len(matching) != 1:
-            fail(f"{where}: give the keys of exactly one form of a {dist} distribution "
-                 f"(got {', '.join(sorted(keys)) or 'none'}); forms: {allowed}")
-        form = matching[0]
-        req, opt = forms[form]
-        unknown = keys - set(req) - set(opt)
-        if unknown:
-            fail(f"{where}: unknown key(s) {', '.join(sorted(unknown))} for a {dist} "
-                 f"distribution ({form} form: {', '.join(req + tuple(opt))})")
-        missing = [k for k in req if k not in spec]
-        if missing:
-            fail(f"{where}: missing key(s) {', '.join(missing)} ({dist}, {form} form: "
-                 f"{', '.join(req + tuple(opt))})")
-        args = {k: _number(fail, spec, k, where) for k in req}
-        args.update({k: _number(fail, spec, k, where) if k in spec else d
-                     for k, d in opt.items()})
-        for k in ("std", "std_rel", "perturb_std"):
-            if k in args and args[k] < 0:
-                fail(f"{where}.{k} = {args[k]!r}: must be >= 0")
-        for lo, hi in (("low", "high"), ("low_rel", "high_rel"),
-                       ("perturb_low", "perturb_high")):
-            if lo in args and args[hi] < args[lo]:
-                fail(f"{where}.{hi} = {args[hi]!r}: must be >= {lo} = {args[lo]!r}")
-        nominal = effective_start(scenario.fmus[role], md).get(var, v.start)
-        try:
-            nominal = float(nominal)
-        except (TypeError, ValueError):
-            nominal = math.nan
-        if not math.isfinite(nominal) and form != "absolute":
-            fail(f"{where}: '{name}' has no finite nominal value (no start value in the "
-                 f"scenario nor a declared start); use the absolute form "
-                 f"({', '.join(forms['absolute'][0])})")
-        if form == "relative" and nominal == 0.0:
-            fail(f"{where}: '{name}' has the nominal value 0, so a relative distribution "
-                 f"gives only 0; use the absolute ({', '.join(forms['absolute'][0])}) or "
-                 f"perturb ({', '.join(forms['perturb'][0])}) form")
-        parameters.append(MonteCarloParameter(name, dist, form, args, nominal))
-    return MonteCarloPlan(seed, runs, tuple(parameters))
+        check.fail(f"{where}: give the keys of exactly one form of a {dist} distribution "
+                   f"(got {', '.join(sorted(keys)) or 'none'}); forms: {allowed}")
+    form = matching[0]
+    required, optional = forms[form]
+    unknown = keys - set(required) - set(optional)
+    if unknown:
+        check.fail(f"{where}: unknown key(s) {', '.join(sorted(unknown))} for a {dist} "
+                   f"distribution ({form} form: {', '.join(required + tuple(optional))})")
+    missing = [k for k in required if k not in spec]
+    if missing:
+        check.fail(f"{where}: missing key(s) {', '.join(missing)} ({dist}, {form} form: "
+                   f"{', '.join(required + tuple(optional))})")
+    return form
+
+
+def _nominal(check, where, name, value, dist, form):
+    """The nominal value a relative or perturb form scales or offsets."""
+    absolute = ", ".join(DISTRIBUTIONS[dist]["absolute"][0])
+    try:
+        nominal = float(value)
+    except (TypeError, ValueError):
+        nominal = math.nan
+    if not math.isfinite(nominal) and form != "absolute":
+        check.fail(f"{where}: '{name}' has no finite nominal value (no start value in the "
+                   f"scenario nor a declared start); use the absolute form ({absolute})")
+    if form == "relative" and nominal == 0.0:
+        check.fail(f"{where}: '{name}' has the nominal value 0, so a relative distribution "
+                   f"gives only 0; use the absolute ({absolute}) or perturb "
+                   f"({', '.join(DISTRIBUTIONS[dist]['perturb'][0])}) form")
+    return nominal
 
 
 def sample(plan, runs, seed=None):

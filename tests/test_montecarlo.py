@@ -121,7 +121,7 @@ def test_sampling_is_reproducible_and_prefix_stable(tmp_path):
     ('[montecarlo.parameters]\n"plant.x_start" = { dist = "uniform", low_rel = 0.5, high_rel = 2 }',
      "'plant.x_start' has the nominal value 0, so a relative distribution gives only 0"),
     ('[montecarlo.parameters]\n"plant.mass" = { dist = "uniform", low = 0, high = nan }',
-     "\"plant.mass\".high = nan: must be a finite number"),
+     "\"plant.mass\".high = nan: must be finite"),
 ])
 def test_bad_tables_name_the_field(tmp_path, table, message):
     sc = _scenario(tmp_path, montecarlo=table)
