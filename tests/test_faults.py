@@ -7,9 +7,7 @@ import dataclasses
 import json
 import math
 import re
-import shutil
 import time
-from ctypes import byref
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, free,
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-from fmpy.logging import addLoggerProxy
+from fmu_harness import FmuCallError, errors, open_fmu, real_outputs, warnings
 
 from orchestrator.errors import ScenarioError
 from orchestrator.master import run_scenario
@@ -41,69 +35,9 @@ NASTY = st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, -1e3, 1
 VALUES = st.one_of(NASTY, st.floats(min_value=-50.0, max_value=50.0, allow_nan=False))
 
 
-# fmpy's native logger proxy keeps one Python logger for the whole process (the last one
-# registered): every instance registers the same router, which files messages by instance
-_ROUTES = {}
-
-
-def _route(component, instance, status, category, message):
-    target = _ROUTES.get(instance.decode(errors="replace") if instance else "")
-    if target is not None:
-        target.log.append((status, message.decode(errors="replace")))
-
-
-_ROUTER = fmi2CallbackLoggerTYPE(_route)
-_COUNT = [0]
-
-
-class Fmu:
-    """One instance of an FMU with a log that keeps (status, message)."""
-
-    _extracted = {}
-
-    def __init__(self, name, instance_name="inst"):
-        _COUNT[0] += 1
-        instance_name = f"{instance_name}{_COUNT[0]}"
-        path = FMU_DIR / f"{name}.fmu"
-        self.md = read_model_description(str(path))
-        if name not in Fmu._extracted:
-            Fmu._extracted[name] = extract(str(path))
-        self.dir = Fmu._extracted[name]
-        self.vars = {v.name: v for v in self.md.modelVariables}
-        self.log = []
-        _ROUTES[instance_name] = self
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = _ROUTER
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(self.callbacks))
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName=instance_name)
-        self.slave.instantiate(loggingOn=True, callbacks=self.callbacks)
-        self.slave.setupExperiment(startTime=0.0)
-        self.slave.enterInitializationMode()
-
-    def set(self, name, value):
-        var = self.vars[name]
-        if var.type == "String":
-            self.slave.setString([var.valueReference], [value])
-        elif var.type == "Integer":
-            self.slave.setInteger([var.valueReference], [int(value)])
-        else:
-            self.slave.setReal([var.valueReference], [float(value)])
-
-    def outputs(self):
-        names = [v.name for v in self.md.modelVariables
-                 if v.causality == "output" and v.type == "Real"]
-        return dict(zip(names, self.slave.getReal([self.vars[n].valueReference for n in names])))
-
-    def errors(self):
-        return [m for s, m in self.log if s >= 3]
-
-    def free(self):
-        self.slave.terminate()
-        self.slave.freeInstance()
+def _open(name, instance_name=None):
+    """An instance of ``fmus/<name>.fmu`` in initialization mode (the one test harness)."""
+    return open_fmu(FMU_DIR / f"{name}.fmu", instance_name)
 
 
 def _names_a_variable(messages, fmu):
@@ -113,14 +47,14 @@ def _names_a_variable(messages, fmu):
 
 def _check_step(fmu, t=0.0, h=0.02):
     """Step once: OK with finite outputs, or fmi2Error with a message naming a variable."""
-    before = len(fmu.log)
+    fmu.log.clear()                  # this step's messages only
     try:
-        fmu.slave.doStep(t, h)
-    except FMICallException:
-        new = [m for s, m in fmu.log[before:] if s >= 3]
-        assert new and _names_a_variable(new, fmu), fmu.log[before:]
+        fmu.do_step(t, h)
+    except FmuCallError:
+        new = errors(fmu)
+        assert new and _names_a_variable(new, fmu), list(fmu.log)
         return False
-    out = fmu.outputs()
+    out = real_outputs(fmu)
     assert all(math.isfinite(v) for v in out.values()), out
     return True
 
@@ -130,15 +64,15 @@ def _check_step(fmu, t=0.0, h=0.02):
 @pytest.fixture(scope="module")
 def running():
     """Plant and controller, initialised and stepped once, with their saved states."""
-    plant, ctl = Fmu("FwmavPlant", "plant"), Fmu("FwmavController", "ctl")
+    plant, ctl = _open("FwmavPlant", "plant"), _open("FwmavController", "ctl")
     for f in (plant, ctl):
-        f.slave.exitInitializationMode()
-        f.slave.doStep(0.0, 0.01)
-    saved = {"plant": (plant, plant.slave.getFMUstate()), "ctl": (ctl, ctl.slave.getFMUstate())}
+        f.call("exitInitializationMode")
+        f.do_step(0.0, 0.01)
+    saved = {"plant": (plant, plant.call("getFMUstate")), "ctl": (ctl, ctl.call("getFMUstate"))}
     yield saved
     for f, state in saved.values():
-        f.slave.freeFMUstate(state)
-        f.free()
+        f.call("freeFMUstate", state)
+        f.close()
 
 
 PLANT_INPUTS = ("f", "phi0", "alpha0", "wind_x", "wind_z")
@@ -150,7 +84,7 @@ CONTROLLER_INPUTS = ("vx_ref", "u_mean", "w_mean", "q_mean", "chi_mean", "vx_mea
 @given(data=st.data())
 def test_plant_inputs_never_crash(running, data):
     plant, state = running["plant"]
-    plant.slave.setFMUstate(state)       # allowed after fmi2Error (FMI 2.0 state machine)
+    plant.call("setFMUstate", state)       # allowed after fmi2Error (FMI 2.0 state machine)
     chosen = data.draw(st.dictionaries(st.sampled_from(PLANT_INPUTS), VALUES, min_size=1))
     for name, value in chosen.items():
         plant.set(name, value)
@@ -158,14 +92,14 @@ def test_plant_inputs_never_crash(running, data):
     bad = {n: v for n, v in chosen.items() if not math.isfinite(v) or (n == "f" and v <= 0)}
     if bad:
         assert not ok, chosen                        # NaN, inf or f <= 0: always refused
-        assert any(re.search(rf"\b{n} = ", m) for n in bad for m in plant.errors())
+        assert any(re.search(rf"\b{n} = ", m) for n in bad for m in errors(plant))
 
 
 @SETTINGS
 @given(data=st.data())
 def test_controller_inputs_never_crash(running, data):
     ctl, state = running["ctl"]
-    ctl.slave.setFMUstate(state)
+    ctl.call("setFMUstate", state)
     chosen = data.draw(st.dictionaries(st.sampled_from(CONTROLLER_INPUTS), VALUES, min_size=1))
     for name, value in chosen.items():
         ctl.set(name, value)
@@ -173,10 +107,10 @@ def test_controller_inputs_never_crash(running, data):
     bad = [n for n, v in chosen.items() if not math.isfinite(v)]
     if bad:
         assert not ok
-        assert any(re.search(rf"\b{n} = ", m) for n in bad for m in ctl.errors())
+        assert any(re.search(rf"\b{n} = ", m) for n in bad for m in errors(ctl))
 
 
-# ---- parameters: a fresh instance per example (a failed initialisation is not freed) ------
+# ---- parameters: a fresh instance per example, freed after a failed initialisation too --
 
 PLANT_PARAMETERS = ("mass", "Iyy", "x_hinge", "z_hinge", "aero_scale", "phi_amp", "alpha_amp",
                     "C_alpha", "u_start", "w_start", "q_start", "chi_start", "psi_start", "f")
@@ -185,10 +119,10 @@ PLANT_PARAMETERS = ("mass", "Iyy", "x_hinge", "z_hinge", "aero_scale", "phi_amp"
 def _initialise(fmu):
     """exitInitializationMode: True if OK; else the error must name a variable."""
     try:
-        fmu.slave.exitInitializationMode()
+        fmu.call("exitInitializationMode")
         return True
-    except FMICallException:
-        assert fmu.errors() and _names_a_variable(fmu.errors(), fmu), fmu.log
+    except FmuCallError:
+        assert errors(fmu) and _names_a_variable(errors(fmu), fmu), list(fmu.log)
         return False
 
 
@@ -196,16 +130,18 @@ def _initialise(fmu):
 @given(chosen=st.dictionaries(st.sampled_from(PLANT_PARAMETERS), VALUES, min_size=1, max_size=3),
        steps=st.sampled_from([100, 0, -2, 3, 2]))
 def test_plant_parameters_never_crash(chosen, steps):
-    plant = Fmu("FwmavPlant", "plant")
-    for name, value in chosen.items():
-        plant.set(name, value)
-    plant.set("steps_per_beat", steps)
-    if _initialise(plant):
-        _check_step(plant, 0.0, 0.01)
-        plant.free()
-    else:
-        assert any(not math.isfinite(v) or v <= 0 for v in chosen.values()) or steps != 100 \
-            and (steps < 2 or steps % 2), (chosen, steps, plant.log)
+    plant = _open("FwmavPlant", "plant")
+    try:
+        for name, value in chosen.items():
+            plant.set(name, value)
+        plant.set("steps_per_beat", steps)
+        if _initialise(plant):
+            _check_step(plant, 0.0, 0.01)
+        else:
+            assert any(not math.isfinite(v) or v <= 0 for v in chosen.values()) or \
+                steps != 100 and (steps < 2 or steps % 2), (chosen, steps, list(plant.log))
+    finally:
+        plant.close()
 
 
 @settings(SETTINGS, max_examples=20)
@@ -213,20 +149,22 @@ def test_plant_parameters_never_crash(chosen, steps):
        chosen=st.dictionaries(st.sampled_from(["amplitude_x", "amplitude_z", "start_time",
                                                "duration"]), VALUES, max_size=4))
 def test_wind_parameters_never_crash(shape, chosen):
-    wind = Fmu("GustWind", "wind")
-    wind.set("shape", shape)
-    for name, value in chosen.items():
-        wind.set(name, value)
-    if _initialise(wind):
-        assert shape in ("none", "step", "one_minus_cosine")
-        for k in range(3):
-            assert _check_step(wind, 0.5 * k, 0.5)
-        wind.free()
-    elif all(math.isfinite(v) for v in chosen.values()):
-        assert any(("shape = " in m and "must be one of" in m) or "duration = " in m
-                   for m in wind.errors()), wind.log
-    else:
-        assert any("must be a finite number" in m for m in wind.errors()), wind.log
+    wind = _open("GustWind", "wind")
+    try:
+        wind.set("shape", shape)
+        for name, value in chosen.items():
+            wind.set(name, value)
+        if _initialise(wind):
+            assert shape in ("none", "step", "one_minus_cosine")
+            for k in range(3):
+                assert _check_step(wind, 0.5 * k, 0.5)
+        elif all(math.isfinite(v) for v in chosen.values()):
+            assert any(("shape = " in m and "must be one of" in m) or "duration = " in m
+                       for m in errors(wind)), list(wind.log)
+        else:
+            assert any("must be a finite number" in m for m in errors(wind)), list(wind.log)
+    finally:
+        wind.close()
 
 
 @settings(SETTINGS, max_examples=20)
@@ -234,37 +172,39 @@ def test_wind_parameters_never_crash(shape, chosen):
                          st.lists(st.tuples(VALUES, VALUES), max_size=4).map(
                              lambda pts: ", ".join(f"{t!r}:{v!r}" for t, v in pts))))
 def test_reference_profile_never_crashes(profile):
-    ref = Fmu("SpeedReference", "ref")
-    ref.set("profile", profile)
-    if _initialise(ref):
-        assert _check_step(ref, 0.0, 0.5)
-        ref.free()
-    else:
-        assert any("profile = " in m for m in ref.errors())
+    ref = _open("SpeedReference", "ref")
+    try:
+        ref.set("profile", profile)
+        if _initialise(ref):
+            assert _check_step(ref, 0.0, 0.5)
+        else:
+            assert any("profile = " in m for m in errors(ref)), list(ref.log)
+    finally:
+        ref.close()
 
 
 def test_controller_warns_through_the_fmi_logger_outside_the_schedule():
-    ctl = Fmu("FwmavController", "ctl")
+    ctl = _open("FwmavController", "ctl")
     ctl.set("vx_ref", 2.5)
-    ctl.slave.exitInitializationMode()
+    ctl.call("exitInitializationMode")
     for k in range(3):
-        ctl.slave.doStep(0.01 * k, 0.01)
-    warnings = [m for s, m in ctl.log if s == 1]          # fmi2Warning
-    assert len(warnings) == 1, ctl.log                    # once, not every step
-    assert "vx_ref = 2.5 m/s outside the schedule [0, 1] m/s" in warnings[0]
-    ctl.free()
+        ctl.do_step(0.01 * k, 0.01)
+    warned = warnings(ctl)                                # fmi2Warning
+    assert len(warned) == 1, list(ctl.log)                # once, not every step
+    assert "vx_ref = 2.5 m/s outside the schedule [0, 1] m/s" in warned[0]
+    ctl.close()
 
 
 def test_plant_warns_once_when_J_leaves_the_table():
-    plant = Fmu("FwmavPlant", "plant")
-    plant.slave.exitInitializationMode()
+    plant = _open("FwmavPlant", "plant")
+    plant.call("exitInitializationMode")
     plant.set("wind_x", -8.0)                             # |vx - wind_x| / tip speed > 1
     for k in range(3):
-        plant.slave.doStep(0.01 * k, 0.01)
-    warnings = [m for s, m in plant.log if s == 1]
-    assert len(warnings) == 1 and "advance ratio J = " in warnings[0], plant.log
-    assert "outside the coefficient table's range [0, 1]" in warnings[0]
-    plant.free()
+        plant.do_step(0.01 * k, 0.01)
+    warned = warnings(plant)
+    assert len(warned) == 1 and "advance ratio J = " in warned[0], list(plant.log)
+    assert "outside the coefficient table's range [0, 1]" in warned[0]
+    plant.close()
 
 
 # ---- the orchestrator: an FMU failing mid-run, determinism ---------------------------------
@@ -315,29 +255,21 @@ def _rss_bytes():
 
 
 def test_200_instantiate_free_cycles_do_not_grow():
-    md = read_model_description(str(FMU_DIR / "FwmavPlant.fmu"))
-    unzipdir = extract(str(FMU_DIR / "FwmavPlant.fmu"))
-    try:
-        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName="cycle")
-        rss, seconds = [], []
-        for _ in range(200):
-            t0 = time.perf_counter()
-            slave.instantiate(loggingOn=False)
-            slave.setupExperiment(startTime=0.0)
-            slave.enterInitializationMode()
-            slave.exitInitializationMode()
-            slave.doStep(0.0, 0.01)
-            slave.terminate()
-            slave.fmi2FreeInstance(slave.component)
-            seconds.append(time.perf_counter() - t0)
-            rss.append(_rss_bytes())
-        growth = np.median(rss[-50:]) - np.median(rss[:50])
-        assert growth < 20e6, f"RSS grew by {growth / 1e6:.1f} MB over 150 cycles"
-        assert np.median(seconds[-50:]) < 2.0 * np.median(seconds[:50]) + 5e-3, \
-            (np.median(seconds[:50]), np.median(seconds[-50:]))
-    finally:
-        shutil.rmtree(unzipdir, ignore_errors=True)
+    """The master's instance lifecycle (load, instantiate with logging, initialise, step,
+    terminate, free and unload), 200 times under one instance name, as Monte Carlo runs do."""
+    rss, seconds = [], []
+    for _ in range(200):
+        t0 = time.perf_counter()
+        plant = open_fmu(FMU_DIR / "FwmavPlant.fmu", "cycle", unique=False)
+        plant.call("exitInitializationMode")
+        plant.do_step(0.0, 0.01)
+        plant.close()
+        seconds.append(time.perf_counter() - t0)
+        rss.append(_rss_bytes())
+    growth = np.median(rss[-50:]) - np.median(rss[:50])
+    assert growth < 20e6, f"RSS grew by {growth / 1e6:.1f} MB over 150 cycles"
+    assert np.median(seconds[-50:]) < 2.0 * np.median(seconds[:50]) + 5e-3, \
+        (np.median(seconds[:50]), np.median(seconds[-50:]))
 
 
 # ---- random scenario files ---------------------------------------------------------------

@@ -1,23 +1,19 @@
 """The FMUs as an importer meets them: fmpy validate, the contract's names and units,
 state round trips, bad inputs answered with fmi2Error, and the closed loop through FMI
 against the same loop in-process."""
-import math
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fmpy import read_model_description
+from fmu_harness import FmuCallError, errors, open_fmu
 
-fmpy = pytest.importorskip("fmpy")
-from fmpy import extract, read_model_description  # noqa: E402
-from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, free,  # noqa: E402
-                        fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                        fmi2CallbackLoggerTYPE)
-from fmpy.logging import addLoggerProxy  # noqa: E402
-from ctypes import byref  # noqa: E402
-
-from fwmav_fmu.slaves import interface  # noqa: E402
+from fwmav_fmu.slaves import interface
+from orchestrator.exchange import Exchange
+from orchestrator.fmu import FmuInstance
+from orchestrator.master import _initialise, prepare, run_scenario
+from orchestrator.scenario import load_scenario
+from orchestrator.stepping import StepPolicy, gauss_seidel_order
 
 ROOT = Path(__file__).resolve().parent.parent
 NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference")
@@ -41,53 +37,6 @@ def fmu_dir(tmp_path_factory, small_design):
                     "build_all_fmus(sys.argv[1], sys.argv[2], quiet=True)", str(schedule), str(out)],
                    check=True, cwd=ROOT, capture_output=True)
     return out
-
-
-class Instance:
-    def __init__(self, path, name, start=None):
-        self.md = read_model_description(path)
-        self.dir = extract(path)
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.types = {v.name: v.type for v in self.md.modelVariables}
-        self.messages = []
-
-        def logger(component, instance, status, category, message):
-            self.messages.append(message.decode(errors="replace"))
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(self.callbacks))
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName=name)
-        self.slave.instantiate(loggingOn=True, callbacks=self.callbacks)
-        self.slave.setupExperiment(startTime=0.0)
-        self.slave.enterInitializationMode()
-        for key, value in (start or {}).items():
-            self.set(key, value)
-
-    def init(self):
-        self.slave.exitInitializationMode()
-        return self
-
-    def set(self, name, value):
-        if self.types[name] == "String":
-            self.slave.setString([self.vr[name]], [value])
-        elif self.types[name] == "Integer":
-            self.slave.setInteger([self.vr[name]], [int(value)])
-        else:
-            self.slave.setReal([self.vr[name]], [float(value)])
-
-    def get(self, *names):
-        return self.slave.getReal([self.vr[n] for n in names])
-
-    def close(self, failed=False):
-        """Terminate (unless it failed), free the instance, unload the binary, remove the folder."""
-        if not failed:
-            self.slave.terminate()
-        self.slave.freeInstance()
-        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -116,75 +65,90 @@ def test_model_description_honours_the_contract(fmu_dir, name, table):
     assert md.coSimulation.canGetAndSetFMUstate or name == "SpeedReference"
 
 
-def _closed_loop(fmu_dir, stop, dt, controller="FwmavController", plant_start=None,
-                 save_at=None, restore=False):
-    plant = Instance(fmu_dir / "FwmavPlant.fmu", "plant", plant_start).init()
-    ctl = Instance(fmu_dir / f"{controller}.fmu", "ctl").init()
-    ref = Instance(fmu_dir / "SpeedReference.fmu", "ref", {"profile": "0:0, 0.1:0, 0.3:0.5"}).init()
-    means = ["u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean", "psi"]
-    rows, saved = [], None
+PROFILE = "0:0, 0.1:0, 0.3:0.5"
+
+
+def _scenario(fmu_dir, tmp_path, stop, step):
+    """The closed loop of the FMUs in ``fmu_dir``: fixed step, Gauss-Seidel, :data:`PROFILE`."""
+    path = tmp_path / "fmus_closed_loop.toml"
+    path.write_text(f"""name = "fmus_closed_loop"
+stop_time = {stop!r}
+step = {step!r}
+algorithm = "gauss-seidel"
+stepping = "fixed"
+[fmus.plant]
+path = '{(fmu_dir / "FwmavPlant.fmu").as_posix()}'
+[fmus.controller]
+path = '{(fmu_dir / "FwmavController.fmu").as_posix()}'
+[fmus.reference]
+path = '{(fmu_dir / "SpeedReference.fmu").as_posix()}'
+[fmus.reference.start]
+profile = "{PROFILE}"
+""")
+    return load_scenario(path)
+
+
+def test_state_round_trip_reproduces_the_trajectory_bit_for_bit(fmu_dir, tmp_path):
+    """Save every FMU's state at step 60, run on to step 150, restore, run again: the
+    master's own parts (instances, exchange, step policy), stepped by hand only to save
+    and restore in the middle."""
+    scenario = _scenario(fmu_dir, tmp_path, stop=0.3, step=2e-3)
+    mds, recorded, _ = prepare(scenario)
+    instances = {role: FmuInstance(spec, mds[role]) for role, spec in scenario.fmus.items()}
+    order = [instances[r] for r in gauss_seidel_order(instances)]
+    policy = StepPolicy(scenario)
+    exchange = Exchange(instances, scenario.connections, recorded)
+    saved_at, n = 60, 150
+
+    def run(first, last):
+        rows, t = [], scenario.start_time + first * scenario.step
+        for k in range(first, last):
+            t_next = policy.next_time(t, k, exchange)
+            policy.advance(order, exchange, t, t_next - t)
+            rows.append(exchange.row())
+            t = t_next
+        return np.array(rows)
     try:
-        n = int(round(stop / dt))
-        i = 0
-        while i < n:
-            t = i * dt
-            if save_at is not None and i == save_at and saved is None:
-                saved = (plant.slave.getFMUstate(), ctl.slave.getFMUstate(), ref.slave.getFMUstate())
-            ctl.slave.setReal([ctl.vr["vx_ref"]], ref.get("vx_ref"))
-            ctl.slave.setReal([ctl.vr[m] for m in means], plant.get(*means))
-            ctl.slave.doStep(t, dt)
-            plant.slave.setReal([plant.vr[k] for k in ("f", "phi0", "alpha0")],
-                                ctl.get("f", "phi0", "alpha0"))
-            plant.slave.doStep(t, dt)
-            ref.slave.doStep(t, dt)
-            rows.append(plant.get("vx", "vz", "chi", "vx_mean", "psi") + ctl.get("f", "phi0"))
-            i += 1
-            if restore and saved is not None and i == n:
-                first = np.array(rows[save_at:])
-                for inst, state in zip((plant, ctl, ref), saved):
-                    inst.slave.setFMUstate(state)
-                rows = rows[:save_at]
-                i = save_at
-                restore = False
-                saved_first = first
-        result = np.array(rows)
-        return (result, saved_first) if save_at is not None else result
+        _initialise(scenario, order, exchange)
+        run(0, saved_at)
+        states = {inst.role: inst.call("getFMUstate") for inst in order}
+        first = run(saved_at, n)
+        for inst in order:
+            inst.call("setFMUstate", states[inst.role])
+        again = run(saved_at, n)
+        for inst in order:
+            inst.call("freeFMUstate", states[inst.role])
     finally:
-        for inst in (plant, ctl, ref):
+        for inst in order:
             inst.close()
+    assert first.shape == (n - saved_at, len(recorded))
+    assert np.ptp(first[:, recorded.index("controller.f")]) > 0       # the loop did act
+    assert np.array_equal(again, first)
 
 
-def test_state_round_trip_reproduces_the_trajectory_bit_for_bit(fmu_dir):
-    again, first = _closed_loop(fmu_dir, stop=0.3, dt=2e-3, save_at=60, restore=True)
-    assert np.array_equal(again[60:], first)
-
-
-def test_closed_loop_through_fmi_equals_in_process(fmu_dir, small_design, model):
-    """The FMUs add no physics: the same loop run in-process gives the same numbers."""
-    from fwmav_fmu.control_law import GainSchedule, ScheduledController
+def test_closed_loop_through_fmi_equals_in_process(fmu_dir, tmp_path, small_design, model):
+    """The FMUs add no physics: the master's run of the FMUs and
+    ``fwmav_fmu.closed_loop.run_closed_loop`` give the same numbers."""
+    from fwmav_fmu.closed_loop import run_closed_loop
+    from fwmav_fmu.control_law import GainSchedule
     from fwmav_fmu.design import schedule_dict
-    from fwmav_fmu.plant import Plant
     from fwmav_fmu.reference import parse_profile
     dt, stop = 2e-3, 0.4
-    through_fmi = _closed_loop(fmu_dir, stop, dt)
-    schedule = GainSchedule(schedule_dict(small_design)["points"])
+    through_fmi = run_scenario(_scenario(fmu_dir, tmp_path, stop, dt))
+    assert through_fmi.status == "completed", through_fmi.message
     hover = small_design.points[0].trim
-    plant = Plant(model)
-    plant.reset([*hover.state0, 0, 0, 0])
-    plant.controls[:] = hover.controls
-    ctl = ScheduledController(schedule)
-    ctl.reset(0.0, 0.0, 0.0)
-    profile = parse_profile("0:0, 0.1:0, 0.3:0.5")
-    rows = []
-    for i in range(int(round(stop / dt))):
-        t = i * dt
-        ctl.step(t, plant.state[6], plant.means, profile.at(t))
-        plant.controls[:] = ctl.controls
-        plant.advance(t + dt)
-        rows.append([*plant.velocity(), plant.state[3], plant.means[4], plant.state[6],
-                     *ctl.controls[:2]])
-    np.testing.assert_allclose(through_fmi, np.array(rows), rtol=0, atol=1e-12)
-    assert np.ptp(through_fmi[:, 5]) > 0            # the controller did act
+    in_process = run_closed_loop(model, GainSchedule(schedule_dict(small_design)["points"]),
+                                 parse_profile(PROFILE), stop, [*hover.state0, 0, 0, 0],
+                                 step=dt, stepping="fixed")
+    np.testing.assert_allclose(through_fmi.time[1:], in_process["time"], rtol=0, atol=1e-15)
+    columns = {"vx": "plant.vx", "vz": "plant.vz", "chi": "plant.chi",
+               "vx_mean": "plant.vx_mean", "vz_mean": "plant.vz_mean",
+               "chi_mean": "plant.chi_mean", "psi": "plant.psi", "f": "controller.f",
+               "phi0": "controller.phi0", "alpha0": "controller.alpha0"}
+    for name, column in columns.items():
+        np.testing.assert_allclose(through_fmi.column(column)[1:], in_process[name], rtol=0,
+                                   atol=1e-12, err_msg=name)
+    assert np.ptp(in_process["f"]) > 0            # the controller did act
 
 
 @pytest.mark.parametrize("name,value,message", [
@@ -193,44 +157,47 @@ def test_closed_loop_through_fmi_equals_in_process(fmu_dir, small_design, model)
     ("wind_x", float("inf"), "wind_x = inf"),
 ])
 def test_plant_answers_bad_inputs_with_fmi2error(fmu_dir, name, value, message):
-    plant = Instance(fmu_dir / "FwmavPlant.fmu", "plant").init()
+    plant = open_fmu(fmu_dir / "FwmavPlant.fmu", "plant")
     try:
-        plant.slave.doStep(0.0, 1e-3)
+        plant.call("exitInitializationMode")
+        plant.do_step(0.0, 1e-3)
         plant.set(name, value)
-        with pytest.raises(FMICallException):
-            plant.slave.doStep(1e-3, 1e-3)
-        assert any(message in m for m in plant.messages), plant.messages
+        with pytest.raises(FmuCallError, match="fmi2DoStep"):
+            plant.do_step(1e-3, 1e-3)
+        assert any(message in m for m in errors(plant)), list(plant.log)
     finally:
         plant.close()
 
 
 def test_bad_parameter_fails_initialisation(fmu_dir):
-    plant = Instance(fmu_dir / "FwmavPlant.fmu", "plant", {"mass": -1.0})
+    plant = open_fmu(fmu_dir / "FwmavPlant.fmu", "plant", {"mass": -1.0})
     try:
-        with pytest.raises(FMICallException):
-            plant.slave.exitInitializationMode()
-        assert any("'mass' = -1.0: must be > 0" in m for m in plant.messages), plant.messages
+        with pytest.raises(FmuCallError):
+            plant.call("exitInitializationMode")
+        assert any("'mass' = -1.0: must be > 0" in m for m in errors(plant)), \
+            list(plant.log)
     finally:
-        plant.close(failed=True)
+        plant.close()
 
 
 def test_bad_profile_fails_initialisation(fmu_dir):
-    ref = Instance(fmu_dir / "SpeedReference.fmu", "ref", {"profile": "0:0, 2:1, 1:0"})
+    ref = open_fmu(fmu_dir / "SpeedReference.fmu", "ref", {"profile": "0:0, 2:1, 1:0"})
     try:
-        with pytest.raises(FMICallException):
-            ref.slave.exitInitializationMode()
-        assert any("time 1 not after 2" in m for m in ref.messages), ref.messages
+        with pytest.raises(FmuCallError):
+            ref.call("exitInitializationMode")
+        assert any("time 1 not after 2" in m for m in errors(ref)), list(ref.log)
     finally:
-        ref.close(failed=True)
+        ref.close()
 
 
 def test_reference_profile_values(fmu_dir):
-    ref = Instance(fmu_dir / "SpeedReference.fmu", "ref", {"profile": "0:0, 2:0, 6:1"}).init()
+    ref = open_fmu(fmu_dir / "SpeedReference.fmu", "ref", {"profile": "0:0, 2:0, 6:1"})
     try:
+        ref.call("exitInitializationMode")
         values = []
         for i in range(80):
-            ref.slave.doStep(i * 0.1, 0.1)
-            values.append(ref.get("vx_ref")[0])
+            ref.do_step(i * 0.1, 0.1)
+            values.append(ref.get("vx_ref"))
         np.testing.assert_allclose(values[39], 0.5, atol=1e-12)   # t = 4 s, mid-ramp
         np.testing.assert_allclose(values[-1], 1.0)               # held after the last point
     finally:

@@ -18,8 +18,18 @@ toy_fmus = builder.toy_fmus
 
 @pytest.mark.parametrize("role", ["plant", "controller", "reference"])
 def test_toy_fmus_honour_contract(toy_fmus, role):
-    warnings = check_fmu(toy_fmus[role], role)
-    assert all(w.severity == "warning" for w in warnings)
+    # they have every variable of docs/interface.md, optional chi_ref included: no finding
+    assert check_fmu(toy_fmus[role], role) == []
+
+
+def test_missing_optional_output_is_the_one_warning(toy_fmus):
+    """chi_ref is the controller's one optional variable (docs/interface.md: "a warning if
+    missing"): without it, check_fmu returns exactly that warning and does not raise."""
+    md = read_model_description(str(toy_fmus["controller"]))
+    md.modelVariables = [v for v in md.modelVariables if v.name != "chi_ref"]
+    problems = check_fmu(toy_fmus["controller"], "controller", md)
+    assert [(p.severity, p.variable, p.message) for p in problems] == [
+        ("warning", "chi_ref", "missing output 'chi_ref' (Real, rad)")]
 
 
 def test_missing_variable_named_exactly(toy_fmus):

@@ -1,5 +1,6 @@
 """The stepping loop (orchestrator.master) and the results (orchestrator.results), on toy FMUs."""
 
+import dataclasses
 import json
 import math
 import sys
@@ -182,8 +183,10 @@ def test_start_values_perturbations_and_constant_reference(toy_fmus, tmp_path):
     run = run_scenario(load_scenario(path))
     assert run.column("plant.u")[0] == 0.05
     assert run.column("plant.chi")[0] == pytest.approx(math.radians(70) + 0.1, abs=1e-15)
-    assert run.column("controller.vx_ref")[0] == 0.5
-    assert math.degrees(run.column("controller.chi_ref")[0]) == pytest.approx(60.0)
+    # the unconnected input, read back from the controller (fmi2GetReal) at every point,
+    # holds its start value; and the controller acted on it: chi_ref = 70 - 20 * 0.5 deg
+    assert np.all(run.column("controller.vx_ref") == 0.5)
+    np.testing.assert_allclose(np.degrees(run.column("controller.chi_ref")), 60.0, rtol=1e-12)
 
 
 def test_extra_connection(toy_fmus, tmp_path):
@@ -192,9 +195,19 @@ def test_extra_connection(toy_fmus, tmp_path):
     path = builder.write_scenario(tmp_path, toy_fmus, stop_time=1.0, body=body)
     sc = load_scenario(path)
     run = run_scenario(sc)
+    # the plant's input, read back from the plant (fmi2GetReal), is its source's value
     np.testing.assert_array_equal(run.column("plant.wind_x"), run.column("reference.vx_ref"))
     assert run.columns[:3] == ["plant.wind_x", "reference.vx_ref", "plant.vx"]
     assert run.column("plant.wind_x")[-1] > 0
+    # and the plant flew it (du/dt has + 0.5 wind_x): the same run without the connection
+    # is identical while vx_ref = 0 (t <= 0.5 s), then slower (the tail wind pushes the plant)
+    kept = [c for c in sc.connections if str(c) != "reference.vx_ref -> plant.wind_x"]
+    assert len(kept) == len(sc.connections) - 1
+    without = run_scenario(dataclasses.replace(sc, connections=kept))
+    assert without.column("plant.wind_x").max() == 0.0
+    calm = run.time <= 0.5
+    np.testing.assert_array_equal(run.column("plant.vx")[calm], without.column("plant.vx")[calm])
+    assert run.column("plant.vx")[-1] - without.column("plant.vx")[-1] > 0.01
 
 
 def test_results_files(closed_loop, tmp_path):

@@ -24,8 +24,9 @@ pytestmark = pytest.mark.skipif(
 
 @pytest.mark.parametrize("name", sorted(ROLES))
 def test_real_fmus_honour_contract(name):
-    warnings = check_fmu(FMU_DIR / name, ROLES[name])
-    assert all(w.severity == "warning" for w in warnings)
+    # every variable of docs/interface.md, chi_ref (the controllers' optional output)
+    # included, with the contract's causality, type and unit: no finding, not even a warning
+    assert check_fmu(FMU_DIR / name, ROLES[name]) == []
 
 
 def test_speed_profile_short_fixed_step(tmp_path):
