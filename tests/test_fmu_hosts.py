@@ -261,30 +261,26 @@ def test_valgrind_finds_no_invalid_access_in_our_library(tmp_path):
 
 def test_every_variable_type_round_trips_through_the_export_layer():
     """Real, Integer and String values set through FMI are read back through FMI."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from fmu_harness import open_fmu
     checked = set()
     for name in ("FwmavPlant", "SpeedReference"):
-        path = str(FMU_DIR / f"{name}.fmu")
-        md = read_model_description(path)
-        slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName=name,
-                          modelIdentifier=md.coSimulation.modelIdentifier)
-        slave.instantiate()
-        slave.setupExperiment(startTime=0.0)
-        slave.enterInitializationMode()
-        for var in md.modelVariables:
-            if var.causality not in ("parameter", "input"):
-                continue
-            vr = [var.valueReference]
-            if var.type == "Real":
-                slave.setReal(vr, [0.125])
-                assert slave.getReal(vr) == [0.125], var.name
-            elif var.type == "Integer":
-                slave.setInteger(vr, [42])
-                assert slave.getInteger(vr) == [42], var.name
-            elif var.type == "String":
-                slave.setString(vr, ["0:0, 1:0.5"])
-                assert slave.getString(vr) == [b"0:0, 1:0.5"], var.name
-            checked.add(var.type)
-        slave.freeInstance()
+        inst = open_fmu(FMU_DIR / f"{name}.fmu")
+        try:
+            for var in inst.md.modelVariables:
+                if var.causality not in ("parameter", "input"):
+                    continue
+                vr = [var.valueReference]
+                if var.type == "Real":
+                    inst.call("setReal", vr, [0.125])
+                    assert inst.call("getReal", vr) == [0.125], var.name
+                elif var.type == "Integer":
+                    inst.call("setInteger", vr, [42])
+                    assert inst.call("getInteger", vr) == [42], var.name
+                elif var.type == "String":
+                    inst.call("setString", vr, ["0:0, 1:0.5"])
+                    assert inst.call("getString", vr) == [b"0:0, 1:0.5"], var.name
+                checked.add(var.type)
+            inst.call("exitInitializationMode")      # close() terminates: not from init mode
+        finally:
+            inst.close()
     assert checked == {"Real", "Integer", "String"}
