@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from fmu_harness import FmuCallError, errors, open_fmu, real_outputs, warnings
@@ -130,6 +130,7 @@ def _initialise(fmu):
 @given(chosen=st.dictionaries(st.sampled_from(PLANT_PARAMETERS), VALUES, min_size=1, max_size=3),
        steps=st.sampled_from([100, 0, -2, 3, 2]))
 def test_plant_parameters_never_crash(chosen, steps):
+    assume(chosen.get("phi_amp") != 5e-324)    # a known bug: see the test below
     plant = _open("FwmavPlant", "plant")
     try:
         for name, value in chosen.items():
@@ -138,8 +139,24 @@ def test_plant_parameters_never_crash(chosen, steps):
         if _initialise(plant):
             _check_step(plant, 0.0, 0.01)
         else:
+            # refused only for a value that breaks a rule: finite, > 0 (lenient: not every
+            # parameter must be), phi_amp in (0, pi/2) rad, steps_per_beat even and >= 2
             assert any(not math.isfinite(v) or v <= 0 for v in chosen.values()) or \
+                not 0 < chosen.get("phi_amp", 1.0) < math.pi / 2 or \
                 steps != 100 and (steps < 2 or steps % 2), (chosen, steps, list(plant.log))
+    finally:
+        plant.close()
+
+
+@pytest.mark.xfail(strict=True, reason="bug in fwmav_fmu: phi_amp = 5e-324 passes the "
+                   "(0, pi/2) check, then the mean tip speed 4 phi_amp R f (aero.advance_ratio) "
+                   "underflows to 0 and initialisation fails with 'division by zero', naming no "
+                   "variable; when fixed, remove this mark and the assume() above")
+def test_smallest_phi_amp_is_refused_naming_it():
+    plant = _open("FwmavPlant", "plant")
+    try:
+        plant.set("phi_amp", 5e-324)
+        assert not _initialise(plant)            # and _initialise asserts a variable is named
     finally:
         plant.close()
 
