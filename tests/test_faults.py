@@ -3,7 +3,6 @@ with finite outputs or answers fmi2Error with a message naming a variable, never
 random scenario files (ScenarioError or success, nothing else), warnings through the FMI
 logger, an FMU failing mid-run, 200 instantiate/free cycles without growth, and the same
 scenario twice giving bit-identical results."""
-import dataclasses
 import json
 import math
 import re

@@ -1,6 +1,6 @@
 """The FMUs as an importer meets them: fmpy validate, the contract's names and units,
-state round trips, bad inputs answered with fmi2Error, and the closed loop through FMI
-against the same loop in-process."""
+state round trips, bad inputs answered with fmi2Error, and the master's run of the FMUs
+against ``fwmav_fmu.closed_loop`` in-process. FMU instances: tests/fmu_harness.py."""
 from pathlib import Path
 
 import numpy as np
