@@ -25,7 +25,7 @@ import numpy as np
 
 from .linearize import linearize, output_matrix
 from .params import Model
-from .trim import DEFAULT_STEPS_PER_BEAT, TrimFailure, TrimPoint, trim_sweep
+from .trim import DEFAULT_STEPS_PER_BEAT, TrimPoint, trim_sweep
 
 __all__ = ["DEFAULT_Q", "DEFAULT_R", "DEFAULT_SPEEDS", "DesignPoint", "Design", "augment",
            "lqr_gains", "design_schedule", "write_schedule", "plot_design"]

@@ -42,6 +42,8 @@ class Plant:
         self.model = model
         self.arrays = model.arrays()
         self._J_range = (float(model.table.J[0]), float(model.table.J[-1]))
+        # J's denominator is the mean tip speed 4 phi_amp R f (Eq. 3): per Hz of f here
+        self._tip_speed_per_hz = 4.0 * model.vehicle.phi_amp * model.vehicle.span
         self.steps_per_beat = int(steps_per_beat)
         self.controls = np.array([25.0, 0.0, math.pi / 2])
         self.wind = np.zeros(2)
@@ -67,7 +69,7 @@ class Plant:
         """Integrate to ``t_end`` (> time) at the held controls and wind."""
         f, phi0, alpha0 = self.controls.tolist()
         wind_x, wind_z = self.wind.tolist()
-        if not (f > 0 and math.isfinite(f + phi0 + alpha0 + wind_x + wind_z)):
+        if not (f * self._tip_speed_per_hz > 0 and math.isfinite(f + phi0 + alpha0 + wind_x + wind_z)):
             self._explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z)
         dt = t_end - self.time
         if dt <= 0:
@@ -92,10 +94,14 @@ class Plant:
         psi = self.y[6]
         return ((math.floor(psi / math.pi) + 1) * math.pi - psi) / (2 * math.pi * self.controls[0])
 
-    @staticmethod
-    def _explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z):
+    def _explain_bad_inputs(self, f, phi0, alpha0, wind_x, wind_z):
         if not (f > 0 and math.isfinite(f)):
             raise FwmavError(f"f = {f!r} Hz: the stroke frequency must be finite and > 0")
+        if not f * self._tip_speed_per_hz > 0:
+            v = self.model.vehicle
+            raise FwmavError(f"phi_amp = {v.phi_amp!r} rad, f = {f!r} Hz: the mean tip speed "
+                             f"4 phi_amp R f (R = {v.span!r} m) underflows to 0, so the advance "
+                             "ratio J is undefined; phi_amp and f must be larger")
         for name, value in (("phi0", phi0), ("alpha0", alpha0), ("wind_x", wind_x),
                             ("wind_z", wind_z)):
             if not math.isfinite(value):
@@ -129,6 +135,8 @@ class Plant:
         if not self._loads_valid:
             u, w, q, chi, _, _, psi = self.y[:7].tolist()
             f, phi0, alpha0 = self.controls.tolist()
+            if not (f * self._tip_speed_per_hz > 0 and math.isfinite(f + phi0 + alpha0)):
+                self._explain_bad_inputs(f, phi0, alpha0, *self.wind.tolist())
             self._loads[:] = wing_loads(u, w, q, chi, psi, f, phi0, alpha0, *self.wind.tolist(),
                                         *self.arrays)
             self._loads_valid = True

@@ -135,6 +135,7 @@ class FmuInstance:
         self.log = deque(maxlen=200)
         self.slave = None
         self.failed = False
+        self.initialized = False        # past exitInitializationMode: terminate is allowed
         self._callbacks = None
 
     def problem_log(self):
@@ -145,10 +146,13 @@ class FmuInstance:
         """``slave.<what>(*args)`` through fmpy, which checks the status; a failure raises
         :class:`FmuCallError` naming this instance."""
         try:
-            return getattr(self.slave, what)(*args, **kwargs)
+            result = getattr(self.slave, what)(*args, **kwargs)
         except Exception as exc:
             self.failed = True
             raise FmuCallError(self, str(exc)) from exc
+        if what in ("exitInitializationMode", "reset"):
+            self.initialized = what == "exitInitializationMode"
+        return result
 
     def open(self, start_time, stop_time):
         """Instantiate (logging on), set up the experiment, apply the scenario's start values.
@@ -230,10 +234,12 @@ class FmuInstance:
         FMI 2.0 allows ``fmi2FreeInstance`` in any state, after ``fmi2Error`` too; an FMU
         whose terminate or free raises is left behind, reported by nothing more.
         ``keep``: a healthy instance is only terminated, for :meth:`open` to reset it;
-        returns whether it was kept.
+        returns whether it was kept. An instance still in initialisation mode (another FMU
+        failed first) is freed without ``fmi2Terminate``, which FMI 2.0 allows only after
+        ``fmi2ExitInitializationMode``.
         """
         if self.slave is not None and self.slave.component is not None:
-            if not self.failed:
+            if not self.failed and self.initialized:
                 try:
                     self.slave.terminate()
                     if keep:
@@ -247,4 +253,7 @@ class FmuInstance:
         elif self.slave is not None:
             self.slave.freeLibrary()            # instantiate failed: only unload
         self.slave = None
+        self.initialized = False
+        if _LOG_ROUTES.get(self.role) is self:
+            del _LOG_ROUTES[self.role]
         return False

@@ -104,7 +104,7 @@ class StepPolicy:
             self._n_fixed += 1
 
     def next_time(self, t, n_steps, exchange):
-        """The communication point after ``t`` (the ``n_steps``-th step just taken)."""
+        """The communication point after ``t``, ``n_steps`` steps having been taken."""
         sc = self.scenario
         if not self.events:
             t_next = min(sc.start_time + (n_steps + 1) * sc.step, sc.stop_time)

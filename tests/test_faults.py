@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fmu_harness import FmuCallError, errors, open_fmu, real_outputs, warnings
@@ -129,7 +129,6 @@ def _initialise(fmu):
 @given(chosen=st.dictionaries(st.sampled_from(PLANT_PARAMETERS), VALUES, min_size=1, max_size=3),
        steps=st.sampled_from([100, 0, -2, 3, 2]))
 def test_plant_parameters_never_crash(chosen, steps):
-    assume(chosen.get("phi_amp") != 5e-324)    # a known bug: see the test below
     plant = _open("FwmavPlant", "plant")
     try:
         for name, value in chosen.items():
@@ -147,10 +146,6 @@ def test_plant_parameters_never_crash(chosen, steps):
         plant.close()
 
 
-@pytest.mark.xfail(strict=True, reason="bug in fwmav_fmu: phi_amp = 5e-324 passes the "
-                   "(0, pi/2) check, then the mean tip speed 4 phi_amp R f (aero.advance_ratio) "
-                   "underflows to 0 and initialisation fails with 'division by zero', naming no "
-                   "variable; when fixed, remove this mark and the assume() above")
 def test_smallest_phi_amp_is_refused_naming_it():
     plant = _open("FwmavPlant", "plant")
     try:

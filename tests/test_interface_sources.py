@@ -2,7 +2,6 @@
 (the FMU side: ports and units the slaves register and the packaging writes) and
 orchestrator/contract.py (the master's checker, which imports nothing from fwmav_fmu).
 They must say the same thing."""
-import re
 from pathlib import Path
 
 import pytest

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import shutil
 import tempfile
 import zipfile
@@ -19,7 +18,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from ..plant import SIMULATION_STEPS_PER_BEAT
-from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, VEHICLE_FIELDS, load_vehicle
+from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, load_vehicle
 from . import fmi2_export, interface
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
