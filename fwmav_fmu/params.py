@@ -99,6 +99,30 @@ class Model:
         return p, r, cw, c2w, self.table.J, self.table.K
 
 
+def gauss_jacobi(n: int, alpha: float, beta: float):
+    """Gauss-Jacobi nodes and weights on [-1, 1] for the weight (1-x)^alpha (1+x)^beta.
+
+    Golub-Welsch: the nodes are the eigenvalues of the symmetric tridiagonal Jacobi matrix of
+    the Jacobi polynomials' three-term recurrence, the weights mu0 times the squared first
+    components of its eigenvectors (mu0 = the weight's integral). numpy only: the FMUs that
+    compute nodes at start-up do not import scipy (0.2 s of every fresh process).
+    """
+    k = np.arange(n, dtype=float)
+    ab = alpha + beta
+    s = 2.0 * k + ab
+    with np.errstate(invalid="ignore", divide="ignore"):
+        diagonal = np.where(s * (s + 2.0) != 0.0, (beta ** 2 - alpha ** 2) / (s * (s + 2.0)),
+                            (beta - alpha) / (ab + 2.0))
+    m = k[1:]
+    sm = 2.0 * m + ab
+    off = np.sqrt(4.0 * m * (m + alpha) * (m + beta) * (m + ab)
+                  / (sm ** 2 * (sm + 1.0) * (sm - 1.0)))
+    nodes, vectors = np.linalg.eigh(np.diag(diagonal) + np.diag(off, 1) + np.diag(off, -1))
+    mu0 = 2.0 ** (ab + 1.0) * math.gamma(alpha + 1.0) * math.gamma(beta + 1.0) \
+        / math.gamma(ab + 2.0)
+    return nodes, mu0 * vectors[0] ** 2
+
+
 def quadrature_nodes(span: float, mean_chord: float, n: int):
     """Spanwise Gauss-Jacobi nodes for the elliptic chord c(r) = 4 c_bar/pi sqrt(1-(r/R)^2).
 
@@ -113,10 +137,9 @@ def quadrature_nodes(span: float, mean_chord: float, n: int):
     chord2_weights : (n,) weights for int_0^R c(r)^2 g(r) dr (algebraic convergence only:
         c^2 is not of the weight's form; it serves only the K_PM, K_VM feathering moment)
     """
-    from scipy.special import roots_jacobi
     if int(n) != n or n < 1:
         raise DataFileError(f"n_nodes = {n!r}: must be a positive integer")
-    x, wx = roots_jacobi(int(n), 0.5, 0.0)          # weight (1-x)^(1/2) on [-1, 1]
+    x, wx = gauss_jacobi(int(n), 0.5, 0.0)          # weight (1-x)^(1/2) on [-1, 1]
     t = 0.5 * (x + 1.0)                             # t in [0, 1], (1-t) = (1-x)/2
     w_t = wx * 0.5 ** 1.5                           # weight (1-t)^(1/2) dt
     c0 = 4.0 * mean_chord / math.pi

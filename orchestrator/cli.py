@@ -21,7 +21,7 @@ from .master import prepare, run_scenario
 from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, list_scenarios, load_scenario,
                        with_overrides)
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "entry", "build_parser"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -428,3 +428,17 @@ def main(argv=None):
     except OrchestratorError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+
+
+def entry():
+    """The ``fwmav-cosim`` / ``python -m orchestrator`` entry point: :func:`main`, then exit.
+
+    Once the command is done, ``gc.freeze()`` moves every object out of the cyclic
+    collector's reach: the interpreter's own teardown then does not traverse numba's and
+    matplotlib's object graphs once more (0.2 s of each command). Nothing is skipped
+    otherwise: the FMUs were freed by the run, and exit handlers and module teardown run.
+    """
+    import gc
+    code = main()
+    gc.freeze()
+    sys.exit(code)

@@ -102,3 +102,22 @@ def test_advance_ratio_formula():
     assert J == pytest.approx(1.0 / (4 * np.radians(60) * 0.05 * 25.0))
     assert advance_ratio(-1.0, 0.0, 25.0, 1.0, 0.05) == advance_ratio(1.0, 0.0, 25.0, 1.0, 0.05)
     assert advance_ratio(1.0, 1.0, 25.0, 1.0, 0.05) == 0.0      # moving with the wind
+
+
+def test_gauss_jacobi_nodes_match_scipy_and_integrate_polynomials_exactly():
+    """The numpy Golub-Welsch nodes (so the plant FMU needs no scipy) against scipy's
+    roots_jacobi, and against the defining property: exact for polynomials of degree < 2n."""
+    import numpy as np
+    from scipy.integrate import quad
+    from scipy.special import roots_jacobi
+    from fwmav_fmu.params import gauss_jacobi
+    for n in (1, 2, 3, 4, 8, 16, 33, 64):
+        for alpha, beta in ((0.5, 0.0), (0.0, 0.0), (1.5, 0.5)):
+            x, w = gauss_jacobi(n, alpha, beta)
+            xs, ws = roots_jacobi(n, alpha, beta)
+            np.testing.assert_allclose(x, xs, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(w, ws, rtol=0, atol=1e-12 * ws.max())
+    x, w = gauss_jacobi(6, 0.5, 0.0)
+    for k in range(12):
+        exact = quad(lambda t: (1 - t) ** 0.5 * t ** k, -1, 1, epsabs=1e-14, epsrel=1e-13)[0]
+        assert abs(np.sum(w * x ** k) - exact) < 1e-12, k
