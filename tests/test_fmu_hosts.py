@@ -147,11 +147,15 @@ def test_native_host_closed_loop_equals_the_orchestrators_jacobi_run(native_host
     assert 400 < host["plantpsi"][-1] < 500
 
 
-def _host_instantiate_error(native_host, tmp_path, env):
-    """Run the host with one plant only; return (exit code, stderr)."""
+def _host_instantiate_error(native_host, tmp_path, env, executable=None):
+    """Run the host with one plant only; return (exit code, stderr). ``executable``
+    replaces the Python recorded in the FMU's resources/fwmav_python.cfg."""
     from fmpy import extract, read_model_description
     md = read_model_description(str(FMU_DIR / "FwmavPlant.fmu"))
     unzipped = extract(str(FMU_DIR / "FwmavPlant.fmu"), unzipdir=str(tmp_path / "plant"))
+    if executable is not None:
+        cfg = Path(unzipped) / "resources" / "fwmav_python.cfg"
+        cfg.write_text(re.sub(r"(?m)^executable=.*$", f"executable={executable}", cfg.read_text()))
     wiring = tmp_path / "wiring.txt"
     wiring.write_text(f"fmu {unzipped} FwmavPlant {md.guid} plant\nrun 0 0.01 0.001\n")
     run = subprocess.run([str(native_host), str(wiring)], env={**BARE_ENV, **env},
@@ -166,6 +170,17 @@ def test_native_host_with_a_missing_python_gets_null_and_one_clear_line(native_h
     messages = [line for line in err.splitlines() if line.startswith("[plant]")]
     assert len(messages) == 1, err
     assert "FWMAV_PYTHON" in messages[0] and str(tmp_path / "no" / "python3") in messages[0]
+
+
+def test_native_host_with_a_moved_recorded_python_gets_null_and_one_clear_line(native_host,
+                                                                               tmp_path):
+    """The recorded interpreter is gone (a deleted venv): no abort inside Py_Initialize."""
+    code, err = _host_instantiate_error(native_host, tmp_path, {},
+                                        executable=str(tmp_path / "gone" / "bin" / "python"))
+    assert code == 5, err
+    messages = [line for line in err.splitlines() if line.startswith("[plant]")]
+    assert len(messages) == 1 and "does not exist" in messages[0], err
+    assert "set FWMAV_PYTHON" in messages[0]
 
 
 def test_native_host_with_a_python_lacking_packages_names_what_is_missing(native_host, tmp_path):

@@ -28,6 +28,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 #include <wchar.h>
 
 #include "fmi2Functions.h"
@@ -235,6 +236,14 @@ static int start_runtime(const char *resources, char *why, size_t nwhy)
     void *lib = RTLD_DEFAULT;
     if (!(already && already())) {
         if (!have_config) return 0;
+        /* Py_InitializeEx aborts the process if it cannot find the standard library: make
+         * sure the interpreter it is told about is there */
+        if (access(cfg.executable, X_OK) != 0) {
+            snprintf(why, nwhy, "the Python executable %s (%s) does not exist; set "
+                     "FWMAV_PYTHON to a Python 3 executable with numpy, scipy, numba and "
+                     "pythonfmu", cfg.executable, cfg.source);
+            return 0;
+        }
         if (!already) { /* no libpython in the process yet: load the recorded one */
             if (!cfg.libpython[0]) {
                 snprintf(why, nwhy, "the Python %s (%s) has no shared libpython, which a host "
