@@ -251,8 +251,16 @@ def _cmd_run(args):
     if not args.quiet:
         for w in prepared[2]:
             print(f"warning: {w}", file=sys.stderr)
-    result = run_scenario(scenario, progress=False if args.quiet else None, prepared=prepared)
-    target = _results.write_results(result, args.out, plots=not args.no_plots)
+    from .figures import FigureProcess
+    figures = None if args.no_plots else FigureProcess()   # imports matplotlib meanwhile
+    try:
+        result = run_scenario(scenario, progress=False if args.quiet else None,
+                              prepared=prepared)
+        target = _results.write_results(result, args.out, plots=not args.no_plots,
+                                        figures=figures)
+    finally:
+        if figures is not None:
+            figures.close()
     if not args.quiet:
         m = _metrics.tracking_metrics(result)
         print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "

@@ -48,7 +48,7 @@ def _json_safe(obj):
     return obj
 
 
-def write_results(result, out_dir, plots=True):
+def write_results(result, out_dir, plots=True, figures=None):
     """Write ``<out_dir>/<scenario>/results.csv``, ``summary.json`` and the figures.
 
     Parameters
@@ -59,6 +59,8 @@ def write_results(result, out_dir, plots=True):
         Parent directory; created if needed.
     plots : bool, optional
         Write ``controls.png`` and ``tracking.png`` (skipped if there are < 2 samples).
+    figures : figures.FigureProcess, optional
+        Draw them there (a process started before the run); in this process if it cannot.
 
     Returns
     -------
@@ -76,7 +78,8 @@ def write_results(result, out_dir, plots=True):
     with open(target / "summary.json", "w") as fh:
         json.dump(_json_safe(summary(result)), fh, indent=2)
         fh.write("\n")
-    if plots and len(result.time) >= 2:
+    if plots and len(result.time) >= 2 and not (figures is not None and
+                                                 figures.draw(result, target)):
         plot_controls(result, target / "controls.png")
         plot_tracking(result, target / "tracking.png")
     return target
