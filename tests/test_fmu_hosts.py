@@ -299,3 +299,35 @@ def test_every_variable_type_round_trips_through_the_export_layer():
         finally:
             inst.close()
     assert checked == {"Real", "Integer", "String"}
+
+
+SAME_NAME_SCRIPT = '''from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class Same(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = {value}
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, t, h):
+        return True
+'''
+
+
+def test_two_fmus_whose_scripts_share_a_file_name_load_side_by_side(tmp_path):
+    """pythonfmu's own library imports the script by file name, so the second FMU would get
+    the first one's class; the export layer loads each under a name of its own."""
+    from fmpy import simulate_fmu
+    from fwmav_fmu.slaves.packaging import install_export_layer
+    fmus = []
+    for folder, value in (("a", 1.0), ("b", 2.0)):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "Same.py").write_text(SAME_NAME_SCRIPT.format(value=value))
+        subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", "Same.py", "-d", "out"],
+                       cwd=tmp_path / folder, check=True, capture_output=True, timeout=300)
+        fmu = tmp_path / folder / "out" / "Same.fmu"
+        install_export_layer(fmu)
+        fmus.append(fmu)
+    values = [simulate_fmu(str(f), stop_time=0.01, output_interval=0.01)["y"][-1] for f in fmus]
+    assert values == [1.0, 2.0]

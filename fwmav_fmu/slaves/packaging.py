@@ -68,6 +68,7 @@ def install_export_layer(fmu: Path, library: Path | None = None):
     Works on any FMU that ``pythonfmu build`` made (a user's controller too); ``library``
     is the compiled layer (default: compiled once into the system's temporary folder).
     """
+    fmu = Path(fmu)
     if library is None:
         library = fmi2_export.build_library(Path(tempfile.gettempdir()) / "fwmav-cosim-native")
     with zipfile.ZipFile(fmu) as zin:
