@@ -2,7 +2,6 @@
 results on 1 and 2 dask workers, failed runs recorded, the files written."""
 import csv
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,41 +11,9 @@ from orchestrator.master import prepare
 from orchestrator.montecarlo import (parse_montecarlo, run_montecarlo, sample,
                                      scenario_for_run, write_montecarlo)
 from orchestrator.scenario import load_scenario
+from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 
-ROOT = Path(__file__).resolve().parent.parent
-FMU_DIR = ROOT / "fmus"
-REAL = ("FwmavPlant", "FwmavController", "SpeedReference", "GustWind")
-pytestmark = pytest.mark.skipif(not all((FMU_DIR / f"{n}.fmu").is_file() for n in REAL),
-                                reason="real FMUs (with GustWind) not built: run build.py")
-
-BASE = """
-name = "mc_test"
-stop_time = {stop}
-step = 0.05
-stepping = "events"
-[fmus.plant]
-path = "{fmus}/FwmavPlant.fmu"
-[fmus.plant.perturb]
-u_start = 0.01
-[fmus.controller]
-path = "{fmus}/FwmavController.fmu"
-[fmus.reference]
-path = "{fmus}/SpeedReference.fmu"
-[fmus.reference.start]
-profile = "0:0, 5:0"
-[fmus.wind]
-role = "extra"
-path = "{fmus}/GustWind.fmu"
-[fmus.wind.start]
-shape = "one_minus_cosine"
-start_time = 0.5
-duration = 0.5
-[[connections]]
-from = "wind.wind_x"
-to = "plant.wind_x"
-[bounds]
-max_speed = 5.0
-"""
+pytestmark = requires_real_fmus
 
 PARAMS = """
 [montecarlo]
@@ -63,7 +30,7 @@ seed = 3
 
 def _scenario(tmp_path, montecarlo=PARAMS, stop=1.5, name="mc.toml"):
     path = tmp_path / name
-    path.write_text(BASE.format(stop=stop, fmus=FMU_DIR) + montecarlo)
+    path.write_text(gust_loop_toml("mc_test", stop, u_start_perturbation=0.01) + montecarlo)
     return load_scenario(path)
 
 
@@ -173,11 +140,11 @@ def test_failed_runs_are_recorded_not_lost(tmp_path):
 def test_cli_montecarlo(tmp_path):
     from orchestrator.cli import main
     path = tmp_path / "mc.toml"
-    path.write_text(BASE.format(stop=0.5, fmus=FMU_DIR) + PARAMS)
+    path.write_text(gust_loop_toml("mc_test", 0.5, u_start_perturbation=0.01) + PARAMS)
     code = main(["montecarlo", str(path), "--runs", "2", "--workers", "1", "--out",
                  str(tmp_path), "--quiet", "--no-plots"])
     assert code == 0
     assert (tmp_path / "mc_test_montecarlo" / "runs.csv").is_file()
     bad = tmp_path / "bad.toml"
-    bad.write_text(BASE.format(stop=0.5, fmus=FMU_DIR) + '[montecarlo]\nruns = 0\n')
+    bad.write_text(gust_loop_toml("mc_test", 0.5, u_start_perturbation=0.01) + '[montecarlo]\nruns = 0\n')
     assert main(["montecarlo", str(bad), "--out", str(tmp_path), "--quiet"]) == 2

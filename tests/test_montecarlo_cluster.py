@@ -19,45 +19,18 @@ from orchestrator.montecarlo import parse_montecarlo, run_montecarlo, run_one, s
 from orchestrator.montecarlo_cluster import CampaignBundle
 from orchestrator.montecarlo_store import read_parquet_rows
 from orchestrator.scenario import load_scenario
+from montecarlo_fixtures import FMU_DIR, REAL, gust_loop_toml, requires_real_fmus
 
-ROOT = Path(__file__).resolve().parent.parent
-FMU_DIR = ROOT / "fmus"
-REAL = ("FwmavPlant", "FwmavController", "SpeedReference", "GustWind")
-pytestmark = pytest.mark.skipif(not all((FMU_DIR / f"{n}.fmu").is_file() for n in REAL),
-                                reason="real FMUs (with GustWind) not built: run build.py")
+pytestmark = requires_real_fmus
 
-SCENARIO = """
-name = "mc_cluster"
-stop_time = {stop}
-step = 0.05
-stepping = "events"
-[fmus.plant]
-path = "{fmus}/FwmavPlant.fmu"
-[fmus.controller]
-path = "{fmus}/FwmavController.fmu"
-[fmus.reference]
-path = "{fmus}/SpeedReference.fmu"
-[fmus.reference.start]
-profile = "0:0, 5:0"
-[fmus.wind]
-role = "extra"
-path = "{fmus}/GustWind.fmu"
-[fmus.wind.start]
-shape = "one_minus_cosine"
-start_time = 0.5
-duration = 0.5
-[[connections]]
-from = "wind.wind_x"
-to = "plant.wind_x"
-[bounds]
-max_speed = 5.0
+MONTECARLO = """
 [montecarlo]
 seed = 11
 [montecarlo.parameters]
-"plant.mass" = {{ dist = "normal", mean_rel = 1.0, std_rel = 0.05 }}
-"plant.Iyy" = {{ dist = "uniform", low_rel = 0.8, high_rel = 1.2 }}
-"plant.u_start" = {{ dist = "normal", perturb_std = 0.02 }}
-"wind.amplitude_x" = {{ dist = "uniform", low = 0.0, high = 0.5 }}
+"plant.mass" = { dist = "normal", mean_rel = 1.0, std_rel = 0.05 }
+"plant.Iyy" = { dist = "uniform", low_rel = 0.8, high_rel = 1.2 }
+"plant.u_start" = { dist = "normal", perturb_std = 0.02 }
+"wind.amplitude_x" = { dist = "uniform", low = 0.0, high = 0.5 }
 """
 
 START_TIMEOUT = 90.0
@@ -153,7 +126,7 @@ def cluster(tmp_path_factory):
 
 def _write_scenario(folder, fmus, stop=1.5):
     path = Path(folder) / "mc.toml"
-    path.write_text(SCENARIO.format(stop=stop, fmus=fmus))
+    path.write_text(gust_loop_toml("mc_cluster", stop, fmus) + MONTECARLO)
     return path
 
 

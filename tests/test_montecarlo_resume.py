@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,46 +19,19 @@ from orchestrator.master import prepare, run_scenario
 from orchestrator.montecarlo import parse_montecarlo, sample, scenario_for_run
 from orchestrator.montecarlo_store import read_parquet_rows
 from orchestrator.scenario import load_scenario
+from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 
-ROOT = Path(__file__).resolve().parent.parent
-FMU_DIR = ROOT / "fmus"
-REAL = ("FwmavPlant", "FwmavController", "SpeedReference", "GustWind")
-pytestmark = pytest.mark.skipif(not all((FMU_DIR / f"{n}.fmu").is_file() for n in REAL),
-                                reason="real FMUs (with GustWind) not built: run build.py")
+pytestmark = requires_real_fmus
 
 # a third of the masses are <= 0: those runs fail at initialisation (the plant refuses them),
 # so campaigns mix completed, failed (and possibly diverged) runs
-SCENARIO = """
-name = "mc_resume"
-stop_time = 1.5
-step = 0.05
-stepping = "events"
-[fmus.plant]
-path = "{fmus}/FwmavPlant.fmu"
-[fmus.controller]
-path = "{fmus}/FwmavController.fmu"
-[fmus.reference]
-path = "{fmus}/SpeedReference.fmu"
-[fmus.reference.start]
-profile = "0:0, 5:0"
-[fmus.wind]
-role = "extra"
-path = "{fmus}/GustWind.fmu"
-[fmus.wind.start]
-shape = "one_minus_cosine"
-start_time = 0.5
-duration = 0.5
-[[connections]]
-from = "wind.wind_x"
-to = "plant.wind_x"
-[bounds]
-max_speed = 5.0
+MONTECARLO = """
 [montecarlo]
 seed = 5
 [montecarlo.parameters]
-"plant.mass" = {{ dist = "uniform", low = -1e-3, high = 2e-3 }}
-"plant.Iyy" = {{ dist = "uniform", low_rel = 0.8, high_rel = 1.2 }}
-"wind.amplitude_x" = {{ dist = "uniform", low = 0.0, high = 0.5 }}
+"plant.mass" = { dist = "uniform", low = -1e-3, high = 2e-3 }
+"plant.Iyy" = { dist = "uniform", low_rel = 0.8, high_rel = 1.2 }
+"wind.amplitude_x" = { dist = "uniform", low = 0.0, high = 0.5 }
 """
 
 RUNS = 60
@@ -68,7 +40,7 @@ RUNS = 60
 @pytest.fixture
 def scenario_file(tmp_path):
     path = tmp_path / "mc.toml"
-    path.write_text(SCENARIO.format(fmus=FMU_DIR))
+    path.write_text(gust_loop_toml("mc_resume", 1.5) + MONTECARLO)
     return path
 
 
