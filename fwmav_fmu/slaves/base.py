@@ -14,6 +14,18 @@ _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "parameter": Fmi2Causality.parameter}
 
 
+class RoundTripReal(Real):
+    """pythonfmu's Real, whose start value is written so that it reads back exactly
+    (``repr``; pythonfmu writes ``%.16g``, so a host applying the XML start values would
+    run about 1e-15 away from the FMU's own defaults)."""
+
+    def to_xml(self):
+        element = super().to_xml()
+        if self.start is not None:
+            element.find("Real").set("start", repr(float(self.start)))
+        return element
+
+
 class SlaveError(Exception):
     """Bad input or parameter: logged as fmi2Error with the variable and value."""
 
@@ -39,15 +51,15 @@ class ThinSlave(Fmi2Slave):
             start = starts.get(name, 0.0)
             if causality == "output":
                 setattr(self, name, float(start))
-                var = Real(name, causality=_CAUSALITY[causality], description=description,
+                var = RoundTripReal(name, causality=_CAUSALITY[causality], description=description,
                            variability=Fmi2Variability.continuous)
             elif causality == "input":
                 setattr(self, name, float(start))
-                var = Real(name, causality=_CAUSALITY[causality], description=description,
+                var = RoundTripReal(name, causality=_CAUSALITY[causality], description=description,
                            variability=Fmi2Variability.continuous, start=float(start))
             else:
                 setattr(self, name, float(start))
-                var = Real(name, causality=_CAUSALITY[causality], description=description,
+                var = RoundTripReal(name, causality=_CAUSALITY[causality], description=description,
                            variability=Fmi2Variability.fixed, start=float(start))
             self.register_variable(var)
         self.started = False

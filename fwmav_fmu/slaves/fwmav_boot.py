@@ -1,4 +1,4 @@
-"""Put the FMU's own copy of ``fwmav_fmu`` on a stable path, then on ``sys.path``.
+"""Put the FMU's own copy of ``fwmav_fmu`` on a stable path and import it from there.
 
 This file travels at the top of each FMU's resources. numba keys its on-disk cache by the
 source file's path, and an FMU is extracted to a fresh temporary folder at every load, so
@@ -6,6 +6,8 @@ code imported straight from the resources would be recompiled (seconds) at every
 copy the package once to ``$FWMAV_CACHE_DIR`` (default ``~/.cache/fwmav-cosim``) under a
 folder named by its content stamp, and import it from there. If that folder cannot be
 written, the package is imported from the resources (correct, only slower to start).
+The folder is on ``sys.path`` only while the package itself is imported: its submodules are
+found through the package, and the host's ``sys.path`` is left as it was.
 """
 import os
 import shutil
@@ -43,6 +45,9 @@ def activate(resources) -> str:
         path = str(target)
     except OSError:
         path = str(resources)
-    if path not in sys.path:
-        sys.path.insert(0, path)
+    sys.path.insert(0, path)
+    try:
+        import fwmav_fmu  # noqa: F401 - the FMU's copy, first on the path
+    finally:
+        sys.path.remove(path)
     return path

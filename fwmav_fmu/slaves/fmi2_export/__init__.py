@@ -1,11 +1,14 @@
-"""The FMUs' FMI 2.0 export layer: ``fmi2_export.c`` (compiled here with the system's C
-compiler) and ``fmi2_bridge.py`` (its Python half). It replaces pythonfmu 0.7's native
-library in every FMU we build; the slaves keep pythonfmu's ``Fmi2Slave`` API.
+"""The FMUs' FMI 2.0 export layer: the C library (``fmi2_functions.c``, the FMI 2.0 API, over
+the core in ``instance.c``, ``model.c`` and ``python_runtime.c``; see ``fwmav_export.h``),
+compiled here with the system's C compiler, and ``fmi2_bridge.py``, its Python half. It
+replaces pythonfmu 0.7's native library in every FMU we build; the slaves keep pythonfmu's
+``Fmi2Slave`` API.
 
 :func:`install` puts the layer into an FMU's zip entries: the library as
-``binaries/linux64/<model>.so``, and in ``resources/`` the bridge, ``fwmav_python.cfg``
-(the Python this build runs on, see ``python_runtime.py``) and ``fwmav_python_runtime.py``
-(to describe another Python named by ``$FWMAV_PYTHON``).
+``binaries/linux64/<model>.so``, and in ``resources/`` the bridge, ``fwmav_model.txt`` (the
+variable table and GUID the C layer checks every call against, from the modelDescription),
+``fwmav_python.cfg`` (the Python this build runs on, see ``python_runtime.py``) and
+``fwmav_python_runtime.py`` (to describe another Python named by ``$FWMAV_PYTHON``).
 """
 from __future__ import annotations
 
@@ -16,11 +19,14 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from xml.etree import ElementTree as ET
 
 from . import python_runtime
 
 HERE = Path(__file__).resolve().parent
-SOURCE = HERE / "fmi2_export.c"
+SOURCES = tuple(HERE / name for name in ("fmi2_functions.c", "instance.c", "model.c",
+                                          "python_runtime.c"))
+HEADER = HERE / "fwmav_export.h"
 BRIDGE = HERE / "fmi2_bridge.py"
 RUNTIME = HERE / "python_runtime.py"
 
@@ -28,6 +34,7 @@ RUNTIME = HERE / "python_runtime.py"
 BRIDGE_NAME = "fwmav_fmi2_bridge.py"
 RUNTIME_NAME = "fwmav_python_runtime.py"
 CONFIG_NAME = "fwmav_python.cfg"
+MODEL_NAME = "fwmav_model.txt"
 
 
 class ExportBuildError(RuntimeError):
@@ -60,9 +67,17 @@ def compiler() -> str:
 
 def source_stamp() -> str:
     digest = hashlib.sha256()
-    for path in (SOURCE, BRIDGE, RUNTIME):
+    for path in (*SOURCES, HEADER, BRIDGE, RUNTIME):
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
+
+
+def compile_command(target: Path, extra=()) -> list:
+    """The compiler command that builds the library into ``target`` (warnings on; the tests
+    add ``-Werror``)."""
+    return [compiler(), "-shared", "-fPIC", "-O2", "-std=c11", "-Wall", "-Wextra", *extra,
+            "-fvisibility=hidden", f"-I{fmi_headers()}", f"-I{HERE}", "-o", str(target),
+            *map(str, SOURCES), "-ldl", "-lpthread", "-lm"]
 
 
 def build_library(out_dir: Path) -> Path:
@@ -74,9 +89,7 @@ def build_library(out_dir: Path) -> Path:
     if target.exists():
         return target
     tmp = target.with_suffix(f".{os.getpid()}.tmp")
-    command = [compiler(), "-shared", "-fPIC", "-O2", "-std=c11", "-Wall", "-Wextra",
-               "-Wno-format-truncation", "-fvisibility=hidden", f"-I{fmi_headers()}", "-o", str(tmp), str(SOURCE),
-               "-ldl", "-lpthread"]
+    command = compile_command(tmp)
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise ExportBuildError(f"compiling the FMU export layer failed:\n  {' '.join(command)}\n"
@@ -91,14 +104,32 @@ def python_config() -> str:
             + python_runtime.describe())
 
 
+def model_table(model_description: bytes) -> str:
+    """``fwmav_model.txt``: the GUID and one line per variable (value reference, type,
+    causality, variability, name), what the C layer checks each call against."""
+    root = ET.fromstring(model_description)
+    lines = ["# fwmav-cosim export layer: this FMU's variables, from its modelDescription.xml",
+             f"guid {root.get('guid')}"]
+    for sv in root.find("ModelVariables").findall("ScalarVariable"):
+        kind = next(child.tag for child in sv if child.tag in ("Real", "Integer", "Boolean",
+                                                               "String", "Enumeration"))
+        kind = "Integer" if kind == "Enumeration" else kind
+        lines.append(f"var {sv.get('valueReference')} {kind} {sv.get('causality', 'local')} "
+                     f"{sv.get('variability', 'continuous' if kind == 'Real' else 'discrete')} "
+                     f"{sv.get('name')}")
+    return "\n".join(lines) + "\n"
+
+
 def install(entries: dict, model_identifier: str, library: Path) -> None:
     """Put the export layer into an FMU's zip ``entries`` (name -> bytes), in place.
 
     pythonfmu's libraries for other platforms are removed: they carry the defects this
-    layer replaces, and the FMU claims only the platform it was built for."""
+    layer replaces, and the FMU claims only the platform it was built for. Call it after
+    the modelDescription is final (the variable table is taken from it)."""
     for name in [n for n in entries if n.startswith("binaries/")]:
         del entries[name]
     entries[f"binaries/{platform_folder()}/{model_identifier}.so"] = Path(library).read_bytes()
     entries[f"resources/{BRIDGE_NAME}"] = BRIDGE.read_bytes()
     entries[f"resources/{RUNTIME_NAME}"] = RUNTIME.read_bytes()
     entries[f"resources/{CONFIG_NAME}"] = python_config().encode()
+    entries[f"resources/{MODEL_NAME}"] = model_table(entries["modelDescription.xml"]).encode()

@@ -1,37 +1,53 @@
-"""The Python half of the FMUs' export layer (``fmi2_export.c`` is the C half).
+"""The Python half of the FMUs' export layer (the C half: ``fmi2_functions.c`` over the core
+in ``instance.c``, ``model.c`` and ``python_runtime.c``).
 
 Shipped in every FMU's resources as ``fwmav_fmi2_bridge.py`` and loaded by the C layer under
-a module name of its own binary. One :class:`Instance` per ``fmi2Instantiate``: it creates
-the pythonfmu slave (the deepest ``Fmi2Slave`` subclass of the script named in
-``resources/slavemodule.txt``), forwards each FMI call to it and turns the outcome into an
-FMI status. Nothing here raises into C: a Python exception becomes ``fmi2Error`` and a
-message naming the call and the exception, queued in :attr:`Instance.messages` as
-``(status, category, text)`` tuples that the C layer hands to the host's logger after each
-call.
+a module name of its own binary (never put into ``sys.modules``). One :class:`Instance` per
+``fmi2Instantiate``: it creates the pythonfmu slave (the deepest ``Fmi2Slave`` subclass of the
+script named in ``resources/slavemodule.txt``), forwards each FMI call to it and turns the
+outcome into an FMI status. Nothing here raises into C: a Python exception becomes
+``fmi2Error`` and a message naming the call and the exception, queued in
+:attr:`Instance.messages` as ``(status, category, text)`` tuples that the C layer hands to
+the host's logger after each call.
 
 An exception with a true ``fmi_logged`` attribute has been logged by the slave itself (the
 fwmav slaves' ``fail`` names the variable and the value); it is not logged twice. Messages
 of status warning or worse always reach the logger; others only with logging on (and, if the
 host chose categories with fmi2SetDebugLogging, only in those categories).
 
-fmi2DoStep, fmi2GetReal and fmi2SetReal, the calls of every communication step, go from C
-straight to the slave's ``do_step``, ``get_real`` and ``set_real``; the bridge then only
-reports their exceptions (:meth:`Instance.report`) and forwards their log messages.
+Reals. The C layer keeps every Real of the instance (value references in ``real_vrs``) and
+asks for all of them, as packed doubles, after each call (:meth:`Instance.get_reals`, and
+:meth:`Instance.step`, which also takes the values the host set since the last call).
 Integers and Booleans cross the boundary as packed bytes: value references as ``uint32``,
 values as ``int32`` (the types of fmi2TypesPlatform.h).
+
+The interpreter stays clean. The slave script's folder (the FMU's resources) goes at the
+*end* of ``sys.path`` while the FMU is loaded, so the host's own packages win over copies the
+FMU ships (pythonfmu's builder bundles ``pythonfmu``); :func:`release`, called by the C layer
+when the binary's last instance is freed, removes that entry and every module loaded from the
+resources folder.
 """
 import importlib.util
 import inspect
+import os
 import struct
 import sys
 import traceback
 from pathlib import Path
 
-OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
+OK, WARNING, DISCARD, ERROR = 0, 1, 2, 3
+_FMI_STATUS = (OK, WARNING, DISCARD, ERROR)
 _CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDiscard",
-             ERROR: "logStatusError", FATAL: "logStatusFatal"}
+             ERROR: "logStatusError"}
 
 _classes = {}  # resources folder -> slave class (one module load per FMU extraction)
+
+
+def _inside(path, folder):
+    try:
+        return os.path.commonpath([os.path.realpath(path), folder]) == folder
+    except (TypeError, ValueError):
+        return False
 
 
 def load_slave_class(resources):
@@ -39,11 +55,11 @@ def load_slave_class(resources):
     resources = str(resources)
     if resources in _classes:
         return _classes[resources]
+    if resources not in sys.path:
+        sys.path.append(resources)          # the script's own helpers; the host's packages first
     from pythonfmu import Fmi2Slave
     module_name = (Path(resources) / "slavemodule.txt").read_text().strip()
     script = Path(resources) / f"{module_name}.py"
-    if resources not in sys.path:
-        sys.path.insert(0, resources)       # the script's own imports (helpers it ships)
     # a module name of this extraction's own: two FMUs whose scripts share a file name
     # load side by side
     unique = f"_fmu_{module_name}_{abs(hash(resources)):x}"
@@ -69,10 +85,29 @@ def load_slave_class(resources):
     return deepest[0]
 
 
-class Instance:
-    """One FMU instance: the slave, its status mapping and its message queue."""
+def release(resources):
+    """The FMU's last instance is gone: take out of the interpreter what loading it put in
+    (the slave class, every module loaded from ``resources``, its ``sys.path`` entry)."""
+    resources = str(resources)
+    _classes.pop(resources, None)
+    folder = os.path.realpath(resources)
+    for name, module in list(sys.modules.items()):
+        origin = getattr(module, "__file__", None)
+        if origin and _inside(origin, folder):
+            del sys.modules[name]
+    while resources in sys.path:
+        sys.path.remove(resources)
+    sys.path_importer_cache.pop(resources, None)
+    importlib.invalidate_caches()
 
-    def __init__(self, resources, instance_name, guid, visible, logging_on):
+
+class Instance:
+    """One FMU instance: the slave, its status mapping and its message queue.
+
+    ``real_vrs``: the value references of all the FMU's Reals as packed ``uint32``, the
+    order of every packed vector of Reals the C layer sends and receives."""
+
+    def __init__(self, resources, instance_name, visible, logging_on, real_vrs):
         self.messages = []
         self.logging_on = bool(logging_on)
         self.categories = None          # None: every category
@@ -80,6 +115,9 @@ class Instance:
         self.slave = None
         self.failed = True
         self._requests = {}             # value-reference bytes -> (list of ints, packer)
+        n = len(real_vrs) // 4
+        self._real_vrs = list(struct.unpack(f"={n}I", real_vrs))
+        self._reals = struct.Struct(f"={n}d")
         try:
             self._class = load_slave_class(resources)
             self._kwargs = {"instance_name": instance_name, "resources": resources,
@@ -101,7 +139,8 @@ class Instance:
         queue = getattr(slave, "log_queue", None) if slave is not None else None
         if queue:
             for msg in queue:
-                self._queue(int(msg.status), msg.category, str(msg.msg))
+                status = int(msg.status)
+                self._queue(status if status in _FMI_STATUS else ERROR, msg.category, str(msg.msg))
             queue.clear()
 
     def _report(self, where, exc, hint=""):
@@ -113,14 +152,6 @@ class Instance:
             text += "\n" + "".join(traceback.format_exception(exc)).rstrip()
         self._queue(ERROR, "logStatusError", text)
 
-    def report(self, where, exc, tb):
-        """An exception of the slave's do_step, get_real or set_real, which the C layer
-        calls directly (the hot path)."""
-        self._report(where, exc if tb is None else exc.with_traceback(tb))
-
-    def drain_slave(self):
-        self._drain()
-
     def _status(self, where, fn, *args):
         try:
             result = fn(*args)
@@ -128,7 +159,50 @@ class Instance:
             self._report(where, exc)
             return ERROR
         self._drain()
-        return OK if result is None or result is True else (ERROR if result is False else int(result))
+        if result is None or result is True:
+            return OK
+        if result is False:
+            return ERROR
+        if result in _FMI_STATUS and not isinstance(result, bool):
+            return int(result)
+        self._queue(ERROR, "logStatusError", f"{where}: the slave returned {result!r}, which is "
+                    "not an FMI status (0 ok, 1 warning, 2 discard, 3 error)")
+        return ERROR
+
+    # ---- Reals: every one, packed in real_vrs order
+    def get_reals(self):
+        """All Reals as packed doubles, or None (the reason queued)."""
+        try:
+            return self._reals.pack(*self.slave.get_real(self._real_vrs))
+        except BaseException as exc:    # noqa: BLE001
+            self._report("fmi2GetReal", exc)
+            return None
+
+    def _apply(self, vr_bytes, value_bytes):
+        n = len(vr_bytes) // 4
+        self.slave.set_real(list(struct.unpack(f"={n}I", vr_bytes)),
+                            list(struct.unpack(f"={n}d", value_bytes)))
+
+    def set_reals(self, vr_bytes, value_bytes):
+        """The Reals the host set since the last call (fmi2SetReal)."""
+        return self._status("fmi2SetReal", self._apply, vr_bytes, value_bytes)
+
+    def step(self, t, h, vr_bytes, value_bytes):
+        """fmi2DoStep: the values set since the last call, the step, then all Reals packed
+        (None if any of it failed, the reason queued)."""
+        slave = self.slave
+        try:
+            if vr_bytes is not None:
+                self._apply(vr_bytes, value_bytes)
+            done = slave.do_step(t, h)
+        except BaseException as exc:    # noqa: BLE001
+            self._report("fmi2DoStep", exc)
+            return None
+        if slave.log_queue:
+            self._drain()
+        if done is False:               # the slave logged why
+            return None
+        return self.get_reals()
 
     # ---- FMI calls (each returns an int status, or bytes / None)
     def set_debug_logging(self, on, categories):
@@ -149,20 +223,25 @@ class Instance:
         return self._status("fmi2Terminate", self.slave.terminate)
 
     def reset(self):
-        """fmi2Reset: a fresh slave object, as after fmi2Instantiate."""
-        def fresh():
+        """fmi2Reset: a fresh slave object, as after fmi2Instantiate; none if that fails
+        (the C layer then refuses every call but fmi2Reset and fmi2FreeInstance)."""
+        old, self.slave = self.slave, None
+        try:
             self.slave = self._class(**self._kwargs)
-        return self._status("fmi2Reset", fresh)
+        except BaseException as exc:    # noqa: BLE001
+            self.slave = old            # for its log queue only
+            self._report("fmi2Reset", exc)
+            self.slave = None
+            return ERROR
+        self._requests.clear()
+        self._drain()
+        return OK
 
     def free(self):
-        slave, self.slave = self.slave, None
+        if self.slave is not None:
+            self._drain()
+        self.slave = None
         self._requests.clear()
-        if slave is not None:
-            queue = getattr(slave, "log_queue", None)
-            if queue:
-                self.slave = slave
-                self._drain()
-                self.slave = None
         return OK
 
     def _refs(self, vr_bytes):

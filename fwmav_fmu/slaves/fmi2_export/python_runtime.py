@@ -8,7 +8,9 @@ when ``$FWMAV_PYTHON`` names another Python. Keys:
   finds the same prefix and, for a venv, the same site-packages as that executable;
 - ``libpython``: the shared library the export layer loads into a host that has no Python
   (empty if this Python was built without one: such an FMU runs only in Python hosts);
-- ``version``: major.minor.
+- ``stdlib``: its standard library (checked before starting it: an interpreter that cannot
+  find its standard library ends the process inside ``Py_InitializeEx``);
+- ``version``: major.minor (for people reading the file).
 """
 import os
 import sys
@@ -29,6 +31,7 @@ def libpython():
 def describe():
     return (f"executable={sys.executable}\n"
             f"libpython={libpython()}\n"
+            f"stdlib={sysconfig.get_path('stdlib')}\n"
             f"version={sys.version_info.major}.{sys.version_info.minor}\n")
 
 

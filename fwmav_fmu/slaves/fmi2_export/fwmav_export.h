@@ -1,0 +1,178 @@
+/* The core of the FMUs' export layer, shared by the FMI API file(s).
+ *
+ * Layout (after the Modelica Reference-FMUs: thin API files over one core):
+ *   python_runtime.c  the Python C API resolved at run time; one interpreter start per
+ *                     process, whatever binary or thread asks first; one Python thread
+ *                     state per host thread
+ *   model.c           the FMU's variable table (resources/fwmav_model.txt), read once per
+ *                     binary: value references, types, causality, variability, the GUID
+ *   instance.c        one instance: its state machine, its log, its value cache, and the
+ *                     calls into the Python bridge (fmi2_bridge.py)
+ *   fmi2_functions.c  the FMI 2.0 Co-Simulation API: argument and state checks, then the core
+ * A second FMI version would be a second API file over the same core.
+ */
+#ifndef FWMAV_EXPORT_H
+#define FWMAV_EXPORT_H
+
+#include <stdarg.h>
+#include <stddef.h>
+
+/* ---- the Python C API (stable ABI only), resolved with dlsym ------------------------- */
+
+typedef struct _object PyObject;
+typedef int PyGILState_STATE;
+typedef struct _ts PyThreadState;
+typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we target */
+
+#define PY_FILE_INPUT 257 /* Py_file_input */
+
+#define PYAPI(X)                                                                              \
+    X(int, Py_IsInitialized, (void))                                                         \
+    X(void, Py_InitializeEx, (int))                                                          \
+    X(void, Py_SetProgramName, (const wchar_t *))                                            \
+    X(wchar_t *, Py_DecodeLocale, (const char *, size_t *))                                  \
+    X(void, PyMem_RawFree, (void *))                                                         \
+    X(PyThreadState *, PyEval_SaveThread, (void))                                            \
+    X(void, PyEval_RestoreThread, (PyThreadState *))                                         \
+    X(PyGILState_STATE, PyGILState_Ensure, (void))                                           \
+    X(void, PyGILState_Release, (PyGILState_STATE))                                          \
+    X(PyThreadState *, PyGILState_GetThisThreadState, (void))                                \
+    X(void, PyThreadState_Clear, (PyThreadState *))                                          \
+    X(void, PyThreadState_Delete, (PyThreadState *))                                         \
+    X(void, Py_IncRef, (PyObject *))                                                         \
+    X(void, Py_DecRef, (PyObject *))                                                         \
+    X(PyObject *, Py_CompileString, (const char *, const char *, int))                       \
+    X(PyObject *, PyEval_EvalCode, (PyObject *, PyObject *, PyObject *))                     \
+    X(PyObject *, PyDict_New, (void))                                                        \
+    X(PyObject *, PyDict_GetItemString, (PyObject *, const char *))                          \
+    X(PyObject *, PyObject_GetAttrString, (PyObject *, const char *))                        \
+    X(PyObject *, PyObject_CallMethodObjArgs, (PyObject *, PyObject *, ...))                 \
+    X(PyObject *, PyObject_CallFunctionObjArgs, (PyObject *, ...))                           \
+    X(PyObject *, PyObject_Str, (PyObject *))                                                \
+    X(PyObject *, PyUnicode_InternFromString, (const char *))                                \
+    X(PyObject *, PyUnicode_FromString, (const char *))                                      \
+    X(const char *, PyUnicode_AsUTF8, (PyObject *))                                          \
+    X(PyObject *, PyBytes_FromStringAndSize, (const char *, Py_ssize_t_))                    \
+    X(int, PyBytes_AsStringAndSize, (PyObject *, char **, Py_ssize_t_ *))                    \
+    X(PyObject *, PyFloat_FromDouble, (double))                                              \
+    X(PyObject *, PyLong_FromLong, (long))                                                   \
+    X(long, PyLong_AsLong, (PyObject *))                                                     \
+    X(PyObject *, PyList_New, (Py_ssize_t_))                                                 \
+    X(Py_ssize_t_, PyList_Size, (PyObject *))                                                \
+    X(PyObject *, PyList_GetItem, (PyObject *, Py_ssize_t_))                                 \
+    X(int, PyList_SetItem, (PyObject *, Py_ssize_t_, PyObject *))                            \
+    X(int, PyList_SetSlice, (PyObject *, Py_ssize_t_, Py_ssize_t_, PyObject *))              \
+    X(PyObject *, PyTuple_GetItem, (PyObject *, Py_ssize_t_))                                \
+    X(PyObject *, PyErr_Occurred, (void))                                                    \
+    X(void, PyErr_Fetch, (PyObject **, PyObject **, PyObject **))                            \
+    X(void, PyErr_Clear, (void))
+
+#define FW_DECLARE(ret, name, args) ret(*name) args;
+typedef struct {
+    PYAPI(FW_DECLARE)
+    PyObject *None;
+} PythonApi;
+#undef FW_DECLARE
+
+extern PythonApi py; /* filled by fw_python_start */
+
+/* Make an interpreter available to this binary: the process's own if it has one, else
+ * the Python recorded in resources/fwmav_python.cfg (or named by $FWMAV_PYTHON), started
+ * once for the whole process. Never called with the GIL held. Returns 0 with a message. */
+int fw_python_start(const char *resources, char *why, size_t nwhy);
+
+/* Take / give back the GIL; the first call on a thread Python does not know gives that
+ * thread one thread state for its lifetime (not one per call). */
+PyGILState_STATE fw_gil_take(void);
+void fw_gil_give(PyGILState_STATE);
+
+/* The text of the pending Python exception (cleared). GIL held. */
+void fw_fetch_error(char *out, size_t n);
+
+/* ---- the variable table -------------------------------------------------------------- */
+
+typedef enum { T_REAL, T_INTEGER, T_BOOLEAN, T_STRING } VarType;
+typedef enum { C_PARAMETER, C_CALCULATED, C_INPUT, C_OUTPUT, C_LOCAL, C_INDEPENDENT } Causality;
+typedef enum { V_CONSTANT, V_FIXED, V_TUNABLE, V_DISCRETE, V_CONTINUOUS } Variability;
+
+typedef struct {
+    VarType type;
+    Causality causality;
+    Variability variability;
+    int real_index; /* position in the Real value cache, -1 for other types */
+    char *name;
+} Variable;
+
+typedef struct {
+    char *guid;
+    size_t n_vars;       /* value references are 0 .. n_vars - 1 */
+    Variable *vars;
+    size_t n_reals;      /* Real variables, in value-reference order */
+    unsigned *real_vrs;
+} Model;
+
+/* This binary's model, read from <resources>/fwmav_model.txt by the first instance and
+ * released with the last (fw_model_release). NULL with a message on failure. */
+const Model *fw_model_acquire(const char *resources, char *why, size_t nwhy);
+void fw_model_release(void);
+
+/* ---- instances ------------------------------------------------------------------------ */
+
+/* The instance states of FMI 2.0 Co-Simulation (section 4.2.4), as bits for the masks. */
+typedef enum {
+    S_INSTANTIATED = 1 << 0,
+    S_INITIALIZATION = 1 << 1,
+    S_STEP_COMPLETE = 1 << 2,
+    S_STEP_FAILED = 1 << 3,
+    S_TERMINATED = 1 << 4,
+    S_ERROR = 1 << 5,
+} State;
+
+typedef struct Instance Instance;
+
+typedef void (*fw_logger)(void *env, const char *instance, int status, const char *category,
+                          const char *message, ...);
+
+/* Log one line through the host's logger ('#' doubled, FMI 2.0 section 2.1.5), or to
+ * stderr when the host gave none. */
+void fw_log_to(fw_logger logger, void *env, const char *instance, int status,
+               const char *fmt, ...) __attribute__((format(printf, 5, 6)));
+void fw_log(Instance *inst, int status, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+
+const char *fw_state_name(State s);
+State fw_state(const Instance *inst);
+const Model *fw_model_of(const Instance *inst);
+double fw_time(const Instance *inst);
+
+/* Create an instance (Python started, bridge loaded, slave built); NULL after a log line. */
+Instance *fw_instantiate(const char *name, const char *resources, const Model *model,
+                         fw_logger logger, void *env, int visible, int logging_on);
+void fw_free(Instance *inst);
+
+/* Calls into the slave. Each returns an FMI status (0 OK ... 3 error) and moves the state
+ * machine as FMI 2.0 says; the API file has checked the state and the arguments. */
+int fw_set_debug_logging(Instance *inst, int on, size_t n, const char *const categories[]);
+int fw_setup_experiment(Instance *inst, int tolerance_defined, double tolerance, double start,
+                        int stop_defined, double stop);
+int fw_enter_initialization(Instance *inst);
+int fw_exit_initialization(Instance *inst);
+int fw_terminate(Instance *inst);
+int fw_reset(Instance *inst);
+int fw_do_step(Instance *inst, double t, double h);
+
+/* Reals come from the instance's cache (refreshed after every call into Python); set
+ * values are handed to the slave before its next call. */
+int fw_get_reals(Instance *inst, const unsigned vr[], size_t n, double out[]);
+void fw_set_reals(Instance *inst, const unsigned vr[], size_t n, const double values[]);
+/* Integers and Booleans as int32, through Python. */
+int fw_get_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, int out[]);
+int fw_set_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, const int values[]);
+int fw_get_strings(Instance *inst, const unsigned vr[], size_t n, const char *out[]);
+int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *const values[]);
+
+/* FMU states: the slave's state with the instance's time and state machine state. */
+int fw_get_state(Instance *inst, void **state);
+int fw_set_state(Instance *inst, void *state);
+void fw_free_state(Instance *inst, void *state);
+
+#endif

@@ -1,0 +1,763 @@
+/* One FMU instance: its state, its log, its Real value cache, and every call into the
+ * Python bridge (fmi2_bridge.py, loaded from the FMU's resources once per binary).
+ *
+ * The value cache. After every call into Python the instance keeps all its Real values
+ * on the C side, so fmi2GetReal reads them without entering Python; values set with
+ * fmi2SetReal are kept there too and handed to the slave before its next call (with the
+ * step's own call in fmi2DoStep). A get after a set, without a call in between, asks the
+ * slave again: what the host reads is always what the slave would answer.
+ *
+ * Per-binary Python state (the bridge module, the count of live instances) is touched only
+ * with the GIL held. When the last instance of the binary is freed the bridge releases
+ * what the FMU put into the interpreter (its modules, its sys.path entry), and the bridge
+ * module is dropped: an unload and reload starts clean.
+ */
+#define _GNU_SOURCE
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fwmav_export.h"
+
+enum { OK = 0, WARNING = 1, DISCARD = 2, ERROR = 3 };
+
+struct Instance {
+    char *name;
+    char *resources;
+    fw_logger logger;
+    void *env;
+    State state;
+    double time;          /* the communication point the next fmi2DoStep must start at */
+    const Model *model;
+    double *reals;        /* by Variable.real_index */
+    unsigned char *dirty; /* set by the host, not yet handed to the slave */
+    size_t n_dirty;
+    unsigned *dirty_vrs;  /* scratch for handing them over */
+    double *dirty_values;
+    int stale;            /* the slave may answer other Reals than the cache holds */
+    int no_slave;         /* fmi2Reset failed: only fmi2Reset and fmi2FreeInstance help */
+    PyObject *bridge;     /* fmi2_bridge.Instance */
+    PyObject *messages;   /* its queue of (status, category, text) */
+    PyObject *strings;    /* keeps the strings of the last fmi2GetString alive */
+};
+
+typedef struct {
+    PyObject *value;
+    double time;
+    State state;
+} SavedState;
+
+/* ---- logging ------------------------------------------------------------------------------ */
+
+static const char *category_of(int status)
+{
+    static const char *const names[] = {"logAll", "logStatusWarning", "logStatusDiscard",
+                                        "logStatusError"};
+    return status >= 0 && status <= ERROR ? names[status] : "logStatusError";
+}
+
+/* FMI 2.0 section 2.1.5: '#' starts a value reference in a message; a literal one is "##". */
+static void emit(fw_logger logger, void *env, const char *instance, int status,
+                 const char *category, const char *text)
+{
+    size_t n = strlen(text), hashes = 0;
+    for (size_t i = 0; i < n; i++) hashes += text[i] == '#';
+    char *escaped = hashes ? malloc(n + hashes + 1) : NULL;
+    if (escaped) {
+        size_t j = 0;
+        for (size_t i = 0; i < n; i++) {
+            escaped[j++] = text[i];
+            if (text[i] == '#') escaped[j++] = '#';
+        }
+        escaped[j] = 0;
+        text = escaped;
+    }
+    if (logger) logger(env, instance, status, category, "%s", text);
+    else fprintf(stderr, "%s: %s\n", instance, text);
+    free(escaped);
+}
+
+static void vlog(fw_logger logger, void *env, const char *instance, int status, const char *fmt,
+                 va_list ap)
+{
+    char *text = NULL;
+    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
+    emit(logger, env, instance, status, category_of(status), text ? text : fmt);
+    free(text);
+}
+
+void fw_log_to(fw_logger logger, void *env, const char *instance, int status, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(logger, env, instance ? instance : "?", status, fmt, ap);
+    va_end(ap);
+}
+
+void fw_log(Instance *inst, int status, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst->logger, inst->env, inst->name, status, fmt, ap);
+    va_end(ap);
+}
+
+const char *fw_state_name(State s)
+{
+    switch (s) {
+    case S_INSTANTIATED: return "instantiated";
+    case S_INITIALIZATION: return "initialization mode";
+    case S_STEP_COMPLETE: return "step complete";
+    case S_STEP_FAILED: return "step failed";
+    case S_TERMINATED: return "terminated";
+    case S_ERROR: return "error";
+    }
+    return "?";
+}
+
+State fw_state(const Instance *inst) { return inst->state; }
+const Model *fw_model_of(const Instance *inst) { return inst->model; }
+double fw_time(const Instance *inst) { return inst->time; }
+
+/* ---- the bridge module (per binary, GIL held) --------------------------------------------- */
+
+#define METHODS(X)                                                                            \
+    X(Instance) X(release) X(free) X(set_debug_logging) X(setup_experiment)                  \
+    X(enter_initialization_mode) X(exit_initialization_mode) X(terminate) X(reset) X(step)   \
+    X(get_reals) X(set_reals) X(get_integer) X(get_boolean) X(get_string) X(set_integer)     \
+    X(set_boolean) X(set_string) X(get_state) X(set_state)
+#define DECLARE_NAME(name) PyObject *name;
+static struct { METHODS(DECLARE_NAME) } method;
+#undef DECLARE_NAME
+
+static PyObject *bridge_module;
+static size_t live_instances; /* instances of this binary, and instances being made */
+
+static const char BOOT[] =
+    "def load(path, name):\n"
+    "    import importlib.util\n"
+    "    spec = importlib.util.spec_from_file_location(name, path)\n"
+    "    module = importlib.util.module_from_spec(spec)\n"
+    "    spec.loader.exec_module(module)\n"
+    "    return module\n";
+
+/* fwmav_fmi2_bridge.py of this FMU, loaded under a name of this binary's own (two FMUs'
+ * bridges never collide) and kept out of sys.modules. No lock: loading may give up the GIL,
+ * so two threads may both load it; the second copy is dropped. */
+static PyObject *load_bridge(const char *resources, char *why, size_t nwhy)
+{
+    if (bridge_module) return bridge_module;
+    char *path = NULL, name[64];
+    if (asprintf(&path, "%s/fwmav_fmi2_bridge.py", resources) < 0) {
+        snprintf(why, nwhy, "out of memory");
+        return NULL;
+    }
+    snprintf(name, sizeof name, "fwmav_fmi2_bridge_%lx", (unsigned long)(size_t)&bridge_module);
+    PyObject *globals = py.PyDict_New();
+    PyObject *code = globals ? py.Py_CompileString(BOOT, "<fwmav-fmi2-boot>", PY_FILE_INPUT) : NULL;
+    PyObject *done = code ? py.PyEval_EvalCode(code, globals, globals) : NULL;
+    PyObject *load = done ? py.PyDict_GetItemString(globals, "load") : NULL; /* borrowed */
+    PyObject *args[2] = {py.PyUnicode_FromString(path), py.PyUnicode_FromString(name)};
+    PyObject *module = load && args[0] && args[1]
+                           ? py.PyObject_CallFunctionObjArgs(load, args[0], args[1], NULL) : NULL;
+    if (!module) {
+        char text[1500];
+        fw_fetch_error(text, sizeof text);
+        snprintf(why, nwhy, "cannot load %s: %s", path, text);
+    }
+    for (int i = 0; i < 2; i++)
+        if (args[i]) py.Py_DecRef(args[i]);
+    if (done) py.Py_DecRef(done);
+    if (code) py.Py_DecRef(code);
+    if (globals) py.Py_DecRef(globals);
+    free(path);
+    if (!module) return NULL;
+    if (bridge_module) { /* another thread loaded it meanwhile */
+        py.Py_DecRef(module);
+        return bridge_module;
+    }
+#define INTERN(name) if (!method.name) method.name = py.PyUnicode_InternFromString(#name);
+    METHODS(INTERN)
+#undef INTERN
+#define CHECK(name) || !method.name
+    if (0 METHODS(CHECK)) {
+#undef CHECK
+        py.Py_DecRef(module);
+        snprintf(why, nwhy, "out of memory");
+        return NULL;
+    }
+    bridge_module = module;
+    return module;
+}
+
+/* The last instance is gone: the bridge takes the FMU's modules and sys.path entry out of
+ * the interpreter, and the module goes. GIL held. */
+static void release_bridge(const char *resources)
+{
+    PyObject *module = bridge_module;
+    bridge_module = NULL;
+    if (!module) return;
+    PyObject *where = py.PyUnicode_FromString(resources);
+    PyObject *r = where ? py.PyObject_CallMethodObjArgs(module, method.release, where, NULL) : NULL;
+    if (r) py.Py_DecRef(r);
+    if (where) py.Py_DecRef(where);
+    py.PyErr_Clear();
+    py.Py_DecRef(module);
+}
+
+/* ---- talking to the bridge (GIL held) -------------------------------------------------------- */
+
+/* Hand the bridge's queued messages to the host's logger. */
+static void drain(Instance *inst)
+{
+    Py_ssize_t_ n = inst->messages ? py.PyList_Size(inst->messages) : 0;
+    for (Py_ssize_t_ i = 0; i < n; i++) {
+        PyObject *item = py.PyList_GetItem(inst->messages, i);
+        PyObject *status = item ? py.PyTuple_GetItem(item, 0) : NULL;
+        PyObject *category = item ? py.PyTuple_GetItem(item, 1) : NULL;
+        PyObject *text = item ? py.PyTuple_GetItem(item, 2) : NULL;
+        const char *cat = category ? py.PyUnicode_AsUTF8(category) : NULL;
+        const char *msg = text ? py.PyUnicode_AsUTF8(text) : NULL;
+        long level = status ? py.PyLong_AsLong(status) : ERROR;
+        if (level < OK || level > ERROR) level = ERROR;
+        if (cat && msg) emit(inst->logger, inst->env, inst->name, (int)level, cat, msg);
+        py.PyErr_Clear();
+    }
+    if (n > 0) py.PyList_SetSlice(inst->messages, 0, n, NULL);
+    py.PyErr_Clear();
+}
+
+/* A bridge method returned NULL: an exception escaped the bridge itself. */
+static int internal_error(Instance *inst, const char *where)
+{
+    char text[1500];
+    fw_fetch_error(text, sizeof text);
+    drain(inst);
+    fw_log(inst, ERROR, "%s: internal error in the FMU's Python bridge: %s", where, text);
+    return ERROR;
+}
+
+/* The int status a bridge method returned (steals result). */
+static int status_of(Instance *inst, PyObject *result, const char *where)
+{
+    if (!result) return internal_error(inst, where);
+    long status = py.PyLong_AsLong(result);
+    py.Py_DecRef(result);
+    if (status == -1 && py.PyErr_Occurred()) return internal_error(inst, where);
+    drain(inst);
+    if (status < OK || status > ERROR) {
+        fw_log(inst, ERROR, "%s: the bridge answered status %ld, which is not an FMI status", where, status);
+        return ERROR;
+    }
+    return (int)status;
+}
+
+static PyObject *bytes_of(const void *data, size_t size)
+{
+    return py.PyBytes_FromStringAndSize((const char *)data, (Py_ssize_t_)size);
+}
+
+static int max_status(int a, int b) { return a > b ? a : b; }
+
+/* The values the host set, as (value references, values) bytes; NULLs when none. */
+static int dirty_bytes(Instance *inst, PyObject **vrs, PyObject **values)
+{
+    *vrs = *values = NULL;
+    if (!inst->n_dirty) return 1;
+    size_t n = 0;
+    for (size_t i = 0; i < inst->model->n_reals; i++)
+        if (inst->dirty[i]) {
+            inst->dirty_vrs[n] = inst->model->real_vrs[i];
+            inst->dirty_values[n++] = inst->reals[i];
+            inst->dirty[i] = 0;
+        }
+    inst->n_dirty = 0;
+    *vrs = bytes_of(inst->dirty_vrs, n * sizeof *inst->dirty_vrs);
+    *values = bytes_of(inst->dirty_values, n * sizeof *inst->dirty_values);
+    return *vrs && *values;
+}
+
+static void release2(PyObject *a, PyObject *b)
+{
+    if (a) py.Py_DecRef(a);
+    if (b) py.Py_DecRef(b);
+}
+
+/* Hand the values the host set to the slave. */
+static int flush(Instance *inst)
+{
+    if (!inst->n_dirty) return OK;
+    PyObject *vrs, *values;
+    int status = dirty_bytes(inst, &vrs, &values)
+                     ? status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.set_reals,
+                                                                     vrs, values, NULL), "fmi2SetReal")
+                     : internal_error(inst, "fmi2SetReal");
+    release2(vrs, values);
+    return status;
+}
+
+/* Copy the bytes of all Reals (the bridge's answer) into the cache; steals result. */
+static int take_reals(Instance *inst, PyObject *result, const char *where)
+{
+    if (!result) return internal_error(inst, where);
+    int status = OK;
+    char *data;
+    Py_ssize_t_ size;
+    if (result == py.None) {
+        status = ERROR; /* the bridge has queued why */
+    } else if (py.PyBytes_AsStringAndSize(result, &data, &size) != 0 ||
+               (size_t)size != inst->model->n_reals * sizeof(double)) {
+        py.Py_DecRef(result);
+        return internal_error(inst, where);
+    } else {
+        memcpy(inst->reals, data, (size_t)size);
+        inst->stale = 0;
+    }
+    py.Py_DecRef(result);
+    drain(inst);
+    return status;
+}
+
+/* Ask the slave for all its Reals. */
+static int refresh(Instance *inst, const char *where)
+{
+    if (inst->no_slave || !inst->model->n_reals) {
+        inst->stale = 0;
+        return OK;
+    }
+    return take_reals(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.get_reals, NULL), where);
+}
+
+/* bridge.<name>(a, b, c) (NULL ends the arguments): the set values handed over first, the
+ * cache refreshed after. */
+static int call(Instance *inst, PyObject *name, PyObject *a, PyObject *b, PyObject *c,
+                const char *where)
+{
+    int status = flush(inst);
+    if (status < ERROR)
+        status = max_status(status, status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge, name, a, b, c, NULL), where));
+    return max_status(status, refresh(inst, where));
+}
+
+#define WITH_GIL(inst, where, ...)                                                           \
+    do {                                                                                     \
+        if (!py.Py_IsInitialized()) {                                                        \
+            fw_log(inst, ERROR, "%s: the host's Python is shutting down", where);            \
+            return ERROR;                                                                    \
+        }                                                                                    \
+        PyGILState_STATE gil_ = fw_gil_take();                                               \
+        __VA_ARGS__;                                                                         \
+        py.PyErr_Clear();                                                                    \
+        fw_gil_give(gil_);                                                                   \
+    } while (0)
+
+static int refuse_without_slave(Instance *inst, const char *where)
+{
+    fw_log(inst, ERROR, "%s: the instance has no slave since its fmi2Reset failed: reset it "
+           "again or free it", where);
+    return ERROR;
+}
+
+/* ---- life ---------------------------------------------------------------------------------- */
+
+static void free_memory(Instance *inst)
+{
+    free(inst->name);
+    free(inst->resources);
+    free(inst->reals);
+    free(inst->dirty);
+    free(inst->dirty_vrs);
+    free(inst->dirty_values);
+    free(inst);
+}
+
+Instance *fw_instantiate(const char *name, const char *resources, const Model *model,
+                         fw_logger logger, void *env, int visible, int logging_on)
+{
+    char why[2048];
+    if (!fw_python_start(resources, why, sizeof why)) {
+        fw_log_to(logger, env, name, ERROR, "cannot start the FMU's Python: %s", why);
+        return NULL;
+    }
+    if (!py.Py_IsInitialized()) {
+        fw_log_to(logger, env, name, ERROR, "the host's Python is shutting down");
+        return NULL;
+    }
+    size_t n = model->n_reals ? model->n_reals : 1;
+    Instance *inst = calloc(1, sizeof *inst);
+    if (inst) {
+        *inst = (Instance){.name = strdup(name), .resources = strdup(resources), .logger = logger,
+                           .env = env, .state = S_INSTANTIATED, .model = model,
+                           .reals = calloc(n, sizeof(double)), .dirty = calloc(n, 1),
+                           .dirty_vrs = calloc(n, sizeof(unsigned)),
+                           .dirty_values = calloc(n, sizeof(double))};
+        if (!inst->name || !inst->resources || !inst->reals || !inst->dirty || !inst->dirty_vrs ||
+            !inst->dirty_values) {
+            free_memory(inst);
+            inst = NULL;
+        }
+    }
+    if (!inst) {
+        fw_log_to(logger, env, name, ERROR, "out of memory");
+        return NULL;
+    }
+    PyGILState_STATE gil = fw_gil_take();
+    PyObject *module = load_bridge(resources, why, sizeof why);
+    int ok = 0;
+    if (!module) {
+        fw_log(inst, ERROR, "%s", why);
+    } else {
+        live_instances++; /* from here the bridge stays until this instance is gone */
+        /* Instance(...) raises nothing: on failure it queues the reason and sets .failed */
+        PyObject *args[5] = {py.PyUnicode_FromString(resources), py.PyUnicode_FromString(name),
+                             py.PyLong_FromLong(visible), py.PyLong_FromLong(logging_on),
+                             bytes_of(model->real_vrs, model->n_reals * sizeof(unsigned))};
+        int made = args[0] && args[1] && args[2] && args[3] && args[4];
+        inst->bridge = made ? py.PyObject_CallMethodObjArgs(module, method.Instance, args[0],
+                                                            args[1], args[2], args[3], args[4], NULL)
+                            : NULL;
+        for (int i = 0; i < 5; i++)
+            if (args[i]) py.Py_DecRef(args[i]);
+        inst->messages = inst->bridge ? py.PyObject_GetAttrString(inst->bridge, "messages") : NULL;
+        PyObject *failed = inst->messages ? py.PyObject_GetAttrString(inst->bridge, "failed") : NULL;
+        ok = failed && py.PyLong_AsLong(failed) == 0;
+        if (failed) py.Py_DecRef(failed);
+        if (!inst->messages) {
+            fw_fetch_error(why, sizeof why);
+            fw_log(inst, ERROR, "cannot create the slave: %s", why);
+        } else {
+            drain(inst);
+        }
+        ok = ok && refresh(inst, "fmi2Instantiate") == OK;
+        if (!ok) {
+            release2(inst->messages, inst->bridge);
+            if (--live_instances == 0) release_bridge(resources);
+        }
+    }
+    py.PyErr_Clear();
+    fw_gil_give(gil);
+    if (!ok) {
+        free_memory(inst);
+        return NULL;
+    }
+    return inst;
+}
+
+void fw_free(Instance *inst)
+{
+    /* In a Python host that is shutting down, the objects go with the interpreter. */
+    if (py.Py_IsInitialized()) {
+        PyGILState_STATE gil = fw_gil_take();
+        PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.free, NULL);
+        if (r) py.Py_DecRef(r);
+        drain(inst);
+        if (inst->strings) py.Py_DecRef(inst->strings);
+        release2(inst->messages, inst->bridge);
+        if (--live_instances == 0) release_bridge(inst->resources);
+        py.PyErr_Clear();
+        fw_gil_give(gil);
+    }
+    free_memory(inst);
+}
+
+/* ---- calls ----------------------------------------------------------------------------------- */
+
+int fw_set_debug_logging(Instance *inst, int on, size_t n, const char *const categories[])
+{
+    int status = OK;
+    WITH_GIL(inst, "fmi2SetDebugLogging", {
+        PyObject *list = py.PyList_New((Py_ssize_t_)n);
+        for (size_t i = 0; list && i < n; i++) {
+            PyObject *s = py.PyUnicode_FromString(categories[i] ? categories[i] : "");
+            if (!s || py.PyList_SetItem(list, (Py_ssize_t_)i, s) != 0) {
+                py.Py_DecRef(list);
+                list = NULL;
+            }
+        }
+        PyObject *flag = py.PyLong_FromLong(on);
+        status = list && flag ? status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge,
+                                          method.set_debug_logging, flag, list, NULL), "fmi2SetDebugLogging")
+                              : internal_error(inst, "fmi2SetDebugLogging");
+        release2(list, flag);
+    });
+    return status;
+}
+
+int fw_setup_experiment(Instance *inst, int tolerance_defined, double tolerance, double start,
+                        int stop_defined, double stop)
+{
+    int status = ERROR;
+    WITH_GIL(inst, "fmi2SetupExperiment", {
+        PyObject *tol = tolerance_defined ? py.PyFloat_FromDouble(tolerance) : (py.Py_IncRef(py.None), py.None);
+        PyObject *end = stop_defined ? py.PyFloat_FromDouble(stop) : (py.Py_IncRef(py.None), py.None);
+        PyObject *begin = py.PyFloat_FromDouble(start);
+        status = tol && end && begin ? call(inst, method.setup_experiment, begin, end, tol, "fmi2SetupExperiment")
+                                     : internal_error(inst, "fmi2SetupExperiment");
+        release2(tol, end);
+        release2(begin, NULL);
+    });
+    if (status < ERROR) inst->time = start;
+    else inst->state = S_ERROR;
+    return status;
+}
+
+/* A call without arguments that moves the state machine to `next` (or error). */
+static int transition(Instance *inst, PyObject **name, State next, const char *where)
+{
+    int status = ERROR;
+    WITH_GIL(inst, where, { status = call(inst, *name, NULL, NULL, NULL, where); });
+    inst->state = status < ERROR ? next : S_ERROR;
+    return status;
+}
+
+int fw_enter_initialization(Instance *inst)
+{
+    return transition(inst, &method.enter_initialization_mode, S_INITIALIZATION,
+                      "fmi2EnterInitializationMode");
+}
+
+int fw_exit_initialization(Instance *inst)
+{
+    return transition(inst, &method.exit_initialization_mode, S_STEP_COMPLETE,
+                      "fmi2ExitInitializationMode");
+}
+
+int fw_terminate(Instance *inst)
+{
+    return transition(inst, &method.terminate, S_TERMINATED, "fmi2Terminate");
+}
+
+int fw_reset(Instance *inst)
+{
+    int status = ERROR;
+    memset(inst->dirty, 0, inst->model->n_reals); /* what was set belongs to the old run */
+    inst->n_dirty = 0;
+    WITH_GIL(inst, "fmi2Reset", {
+        status = status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.reset, NULL), "fmi2Reset");
+        inst->no_slave = status >= ERROR;
+        status = max_status(status, refresh(inst, "fmi2Reset"));
+    });
+    inst->time = 0.0;
+    inst->state = status < ERROR ? S_INSTANTIATED : S_ERROR;
+    return status;
+}
+
+int fw_do_step(Instance *inst, double t, double h)
+{
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi2DoStep");
+    int status = ERROR;
+    WITH_GIL(inst, "fmi2DoStep", {
+        PyObject *vrs, *values;
+        if (!dirty_bytes(inst, &vrs, &values)) {
+            status = internal_error(inst, "fmi2DoStep");
+        } else {
+            PyObject *start = py.PyFloat_FromDouble(t), *size = py.PyFloat_FromDouble(h);
+            /* step(t, h, set value references or None, set values or None): all Reals after
+             * the step as bytes, or None */
+            status = start && size
+                         ? take_reals(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.step, start,
+                                                                          size, vrs ? vrs : py.None,
+                                                                          values ? values : py.None, NULL),
+                                      "fmi2DoStep")
+                         : internal_error(inst, "fmi2DoStep");
+            release2(start, size);
+        }
+        release2(vrs, values);
+    });
+    if (status < ERROR) inst->time = t + h;
+    else inst->state = S_ERROR;
+    return status;
+}
+
+int fw_get_reals(Instance *inst, const unsigned vr[], size_t n, double out[])
+{
+    if (inst->stale && !inst->no_slave) {
+        int status = ERROR;
+        WITH_GIL(inst, "fmi2GetReal", {
+            status = flush(inst);
+            status = max_status(status, refresh(inst, "fmi2GetReal")); /* after the flush */
+        });
+        if (status >= ERROR) return status;
+    }
+    for (size_t i = 0; i < n; i++) out[i] = inst->reals[inst->model->vars[vr[i]].real_index];
+    return OK;
+}
+
+void fw_set_reals(Instance *inst, const unsigned vr[], size_t n, const double values[])
+{
+    for (size_t i = 0; i < n; i++) {
+        int k = inst->model->vars[vr[i]].real_index;
+        inst->reals[k] = values[i];
+        if (!inst->dirty[k]) {
+            inst->dirty[k] = 1;
+            inst->n_dirty++;
+        }
+    }
+    inst->stale = 1;
+}
+
+static PyObject **int_getter(VarType type) { return type == T_INTEGER ? &method.get_integer : &method.get_boolean; }
+static PyObject **int_setter(VarType type) { return type == T_INTEGER ? &method.set_integer : &method.set_boolean; }
+
+int fw_get_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, int out[])
+{
+    const char *where = type == T_INTEGER ? "fmi2GetInteger" : "fmi2GetBoolean";
+    if (inst->no_slave) return refuse_without_slave(inst, where);
+    int status = ERROR;
+    WITH_GIL(inst, where, {
+        status = flush(inst);
+        PyObject *refs = status < ERROR ? bytes_of(vr, n * sizeof *vr) : NULL;
+        PyObject *result = refs ? py.PyObject_CallMethodObjArgs(inst->bridge, *int_getter(type), refs, NULL) : NULL;
+        char *data;
+        Py_ssize_t_ size;
+        if (status >= ERROR) {
+        } else if (!result) {
+            status = internal_error(inst, where);
+        } else if (result == py.None) {
+            status = ERROR;
+            drain(inst);
+        } else if (py.PyBytes_AsStringAndSize(result, &data, &size) != 0 || (size_t)size != n * sizeof(int)) {
+            status = internal_error(inst, where);
+        } else {
+            memcpy(out, data, n * sizeof(int));
+            drain(inst);
+        }
+        release2(refs, result);
+    });
+    return status;
+}
+
+int fw_set_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, const int values[])
+{
+    const char *where = type == T_INTEGER ? "fmi2SetInteger" : "fmi2SetBoolean";
+    if (inst->no_slave) return refuse_without_slave(inst, where);
+    int status = ERROR;
+    WITH_GIL(inst, where, {
+        PyObject *refs = bytes_of(vr, n * sizeof *vr), *packed = bytes_of(values, n * sizeof(int));
+        status = refs && packed ? call(inst, *int_setter(type), refs, packed, NULL, where)
+                                : internal_error(inst, where);
+        release2(refs, packed);
+    });
+    return status;
+}
+
+int fw_get_strings(Instance *inst, const unsigned vr[], size_t n, const char *out[])
+{
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi2GetString");
+    int status = ERROR;
+    WITH_GIL(inst, "fmi2GetString", {
+        status = flush(inst);
+        PyObject *refs = status < ERROR ? bytes_of(vr, n * sizeof *vr) : NULL;
+        PyObject *result = refs ? py.PyObject_CallMethodObjArgs(inst->bridge, method.get_string, refs, NULL) : NULL;
+        if (status >= ERROR) {
+        } else if (!result) {
+            status = internal_error(inst, "fmi2GetString");
+        } else if (result == py.None) {
+            status = ERROR;
+            drain(inst);
+        } else if (py.PyList_Size(result) != (Py_ssize_t_)n) {
+            status = internal_error(inst, "fmi2GetString");
+        } else {
+            for (size_t i = 0; i < n && status < ERROR; i++) {
+                PyObject *item = py.PyList_GetItem(result, (Py_ssize_t_)i);
+                const char *s = item ? py.PyUnicode_AsUTF8(item) : NULL;
+                if (s) out[i] = s;
+                else status = internal_error(inst, "fmi2GetString");
+            }
+            if (status < ERROR) {
+                if (inst->strings) py.Py_DecRef(inst->strings);
+                inst->strings = result; /* the UTF-8 buffers live as long as the list */
+                result = NULL;
+                drain(inst);
+            }
+        }
+        release2(refs, result);
+    });
+    return status;
+}
+
+int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *const values[])
+{
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi2SetString");
+    int status = ERROR;
+    WITH_GIL(inst, "fmi2SetString", {
+        PyObject *refs = bytes_of(vr, n * sizeof *vr), *list = py.PyList_New((Py_ssize_t_)n);
+        for (size_t i = 0; list && i < n; i++) {
+            PyObject *s = py.PyUnicode_FromString(values[i]);
+            if (!s || py.PyList_SetItem(list, (Py_ssize_t_)i, s) != 0) {
+                py.Py_DecRef(list);
+                list = NULL;
+            }
+        }
+        status = refs && list ? call(inst, method.set_string, refs, list, NULL, "fmi2SetString")
+                              : internal_error(inst, "fmi2SetString");
+        release2(refs, list);
+    });
+    return status;
+}
+
+int fw_get_state(Instance *inst, void **state)
+{
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi2GetFMUstate");
+    SavedState *saved = *state ? (SavedState *)*state : calloc(1, sizeof *saved);
+    if (!saved) {
+        fw_log(inst, ERROR, "fmi2GetFMUstate: out of memory");
+        return ERROR;
+    }
+    int status = ERROR;
+    WITH_GIL(inst, "fmi2GetFMUstate", {
+        status = flush(inst);
+        PyObject *value = status < ERROR ? py.PyObject_CallMethodObjArgs(inst->bridge, method.get_state, NULL) : NULL;
+        if (status >= ERROR) {
+        } else if (!value) {
+            status = internal_error(inst, "fmi2GetFMUstate");
+        } else if (value == py.None) {
+            py.Py_DecRef(value);
+            status = ERROR;
+            drain(inst);
+        } else {
+            if (saved->value) py.Py_DecRef(saved->value); /* the host asked to overwrite it */
+            saved->value = value;
+            drain(inst);
+        }
+    });
+    if (status < ERROR) {
+        saved->time = inst->time;
+        saved->state = inst->state;
+        *state = saved;
+    } else if (saved != *state) {
+        free(saved);
+    }
+    return status;
+}
+
+int fw_set_state(Instance *inst, void *state)
+{
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi2SetFMUstate");
+    SavedState *saved = state;
+    int status = ERROR;
+    memset(inst->dirty, 0, inst->model->n_reals); /* the state replaces what was set */
+    inst->n_dirty = 0;
+    WITH_GIL(inst, "fmi2SetFMUstate", {
+        status = call(inst, method.set_state, saved->value, NULL, NULL, "fmi2SetFMUstate");
+    });
+    if (status < ERROR) {
+        inst->time = saved->time;
+        inst->state = saved->state;
+    } else {
+        inst->state = S_ERROR;
+    }
+    return status;
+}
+
+void fw_free_state(Instance *inst, void *state)
+{
+    SavedState *saved = state;
+    if (saved->value && py.Py_IsInitialized()) {
+        (void)inst;
+        PyGILState_STATE gil = fw_gil_take();
+        py.Py_DecRef(saved->value);
+        fw_gil_give(gil);
+    }
+    free(saved);
+}
