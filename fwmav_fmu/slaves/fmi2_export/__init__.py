@@ -105,12 +105,23 @@ def python_config() -> str:
 
 
 def model_table(model_description: bytes) -> str:
-    """``fwmav_model.txt``: the GUID and one line per variable (value reference, type,
-    causality, variability, name), what the C layer checks each call against."""
+    """``fwmav_model.txt``: the GUID, whether a set input can change another value (the
+    ModelStructure's output dependencies), and one line per variable (value reference, type,
+    causality, variability, name): what the C layer checks each call against."""
     root = ET.fromstring(model_description)
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    outputs = root.findall("ModelStructure/Outputs/Unknown")
+    # a set input changes nothing else the host can read when every output depends on no
+    # input (ModelStructure) and there are no locals or calculated parameters
+    independent = (len(outputs) == sum(sv.get("causality") == "output" for sv in variables)
+                   and all(u.get("dependencies") is not None and not u.get("dependencies").strip()
+                           for u in outputs)
+                   and not any(sv.get("causality", "local") in ("local", "calculatedParameter")
+                               for sv in variables))
     lines = ["# fwmav-cosim export layer: this FMU's variables, from its modelDescription.xml",
-             f"guid {root.get('guid')}"]
-    for sv in root.find("ModelVariables").findall("ScalarVariable"):
+             f"guid {root.get('guid')}",
+             f"outputs_independent_of_inputs {int(independent)}"]
+    for sv in variables:
         kind = next(child.tag for child in sv if child.tag in ("Real", "Integer", "Boolean",
                                                                "String", "Enumeration"))
         kind = "Integer" if kind == "Enumeration" else kind

@@ -105,6 +105,7 @@ typedef struct {
 
 typedef struct {
     char *guid;
+    int set_changes_others; /* a set input may change outputs (not "independent" in the table) */
     size_t n_vars;       /* value references are 0 .. n_vars - 1 */
     Variable *vars;
     size_t n_reals;      /* Real variables, in value-reference order */

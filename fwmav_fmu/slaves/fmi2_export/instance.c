@@ -4,8 +4,9 @@
  * The value cache. After every call into Python the instance keeps all its Real values
  * on the C side, so fmi2GetReal reads them without entering Python; values set with
  * fmi2SetReal are kept there too and handed to the slave before its next call (with the
- * step's own call in fmi2DoStep). A get after a set, without a call in between, asks the
- * slave again: what the host reads is always what the slave would answer.
+ * step's own call in fmi2DoStep). Where the model description lets an output depend on an
+ * input, a get after a set, without a call in between, asks the slave again: what the host
+ * reads is always what the slave would answer.
  *
  * Per-binary Python state (the bridge module, the count of live instances) is touched only
  * with the GIL held. When the last instance of the binary is freed the bridge releases
@@ -593,7 +594,10 @@ void fw_set_reals(Instance *inst, const unsigned vr[], size_t n, const double va
             inst->n_dirty++;
         }
     }
-    inst->stale = 1;
+    /* In step mode the slave answers the set values back, and the rest changes only if the
+     * model description lets an output depend on an input; before (initial unknowns depend on
+     * parameters) the slave is asked again. */
+    if (inst->model->set_changes_others || inst->state != S_STEP_COMPLETE) inst->stale = 1;
 }
 
 static PyObject **int_getter(VarType type) { return type == T_INTEGER ? &method.get_integer : &method.get_boolean; }

@@ -2,6 +2,8 @@
  * modelDescription (fmi2_export/__init__.py, model_table):
  *
  *   guid <the modelDescription's guid>
+ *   outputs_independent_of_inputs <1 if every output depends on no input and there are no
+ *                                  locals: a set input changes nothing else the host reads>
  *   var <valueReference> <Real|Integer|Boolean|String> <causality> <variability> <name>
  *
  * Read once per binary by its first instance, released with its last, under a lock of
@@ -78,6 +80,7 @@ static Model *read_model(const char *path, char *why, size_t nwhy)
         return NULL;
     }
     Model *m = calloc(1, sizeof *m);
+    if (m) m->set_changes_others = 1; /* unless the table says otherwise */
     char *line = NULL;
     size_t cap = 0, vars_cap = 0, number = 0, bad_line = 0;
     int ok = m != NULL;
@@ -87,6 +90,8 @@ static Model *read_model(const char *path, char *why, size_t nwhy)
             line[strcspn(line, "\r\n")] = 0;
             free(m->guid);
             ok = (m->guid = strdup(line + 5)) != NULL;
+        } else if (!strncmp(line, "outputs_independent_of_inputs ", 30)) {
+            m->set_changes_others = atoi(line + 30) != 1;
         } else if (!strncmp(line, "var ", 4)) {
             ok = add_variable(m, line + 4, &vars_cap);
             if (!ok) bad_line = number;
