@@ -1,0 +1,231 @@
+"""The export layer seen from a Python host (fmpy, through the master's own FmuInstance):
+what its value cache answers, what a failed reset leaves, what a slave's odd status becomes,
+how messages are escaped, what start values read back, and that its C compiles with every
+warning on. The C-host side (threads, illegal calls, reloads, odd paths) is in
+tests/test_native_layer.py.
+"""
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from fmu_harness import errors, open_fmu
+from fwmav_fmu.slaves import fmi2_export
+
+ROOT = Path(__file__).resolve().parent.parent
+FMU_DIR = ROOT / "fmus"
+NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
+         "SpeedReference", "GustWind")
+
+
+def test_the_library_compiles_with_every_warning_an_error(tmp_path):
+    command = fmi2_export.compile_command(tmp_path / "layer.so", ["-Werror"])
+    run = subprocess.run(command, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if n != "SpeedReference"])  # it has no Real
+def test_start_values_of_the_model_description_are_the_fmus_own_to_the_last_bit(name):
+    """A host that applies the XML start values must run the same trajectory as one that
+    leaves the defaults: each start attribute parses to exactly the value the FMU holds."""
+    path = FMU_DIR / f"{name}.fmu"
+    if not path.is_file():
+        pytest.skip(f"{path} not built (run build.py)")
+    inst = open_fmu(path)
+    try:
+        starts = {v.name: float(v.start) for v in inst.md.modelVariables
+                  if v.type == "Real" and v.start is not None}
+        assert starts
+        values = inst.call("getReal", [inst.vars[n].valueReference for n in starts])
+        mismatched = {n: (s, v) for (n, s), v in zip(starts.items(), values) if s != v}
+        assert not mismatched
+    finally:
+        inst.close()
+
+
+def test_a_hash_in_a_message_is_doubled_as_fmi_2_0_says():
+    """FMI 2.0 section 2.1.5: '#' starts a value reference in a log message; the FMU's own
+    text (here a bad profile echoed back) must carry '##'."""
+    inst = open_fmu(FMU_DIR / "SpeedReference.fmu", start={"profile": "0:0, 1:#5"})
+    try:
+        with pytest.raises(Exception):
+            inst.call("exitInitializationMode")
+        logged = errors(inst)
+        assert any("1:##5" in text for text in logged), logged
+        assert not any("1:#5" in text.replace("##", "") for text in logged), logged
+    finally:
+        inst.close()
+
+
+# ---- a probe FMU: an output computed from an input, a failing second construction --------
+
+PROBE = '''
+import os
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+MADE = [0]
+
+
+class Probe(Fmi2Slave):
+    """y = 2 u, computed when read; the slave object after the first fails to build when
+    PROBE_FAIL_AFTER_FIRST is set; terminate answers 4, which is not an FMI 2.0 status a
+    slave may give."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        MADE[0] += 1
+        if MADE[0] > 1 and os.environ.get("PROBE_FAIL_AFTER_FIRST"):
+            raise RuntimeError("slave number %d cannot be made" % MADE[0])
+        self.u = 0.0
+        self.steps = 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input, start=0.0))
+        self.register_variable(Real("y", causality=Fmi2Causality.output,
+                                    getter=lambda: 2.0 * self.u))
+        self.register_variable(Real("steps", causality=Fmi2Causality.output))
+
+    def do_step(self, t, h):
+        self.steps += 1
+        return True
+
+    def terminate(self):
+        return 4
+'''
+
+
+@pytest.fixture(scope="module")
+def probe(tmp_path_factory):
+    from fwmav_fmu.slaves.packaging import install_export_layer
+    folder = tmp_path_factory.mktemp("probe")
+    (folder / "Probe.py").write_text(textwrap.dedent(PROBE))
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", "Probe.py", "-d", "out"],
+                   cwd=folder, check=True, capture_output=True, timeout=300)
+    fmu = folder / "out" / "Probe.fmu"
+    install_export_layer(fmu)
+    return fmu
+
+
+def _in_step_mode(fmu):
+    inst = open_fmu(fmu)
+    inst.call("exitInitializationMode")
+    return inst
+
+
+def test_an_output_computed_from_an_input_is_read_fresh_after_a_set(probe):
+    """pythonfmu's ModelStructure does not say the output is independent of the input, so a
+    get after a set (no step between) asks the slave again instead of answering the cache."""
+    inst = _in_step_mode(probe)
+    try:
+        u, y = inst.vars["u"].valueReference, inst.vars["y"].valueReference
+        inst.call("setReal", [u], [3.0])
+        assert inst.call("getReal", [y, u]) == [6.0, 3.0]
+        inst.do_step(0.0, 0.1)
+        inst.call("setReal", [u], [-1.5])
+        assert inst.call("getReal", [y]) == [-3.0]
+    finally:
+        inst.close()
+
+
+def test_values_set_before_a_step_reach_the_slave_in_that_step(probe):
+    inst = _in_step_mode(probe)
+    try:
+        steps = inst.vars["steps"].valueReference
+        for k in range(3):
+            inst.do_step(0.1 * k, 0.1)
+        assert inst.call("getReal", [steps]) == [3.0]
+    finally:
+        inst.close()
+
+
+def test_a_slave_status_that_is_not_an_fmi_status_is_an_error_with_a_message(probe):
+    inst = _in_step_mode(probe)
+    try:
+        with pytest.raises(Exception, match="status 3"):
+            inst.call("terminate")
+        assert any("returned 4, which is not an FMI status" in text for text in errors(inst)), \
+            errors(inst)
+    finally:
+        inst.slave.freeInstance()
+        inst.slave = None
+
+
+PROBE_RESET = """if True:
+    import os, sys
+    sys.path.insert(0, {tests!r})
+    from fmu_harness import open_fmu, errors
+    inst = open_fmu({fmu!r})
+    inst.call("exitInitializationMode")
+    inst.do_step(0.0, 0.1)
+    os.environ["PROBE_FAIL_AFTER_FIRST"] = "1"
+    try:
+        inst.call("reset")
+        print("reset: ok")
+    except Exception as exc:
+        print("reset: refused")
+    for what, args in (("doStep", (0.0, 0.1)), ("setupExperiment", ()),
+                       ("getReal", ([inst.vars["steps"].valueReference],))):
+        try:
+            inst.call(what, *args)
+            print(what + ": ok")
+        except Exception:
+            print(what + ": refused")
+    print("log:", " | ".join(errors(inst)))
+    inst.slave.freeInstance()
+    print("freed")
+"""
+
+
+def test_a_failed_reset_leaves_an_instance_that_refuses_to_step(probe):
+    """The old slave is not kept: stepping, setting up and reading the slave are refused,
+    with a message that says what to do; freeing works."""
+    run = subprocess.run([sys.executable, "-c", PROBE_RESET.format(tests=str(Path(__file__).parent),
+                                                                    fmu=str(probe))],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = run.stdout
+    assert "reset: refused" in out and "doStep: refused" in out, out
+    assert "setupExperiment: refused" in out and "freed" in out, out
+    assert "slave number 2 cannot be made" in out, out
+    assert "fmi2DoStep: not allowed in state 'error'" in out, out
+
+
+TWO_THREADS = """if True:
+    import sys, threading
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    path = sys.argv[1]
+    md = read_model_description(path)
+    folder = extract(path)
+    vr = [v.valueReference for v in md.modelVariables if v.name == "psi"]
+    barrier, results = threading.Barrier(2), {}
+    def fly(k):
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=folder, instanceName=f"plant{k}",
+                          modelIdentifier=md.coSimulation.modelIdentifier)
+        barrier.wait()
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        for i in range(200):
+            slave.doStep(i * 1e-3, 1e-3)
+        results[k] = slave.getReal(vr)[0]
+        slave.terminate()
+        slave.freeInstance()
+    threads = [threading.Thread(target=fly, args=(k,)) for k in range(2)]
+    for t in threads: t.start()
+    for t in threads: t.join()
+    print(results[0], results[1])
+"""
+
+
+def test_two_python_threads_instantiate_and_fly_one_fmu_at_once():
+    """The first load of one FMU from two Python threads at once (it deadlocked 1 in 6 runs:
+    a lock of ours was waited for with the GIL held). Six fresh processes."""
+    for _ in range(6):
+        run = subprocess.run([sys.executable, "-c", TWO_THREADS, str(FMU_DIR / "FwmavPlant.fmu")],
+                             capture_output=True, text=True, timeout=120)   # a run takes ~2 s
+        assert run.returncode == 0, run.stderr[-3000:]
+        first, second = map(float, run.stdout.split())
+        assert first == second and first > 0.2 * 24 * 2 * 3.14     # both flew 0.2 s alike
