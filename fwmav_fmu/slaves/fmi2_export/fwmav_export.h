@@ -64,6 +64,11 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
     X(int, PyList_SetSlice, (PyObject *, Py_ssize_t_, Py_ssize_t_, PyObject *))              \
     X(PyObject *, PyTuple_GetItem, (PyObject *, Py_ssize_t_))                                \
     X(PyObject *, PyErr_Occurred, (void))                                                    \
+    X(int, PyGILState_Check, (void))                                                         \
+    X(PyObject *, PySys_GetObject, (const char *))                                           \
+    X(int, PySys_SetObject, (const char *, PyObject *))                                      \
+    X(PyObject *, PyCapsule_New, (void *, const char *, void (*)(PyObject *)))               \
+    X(void *, PyCapsule_GetPointer, (PyObject *, const char *))                              \
     X(void, PyErr_Fetch, (PyObject **, PyObject **, PyObject **))                            \
     X(void, PyErr_Clear, (void))
 
@@ -83,8 +88,12 @@ int fw_python_start(const char *resources, char *why, size_t nwhy);
 
 /* Take / give back the GIL; the first call on a thread Python does not know gives that
  * thread one thread state for its lifetime (not one per call). */
-PyGILState_STATE fw_gil_take(void);
-void fw_gil_give(PyGILState_STATE);
+typedef struct {
+    PyGILState_STATE state;
+    int queued; /* went through the process-wide entry queue (python_runtime.c) */
+} Gil;
+Gil fw_gil_take(void);
+void fw_gil_give(Gil);
 
 /* The text of the pending Python exception (cleared). GIL held. */
 void fw_fetch_error(char *out, size_t n);

@@ -346,7 +346,7 @@ static int call(Instance *inst, PyObject *name, PyObject *a, PyObject *b, PyObje
             fw_log(inst, ERROR, "%s: the host's Python is shutting down", where);            \
             return ERROR;                                                                    \
         }                                                                                    \
-        PyGILState_STATE gil_ = fw_gil_take();                                               \
+        Gil gil_ = fw_gil_take();                                                                           \
         __VA_ARGS__;                                                                         \
         py.PyErr_Clear();                                                                    \
         fw_gil_give(gil_);                                                                   \
@@ -402,7 +402,7 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
         fw_log_to(logger, env, name, ERROR, "out of memory");
         return NULL;
     }
-    PyGILState_STATE gil = fw_gil_take();
+    Gil gil = fw_gil_take();
     PyObject *module = load_bridge(resources, why, sizeof why);
     int ok = 0;
     if (!module) {
@@ -448,7 +448,7 @@ void fw_free(Instance *inst)
 {
     /* In a Python host that is shutting down, the objects go with the interpreter. */
     if (py.Py_IsInitialized()) {
-        PyGILState_STATE gil = fw_gil_take();
+        Gil gil = fw_gil_take();
         PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.free, NULL);
         if (r) py.Py_DecRef(r);
         drain(inst);
@@ -759,7 +759,7 @@ void fw_free_state(Instance *inst, void *state)
     SavedState *saved = state;
     if (saved->value && py.Py_IsInitialized()) {
         (void)inst;
-        PyGILState_STATE gil = fw_gil_take();
+        Gil gil = fw_gil_take();
         py.Py_DecRef(saved->value);
         fw_gil_give(gil);
     }

@@ -38,6 +38,7 @@
 #include <string.h>
 #include <sys/file.h>
 #include <sys/wait.h>
+#include <time.h>
 #include <unistd.h>
 #include <wchar.h>
 
@@ -327,7 +328,72 @@ static void thread_ends(void *state)
     py.PyThreadState_Delete((PyThreadState *)state); /* needs no GIL once cleared */
 }
 
-PyGILState_STATE fw_gil_take(void)
+/* The entry queue. Hosts with thread pools (libcosim, ecos) call FMUs from several threads
+ * at once; all but one then wait for the GIL, and each hand-over of the GIL to a sleeping
+ * thread on another core costs a futex wake-up (tens of us on a VM, more than a step of the
+ * reference FMU). So our calls first queue on a lock of their own, spinning a little before
+ * they sleep: the thread that finishes a call hands over to one that is still spinning
+ * (ecos in parallel mode: 2.5-2.8 s without the queue, 1.7-1.8 s with it, bench/hosts.py). The lock is one for the whole process, shared by every binary through a
+ * capsule on the sys module (looked up with the GIL held, never freed). A thread that
+ * already holds the GIL (a host calling with it) does not queue, so no thread ever waits
+ * for the queue while holding the GIL. */
+typedef struct {
+    pthread_mutex_t lock;
+} EntryQueue;
+
+#define ENTRY_CAPSULE "fwmav_cosim.entry_queue.v1"
+#define ENTRY_ATTRIBUTE "_fwmav_cosim_entry_queue"
+#define SPIN_NS 200000 /* 0.2 ms: longer than most steps of our FMUs */
+
+static EntryQueue *entry_queue; /* this binary's pointer to the process's queue */
+static int entry_resolved;      /* looked up (with the GIL held) */
+
+static void resolve_entry_queue(void)
+{
+    entry_resolved = 1;
+    PyObject *capsule = py.PySys_GetObject(ENTRY_ATTRIBUTE); /* borrowed */
+    void *pointer = capsule ? py.PyCapsule_GetPointer(capsule, ENTRY_CAPSULE) : NULL;
+    py.PyErr_Clear();
+    if (!pointer) {
+        EntryQueue *queue = calloc(1, sizeof *queue);
+        if (!queue || pthread_mutex_init(&queue->lock, NULL) != 0) {
+            free(queue);
+            return;
+        }
+        capsule = py.PyCapsule_New(queue, ENTRY_CAPSULE, NULL);
+        if (!capsule || py.PySys_SetObject(ENTRY_ATTRIBUTE, capsule) != 0) {
+            py.PyErr_Clear();
+            if (capsule) py.Py_DecRef(capsule);
+            return; /* not shared: this binary goes without a queue */
+        }
+        py.Py_DecRef(capsule);
+        pointer = queue;
+    }
+    __atomic_store_n(&entry_queue, (EntryQueue *)pointer, __ATOMIC_RELEASE);
+}
+
+static long long now_ns(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+
+static void enter_queue(EntryQueue *q)
+{
+    if (pthread_mutex_trylock(&q->lock) == 0) return;
+    long long until = now_ns() + SPIN_NS;
+    for (unsigned i = 1;; i++) {
+        __builtin_ia32_pause();
+        if ((i & 63) == 0) {
+            if (pthread_mutex_trylock(&q->lock) == 0) return;
+            if (now_ns() > until) break;
+        }
+    }
+    pthread_mutex_lock(&q->lock);
+}
+
+Gil fw_gil_take(void)
 {
     if (!thread_seen) {
         thread_seen = 1;
@@ -340,10 +406,22 @@ PyGILState_STATE fw_gil_take(void)
             if (thread_key_made) pthread_setspecific(thread_key, state);
         }
     }
-    return py.PyGILState_Ensure();
+    Gil gil = {0, 0};
+    EntryQueue *queue = __atomic_load_n(&entry_queue, __ATOMIC_ACQUIRE);
+    if (queue && !py.PyGILState_Check()) {
+        enter_queue(queue);
+        gil.queued = 1;
+    }
+    gil.state = py.PyGILState_Ensure();
+    if (!entry_resolved) resolve_entry_queue();
+    return gil;
 }
 
-void fw_gil_give(PyGILState_STATE state) { py.PyGILState_Release(state); }
+void fw_gil_give(Gil gil)
+{
+    py.PyGILState_Release(gil.state);
+    if (gil.queued) pthread_mutex_unlock(&__atomic_load_n(&entry_queue, __ATOMIC_ACQUIRE)->lock);
+}
 
 __attribute__((destructor)) static void unloaded(void)
 {

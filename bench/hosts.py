@@ -1,0 +1,220 @@
+#!/usr/bin/env python
+"""speed_profile at a fixed 1 ms step (18 000 steps) in outside hosts and in our orchestrator,
+side by side in one run, each as a whole process, medians of --repeat runs.
+
+    python bench/hosts.py                          # the FMUs in fmus/
+    python bench/hosts.py --fmu-dir /tmp/fmus_old --repeat 5
+    python bench/hosts.py --taskset 0              # every host on one core
+
+Hosts (every one runs the same exported SSP or the same scenario; every run must exit 0):
+  libcosim        libcosimpy 0.0.6 runs the exported SSP (`python -c`, this interpreter):
+                  CosimExecution.from_ssp_file(step 1 ms) + simulate_until(18 s)
+  ecos parallel   the ecos engine (pip ecospy, needs Debian's libtbb12) from a bare
+                  environment: env -i PATH=/usr/bin:/bin ecos simulate --path X.ssp
+                  --stepSize 0.001 --stopTime 18 --noCsv -l warn
+  ecos serial     the same with --noParallel
+  ours            python -m orchestrator run speed_profile --stepping fixed --step 1e-3
+                  --algorithm jacobi (figures included, as the README's command; --out a
+                  temporary folder); "ours, --no-plots" is printed for information
+The rounds are interleaved (one run of every host per round) so that a change of machine
+load hits every host alike; each run also prints its own CPU time and how many cores other
+processes kept busy meanwhile (ecos's parallel mode hands every step to TBB worker threads
+and slows down sharply when another process holds the other core). Ratios are host / ours (medians). Wall-clock on a shared
+machine: read medians and ratios, not single numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import resource
+import shutil
+import stat
+import statistics
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BARE_ENV = {"PATH": "/usr/bin:/bin"}
+STOP, STEP = 18.0, 1e-3
+
+LIBCOSIM_SNIPPET = """
+import sys
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+log_output_level(CosimLogLevel.ERROR)
+execution = CosimExecution.from_ssp_file(sys.argv[1], step_size={step_ns})
+assert execution.simulate_until({stop_ns}), "simulate_until failed"
+assert execution.status().current_time == {stop_ns}, execution.status().current_time
+"""
+
+
+def find_ecos(explicit: str | None, scratch: Path) -> Path | None:
+    """The ecos executable, made runnable. ecospy 0.7.2's wheel puts it in <venv>/Scripts
+    (a Windows layout) and in its package's binaries/, both without the execute bit, so an
+    executable copy is made in ``scratch`` when needed."""
+    candidates = [explicit] if explicit else []
+    candidates.append(shutil.which("ecos"))
+    candidates.append(str(Path(sysconfig.get_path("scripts")).parent / "Scripts" / "ecos"))
+    try:
+        import importlib.util
+        spec = importlib.util.find_spec("ecospy")     # not imported: that loads libecosc.so
+        if spec and spec.origin:
+            candidates.append(str(Path(spec.origin).parent / "binaries" / "ecos"))
+    except ImportError:
+        pass
+    for c in candidates:
+        if c and Path(c).is_file():
+            path = Path(c)
+            if not os.access(path, os.X_OK):
+                copy = scratch / "ecos"
+                shutil.copy(path, copy)
+                copy.chmod(copy.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+                path = copy
+            return path
+    return None
+
+
+def leaked_ecos_dirs() -> set[str]:
+    """ecos 0.7.2 leaves the unzipped SSP in /tmp/ecos_ssp_<uuid> (its simulation_structure
+    has no virtual destructor, so the SSP's temp_dir is never destroyed; a bare
+    environment has no TMPDIR)."""
+    return set(glob.glob("/tmp/ecos_ssp_*"))
+
+
+def remove_our_leftovers(before: set[str], ssp: Path):
+    """Remove the folders ecos leaked during our run: new since ``before`` and holding our
+    SystemStructure.ssd (another user's concurrent ecos run keeps its own)."""
+    with zipfile.ZipFile(ssp) as zf:
+        ssd = zf.read("SystemStructure.ssd")
+    for leftover in leaked_ecos_dirs() - before:
+        try:
+            if (Path(leftover) / "SystemStructure.ssd").read_bytes() == ssd:
+                shutil.rmtree(leftover, ignore_errors=True)
+        except OSError:
+            pass
+
+
+def _busy_jiffies() -> int | None:
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+        user, nice, system, idle, iowait, irq, softirq, steal = map(int, fields[:8])
+        return user + nice + system + irq + softirq + steal
+    except (OSError, ValueError):
+        return None
+
+
+def run_timed(cmd, env=None, cwd=None, timeout=900):
+    """Wall time of one run, and the CPU the rest of the machine used meanwhile (in cores:
+    all busy CPU time from /proc/stat minus this run's own, over the wall time)."""
+    j0, c0 = _busy_jiffies(), resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    run = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    elapsed = time.perf_counter() - t0
+    j1, c1 = _busy_jiffies(), resource.getrusage(resource.RUSAGE_CHILDREN)
+    if run.returncode != 0:
+        raise SystemExit(f"FAILED (exit {run.returncode}): {' '.join(map(str, cmd))}\n"
+                         f"{run.stdout[-2000:]}\n{run.stderr[-3000:]}")
+    own = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+    others = None
+    if j0 is not None and j1 is not None:
+        others = max(0.0, ((j1 - j0) / os.sysconf("SC_CLK_TCK") - own) / elapsed)
+    return elapsed, own, others
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--fmu-dir", default=str(ROOT / "fmus"), help="folder of the built FMUs")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per host (median)")
+    ap.add_argument("--ecos", help="path of the ecos executable (default: found from ecospy)")
+    ap.add_argument("--taskset", metavar="CPUS",
+                    help="run every host under `taskset -c CPUS` (e.g. 0: one core, which "
+                    "takes cross-core thread hand-offs out of the comparison)")
+    ap.add_argument("--only", help="comma-separated subset of: libcosim,ecos-parallel,"
+                    "ecos-serial,ours,ours-no-plots")
+    args = ap.parse_args(argv)
+    fmu_dir = Path(args.fmu_dir).resolve()
+    for name in ("FwmavPlant", "FwmavController", "SpeedReference"):
+        if not (fmu_dir / f"{name}.fmu").is_file():
+            raise SystemExit(f"{fmu_dir / (name + '.fmu')} is missing: build the FMUs first")
+
+    work = Path(tempfile.mkdtemp(prefix="bench-hosts-"))
+    try:
+        run_all(args, fmu_dir, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def run_all(args, fmu_dir: Path, work: Path):
+    ssp = work / "speed_profile.ssp"
+    subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "speed_profile", str(ssp),
+                    "--fmu-dir", str(fmu_dir), "--step", str(STEP)], cwd=ROOT, check=True,
+                   capture_output=True, text=True)
+
+    hosts = {}
+    hosts["libcosim"] = ([sys.executable, "-c", LIBCOSIM_SNIPPET.format(
+        step_ns=round(STEP * 1e9), stop_ns=round(STOP * 1e9)), str(ssp)], None)
+    ecos = find_ecos(args.ecos, work)
+    if ecos is None:
+        print("ecos not found (pip install ecospy; apt-get install libtbb12): its rows skipped")
+    else:
+        base = [str(ecos), "simulate", "--path", str(ssp), "--stepSize", str(STEP),
+                "--stopTime", str(STOP), "--noCsv", "-l", "warn"]
+        hosts["ecos parallel"] = (base, BARE_ENV)
+        hosts["ecos serial"] = (base + ["--noParallel"], BARE_ENV)
+    ours = [sys.executable, "-m", "orchestrator", "run", "speed_profile", "--stepping", "fixed",
+            "--step", str(STEP), "--algorithm", "jacobi", "--fmu-dir", str(fmu_dir),
+            "--out", str(work / "results"), "--quiet"]
+    hosts["ours"] = (ours, None)
+    hosts["ours, --no-plots"] = (ours + ["--no-plots"], None)
+    if args.only:
+        keep = {k.strip() for k in args.only.split(",")}
+        hosts = {h: v for h, v in hosts.items()
+                 if h.replace(", --", "-").replace(" ", "-") in keep}
+
+    if args.taskset:
+        taskset = shutil.which("taskset")
+        if not taskset:
+            raise SystemExit("--taskset: taskset (util-linux) is not installed")
+        hosts = {h: ([taskset, "-c", args.taskset] + cmd, env) for h, (cmd, env) in hosts.items()}
+
+    versions = {}
+    try:
+        from importlib.metadata import version
+        versions["libcosimpy"] = version("libcosimpy")
+        versions["ecospy"] = version("ecospy")
+    except Exception:
+        pass
+    print(f"fmus: {fmu_dir}\nssp: {ssp}\necos: {ecos}\nversions: {versions}\n"
+          f"speed_profile, fixed {STEP * 1e3:g} ms step, {round(STOP / STEP)} steps, "
+          f"{args.repeat} interleaved rounds"
+          + (f", every host on CPUs {args.taskset}" if args.taskset else "")
+          + f"; {os.cpu_count()} CPUs; load average before: {os.getloadavg()}", flush=True)
+
+    times = {h: [] for h in hosts}
+    for r in range(args.repeat):
+        for host, (cmd, env) in hosts.items():
+            before = leaked_ecos_dirs()
+            elapsed, own, others = run_timed(cmd, env=env, cwd=work)
+            remove_our_leftovers(before, ssp)
+            times[host].append(elapsed)
+            load = f"{others:.2f}" if others is not None else "?"
+            print(f"  round {r + 1}: {host:<18} {elapsed:7.2f} s  (its CPU {own:6.2f} s; "
+                  f"other processes meanwhile: {load} cores)", flush=True)
+
+    ref = statistics.median(times["ours"]) if times.get("ours") else None
+    print(f"\nload average after: {os.getloadavg()}")
+    print(f"\n| host | median (s) | runs (s) | host / ours |\n|---|---|---|---|")
+    for host, ts in times.items():
+        med = statistics.median(ts)
+        ratio = f"{med / ref:.2f}" if ref else "-"
+        print(f"| {host} | {med:.2f} | {', '.join(f'{t:.2f}' for t in ts)} | {ratio} |")
+
+
+if __name__ == "__main__":
+    main()
