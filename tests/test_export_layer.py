@@ -103,8 +103,26 @@ def probe(tmp_path_factory):
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", "Probe.py", "-d", "out"],
                    cwd=folder, check=True, capture_output=True, timeout=300)
     fmu = folder / "out" / "Probe.fmu"
+    _declare_range(fmu, "u", -10.0, 10.0)
     install_export_layer(fmu)
     return fmu
+
+
+def _declare_range(fmu, name, low, high):
+    """Give variable ``name`` a min and max in the FMU's modelDescription (pythonfmu's Real
+    takes none)."""
+    import zipfile
+    from xml.etree import ElementTree as ET
+    with zipfile.ZipFile(fmu) as zin:
+        entries = {i.filename: zin.read(i.filename) for i in zin.infolist()}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    real = next(sv for sv in root.iter("ScalarVariable") if sv.get("name") == name).find("Real")
+    real.set("min", repr(low))
+    real.set("max", repr(high))
+    entries["modelDescription.xml"] = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+    with zipfile.ZipFile(fmu, "w") as zout:
+        for entry, data in entries.items():
+            zout.writestr(entry, data)
 
 
 def _in_step_mode(fmu):
@@ -124,6 +142,19 @@ def test_an_output_computed_from_an_input_is_read_fresh_after_a_set(probe):
         inst.do_step(0.0, 0.1)
         inst.call("setReal", [u], [-1.5])
         assert inst.call("getReal", [y]) == [-3.0]
+    finally:
+        inst.close()
+
+
+def test_a_value_outside_the_declared_range_is_refused_naming_the_variable_and_range(probe):
+    inst = _in_step_mode(probe)
+    try:
+        u = inst.vars["u"].valueReference
+        inst.call("setReal", [u], [10.0])                  # the bound itself is allowed
+        with pytest.raises(Exception, match="status 3"):
+            inst.call("setReal", [u], [10.5])
+        assert any("u = 10.5 is outside its range [-10, 10]" in t for t in errors(inst)), errors(inst)
+        assert inst.call("getReal", [u]) == [10.0]         # the refused value was not taken
     finally:
         inst.close()
 

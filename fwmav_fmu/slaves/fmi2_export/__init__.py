@@ -106,8 +106,9 @@ def python_config() -> str:
 
 def model_table(model_description: bytes) -> str:
     """``fwmav_model.txt``: the GUID, whether a set input can change another value (the
-    ModelStructure's output dependencies), and one line per variable (value reference, type,
-    causality, variability, name): what the C layer checks each call against."""
+    ModelStructure's output dependencies), one line per variable (value reference, type,
+    causality, variability, name) and one per declared min/max: what the C layer checks
+    each call against."""
     root = ET.fromstring(model_description)
     variables = root.find("ModelVariables").findall("ScalarVariable")
     outputs = root.findall("ModelStructure/Outputs/Unknown")
@@ -122,12 +123,16 @@ def model_table(model_description: bytes) -> str:
              f"guid {root.get('guid')}",
              f"outputs_independent_of_inputs {int(independent)}"]
     for sv in variables:
-        kind = next(child.tag for child in sv if child.tag in ("Real", "Integer", "Boolean",
-                                                               "String", "Enumeration"))
-        kind = "Integer" if kind == "Enumeration" else kind
+        element = next(child for child in sv if child.tag in ("Real", "Integer", "Boolean",
+                                                              "String", "Enumeration"))
+        kind = "Integer" if element.tag == "Enumeration" else element.tag
         lines.append(f"var {sv.get('valueReference')} {kind} {sv.get('causality', 'local')} "
                      f"{sv.get('variability', 'continuous' if kind == 'Real' else 'discrete')} "
                      f"{sv.get('name')}")
+        low, high = element.get("min"), element.get("max")
+        if kind in ("Real", "Integer") and (low is not None or high is not None):
+            lines.append(f"range {sv.get('valueReference')} {low if low is not None else '-inf'} "
+                         f"{high if high is not None else 'inf'}")
     return "\n".join(lines) + "\n"
 
 

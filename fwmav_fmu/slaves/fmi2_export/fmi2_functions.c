@@ -104,6 +104,23 @@ static int not_settable(Instance *inst, const char *fname, const fmi2ValueRefere
     return 0;
 }
 
+/* Values outside the modelDescription's min/max (FMI 2.0 section 2.2.7). */
+static int out_of_range(Instance *inst, const char *fname, const fmi2ValueReference vr[],
+                        size_t nvr, const double values[], const int ints[])
+{
+    const Model *model = fw_model_of(inst);
+    for (size_t i = 0; i < nvr; i++) {
+        const Variable *v = &model->vars[vr[i]];
+        double x = values ? values[i] : (double)ints[i];
+        if (x < v->min || x > v->max) {
+            fw_log(inst, fmi2Error, "%s: %s = %.17g is outside its range [%.17g, %.17g] (the "
+                   "modelDescription's min and max)", fname, v->name, x, v->min, v->max);
+            return 1;
+        }
+    }
+    return 0;
+}
+
 /* ---- instance life ----------------------------------------------------------------------- */
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -301,7 +318,8 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 {
     INSTANCE(c, MASK_fmi2Set, "fmi2SetReal")
     if (bad_references(inst, "fmi2SetReal", vr, nvr, value, T_REAL) ||
-        not_settable(inst, "fmi2SetReal", vr, nvr))
+        not_settable(inst, "fmi2SetReal", vr, nvr) ||
+        out_of_range(inst, "fmi2SetReal", vr, nvr, value, NULL))
         return fmi2Error;
     fw_set_reals(inst, vr, nvr, value);
     return fmi2OK;
@@ -320,7 +338,8 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     {                                                                                        \
         INSTANCE(c, MASK_fmi2Set, "fmi2Set" #Name)                                           \
         if (bad_references(inst, "fmi2Set" #Name, vr, nvr, value, TYPE) ||                   \
-            not_settable(inst, "fmi2Set" #Name, vr, nvr))                                    \
+            not_settable(inst, "fmi2Set" #Name, vr, nvr) ||                                  \
+            (TYPE == T_INTEGER && out_of_range(inst, "fmi2Set" #Name, vr, nvr, NULL, value)))  \
             return fmi2Error;                                                                \
         return nvr ? (fmi2Status)fw_set_ints(inst, TYPE, vr, nvr, value) : fmi2OK;           \
     }

@@ -109,6 +109,7 @@ typedef struct {
     Causality causality;
     Variability variability;
     int real_index; /* position in the Real value cache, -1 for other types */
+    double min, max; /* the modelDescription's range (-inf, inf if none) */
     char *name;
 } Variable;
 

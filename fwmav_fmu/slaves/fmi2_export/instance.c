@@ -525,6 +525,12 @@ int fw_exit_initialization(Instance *inst)
 
 int fw_terminate(Instance *inst)
 {
+    if (!py.Py_IsInitialized()) { /* a Python host's objects being torn down at its exit */
+        fw_log(inst, WARNING, "fmi2Terminate: the host's Python is shutting down: the slave's "
+               "terminate is not run");
+        inst->state = S_TERMINATED;
+        return WARNING;
+    }
     return transition(inst, &method.terminate, S_TERMINATED, "fmi2Terminate");
 }
 

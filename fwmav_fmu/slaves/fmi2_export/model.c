@@ -5,6 +5,7 @@
  *   outputs_independent_of_inputs <1 if every output depends on no input and there are no
  *                                  locals: a set input changes nothing else the host reads>
  *   var <valueReference> <Real|Integer|Boolean|String> <causality> <variability> <name>
+ *   range <valueReference> <min> <max>      (a Real's or Integer's declared range)
  *
  * Read once per binary by its first instance, released with its last, under a lock of
  * its own (pure C: never held with the GIL).
@@ -13,6 +14,7 @@
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <math.h>
 #include <string.h>
 
 #include "fwmav_export.h"
@@ -65,9 +67,25 @@ static int add_variable(Model *m, char *rest, size_t *cap)
     if (m->vars[vr].name) return 0; /* a value reference twice */
     char *name = rest + used;
     name[strcspn(name, "\r\n")] = 0;
-    m->vars[vr] = (Variable){(VarType)t, (Causality)c, (Variability)v, -1, strdup(name)};
+    m->vars[vr] = (Variable){(VarType)t, (Causality)c, (Variability)v, -1, -INFINITY, INFINITY,
+                             strdup(name)};
     if (!m->vars[vr].name) return 0;
     if (vr + 1 > m->n_vars) m->n_vars = vr + 1;
+    return 1;
+}
+
+/* One "range" line (after its variable's line). */
+static int set_range(Model *m, const char *rest)
+{
+    unsigned vr;
+    char low[64], high[64];
+    if (sscanf(rest, "%u %63s %63s", &vr, low, high) != 3 || vr >= m->n_vars || !m->vars[vr].name)
+        return 0;
+    char *end_low, *end_high;
+    double a = strtod(low, &end_low), b = strtod(high, &end_high);
+    if (*end_low || *end_high || !(a <= b)) return 0;
+    m->vars[vr].min = a;
+    m->vars[vr].max = b;
     return 1;
 }
 
@@ -94,6 +112,9 @@ static Model *read_model(const char *path, char *why, size_t nwhy)
             m->set_changes_others = atoi(line + 30) != 1;
         } else if (!strncmp(line, "var ", 4)) {
             ok = add_variable(m, line + 4, &vars_cap);
+            if (!ok) bad_line = number;
+        } else if (!strncmp(line, "range ", 6)) {
+            ok = set_range(m, line + 6);
             if (!ok) bad_line = number;
         }
     }
