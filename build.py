@@ -1,5 +1,6 @@
 #!/usr/bin/env python
-"""Build everything the simulations need, in two stages.
+"""Build everything the simulations need, in two stages (the code: fwmav_fmu/builder.py,
+also run by ``fwmav-cosim build``).
 
   1. design: trim sweep, cycle-averaged linearisation and LQR at each speed, Floquet
      analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet)
@@ -13,155 +14,20 @@
 from __future__ import annotations
 
 import argparse
-import math
-import sys
 from pathlib import Path
+
+from fwmav_fmu.builder import FMU_NAMES, add_arguments, build, build_stamp  # noqa: F401
 
 ROOT = Path(__file__).resolve().parent
 FMU_DIR = ROOT / "fmus"
 DESIGN_DIR = FMU_DIR / "design"
 
 
-def parse_speeds(text: str):
-    """'0:1:0.1' (start:stop:step, stop included) or '0,0.5,1'."""
-    try:
-        if ":" in text:
-            start, stop, step = (float(v) for v in text.split(":"))
-            if step <= 0:
-                raise ValueError
-            n = int(math.floor((stop - start) / step + 1e-9)) + 1
-            return [round(start + i * step, 10) for i in range(n)]
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--speeds {text!r}: expected start:stop:step (step > 0) or a comma list of m/s") from None
-
-
-def parse_floats(text: str):
-    try:
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers") from None
-
-
-def run_design(args) -> Path:
-    from fwmav_fmu.design import design_schedule, plot_design, write_schedule
-    from fwmav_fmu.errors import DataFileError
-    from fwmav_fmu.params import load_model
-    try:
-        model = load_model(args.vehicle, args.coefficients, n_nodes=args.nodes)
-    except DataFileError as exc:
-        sys.exit(f"build.py design: {exc}")
-    print(f"design: vehicle {model.vehicle.source}\n        coefficients {model.table.source}"
-          + ("  [STAND-IN]" if model.table.stand_in else ""))
-    design = design_schedule(model, speeds=args.speeds, Q=args.Q, R=args.R,
-                             steps_per_beat=args.steps_per_beat, progress=not args.quiet,
-                             floquet=not args.no_floquet)
-    for failure in design.failures:
-        print(f"design: WARNING trim failed at U = {failure.speed:g} m/s "
-              f"(residual {failure.residual:.3g}): {failure.reason}; left out of the schedule")
-    if not design.points:
-        sys.exit("build.py design: no speed could be trimmed; nothing written")
-    path = write_schedule(design, args.out / "gain_schedule.json")
-    figures = plot_design(design, args.out)
-    hover = design.points[0].trim
-    print(f"design: {len(design.points)} speeds trimmed and designed in {design.seconds:.2f} s"
-          + ("" if args.no_floquet else " (Floquet analysis included)") + "; "
-          f"first point U = {hover.speed:g}: f = {hover.f:.4f} Hz, "
-          f"phi0 = {math.degrees(hover.phi0):.3f} deg, alpha0 = {math.degrees(hover.alpha0):.3f} deg")
-    for point in design.points if not args.no_floquet else ():
-        sd = point.sampled_data
-        unstable = [v for v in point.floquet.exponents if v.real > 0]
-        print(f"design: U = {point.trim.speed:4.2f} m/s  Floquet unstable "
-              + (", ".join(f"{v.real:.3f}{v.imag:+.3f}i" for v in unstable) or "none")
-              + f"; sampled-data r = {sd.spectral_radius:.5f}, gain margin "
-              + (f"{sd.gain_margin:.3f}" if sd.gain_margin is not None else "none (unstable)")
-              + ", delay margin "
-              + (f"{1e3 * sd.delay_margin_s:.2f} ms" if sd.delay_margin_s is not None else "none"))
-    env = design.envelope.get("contiguous_from_hover")
-    if env:
-        print(f"design: trim envelope (probed {design.envelope['probed'][0]:g}.."
-              f"{design.envelope['probed'][-1]:g} m/s): trims from {env[0]:g} to {env[1]:g} m/s")
-    print(f"design: wrote {path}")
-    for fig in figures:
-        print(f"        {fig}")
-    return path
-
-
-def run_fmus(args):
-    from fwmav_fmu.slaves.packaging import build_all_fmus
-    schedule = args.out / "gain_schedule.json"
-    if not schedule.exists():
-        sys.exit(f"build.py fmus: {schedule} not found: run `python build.py design` first")
-    for path in build_all_fmus(schedule, FMU_DIR, vehicle=args.vehicle,
-                               coefficients=args.coefficients, quiet=args.quiet):
-        print(f"fmus: wrote {path}")
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", nargs="?", default="all", choices=["all", "design", "fmus"],
-                        help="what to build (default: all)")
-    parser.add_argument("--vehicle", type=Path, default=None,
-                        help="vehicle TOML file (default: fwmav_fmu/data/hawkmoth.toml, stand-in)")
-    parser.add_argument("--coefficients", type=Path, default=None,
-                        help="K(J) CSV table (default: fwmav_fmu/data/coefficients_standin.csv)")
-    parser.add_argument("--speeds", type=parse_speeds, default=parse_speeds("0:1:0.1"),
-                        help="schedule speeds in m/s, start:stop:step or a comma list (default 0:1:0.1)")
-    parser.add_argument("--Q", type=parse_floats, default=None,
-                        help="LQR state weights, 7 comma-separated diagonal entries "
-                             "(default 1,1,1e-4,0.01,10,10,20)")
-    parser.add_argument("--R", type=parse_floats, default=None,
-                        help="LQR input weights, 3 entries (default 100,100,100)")
-    parser.add_argument("--steps-per-beat", type=int, default=100,
-                        help="RK4 steps per wingbeat in the trim search (even, default 100)")
-    parser.add_argument("--nodes", type=int, default=16, help="spanwise quadrature nodes (default 16)")
-    parser.add_argument("--out", type=Path, default=DESIGN_DIR,
-                        help=f"design output folder (default {DESIGN_DIR.relative_to(ROOT)})")
-    parser.add_argument("--no-floquet", action="store_true",
-                        help="skip the Floquet analysis of the trim orbits and of the sampled-data "
-                             "closed loop (keys 'floquet', 'sampled_data' and their figures)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.add_argument("--if-needed", action="store_true",
-                        help="do nothing if fmus/ was built from these very sources and options")
-    args = parser.parse_args(argv)
-    from fwmav_fmu.design import DEFAULT_Q, DEFAULT_R
-    args.Q = args.Q or list(DEFAULT_Q)
-    args.R = args.R or list(DEFAULT_R)
-    if len(args.Q) != 7 or len(args.R) != 3:
-        parser.error(f"--Q needs 7 entries (got {len(args.Q)}), --R needs 3 (got {len(args.R)})")
-    if args.steps_per_beat < 2 or args.steps_per_beat % 2:
-        parser.error(f"--steps-per-beat {args.steps_per_beat}: must be an even integer >= 2")
-    stamp = build_stamp(args)
-    stamp_file = FMU_DIR / ".build_stamp"
-    if args.if_needed and stamp_file.exists() and stamp_file.read_text() == stamp \
-            and all((FMU_DIR / f"{n}.fmu").exists() for n in FMU_NAMES):
-        print(f"build.py: {FMU_DIR} is up to date with the sources (delete it or drop --if-needed to rebuild)")
-        return
-    if args.stage in ("all", "design"):
-        run_design(args)
-    if args.stage in ("all", "fmus"):
-        run_fmus(args)
-        if args.stage == "all":
-            stamp_file.write_text(stamp)
-
-
-FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",
-             "GustWind")
-
-
-def build_stamp(args) -> str:
-    """What the build depends on: package sources and data, the data files named, options."""
-    import hashlib
-    from fwmav_fmu.slaves.packaging import package_stamp
-    digest = hashlib.sha256(package_stamp().encode())
-    for path in (args.vehicle, args.coefficients):
-        if path is not None and Path(path).exists():
-            digest.update(Path(path).read_bytes())
-    digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes,
-                        args.no_floquet)).encode())
-    return digest.hexdigest()
+    add_arguments(parser, default_dest=FMU_DIR)
+    build(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

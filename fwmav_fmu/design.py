@@ -263,21 +263,23 @@ def plot_design(design: Design, out_dir) -> list:
     fig.tight_layout()
     written.append(_save(fig, out_dir / "trim_kinematics.png"))
 
-    states = ["u", "w", "q", "chi"]
-    controls = ["f", "phi0", "alpha0"]
+    # the unit of gain (i, j) is unit(control i) / unit(state j): u = -K x - K_I int(e)
+    states = [("u", "m/s"), ("w", "m/s"), ("q", "rad/s"), ("chi", "rad")]
+    integrals = [("int vx", "m"), ("int vz", "m"), ("int chi", "rad s")]
+    controls = [("f", "Hz"), ("phi0", "rad"), ("alpha0", "rad")]
     for name, arr_of, cols, title in (
             ("gains_K.png", lambda p: p.K, states, "K (cf. paper Fig. 3)"),
-            ("gains_KI.png", lambda p: p.K_I, ["int vx", "int vz", "int chi"], "K_I (cf. paper Fig. 4)")):
+            ("gains_KI.png", lambda p: p.K_I, integrals, "K_I (cf. paper Fig. 4)")):
         G = np.array([arr_of(p) for p in design.points])
         fig, axes = plt.subplots(1, 3, figsize=(11, 3.6), sharex=True)
         for i, ax in enumerate(axes):
-            for j, col in enumerate(cols):
-                ax.plot(U, G[:, i, j], "o-", ms=3, label=col)
-            ax.set_title(f"row {controls[i]}")
+            for j, (col, unit) in enumerate(cols):
+                ax.plot(U, G[:, i, j], "o-", ms=3, label=f"{col} [{controls[i][1]}/({unit})]")
+            ax.set_title(f"row {controls[i][0]}")
             ax.set_xlabel("U (m/s)")
             ax.grid(True, alpha=0.3)
-        axes[0].legend(fontsize=8)
-        fig.suptitle(f"Components of {title}, SI units; {note}", fontsize=9)
+            ax.legend(fontsize=7)
+        fig.suptitle(f"Components of {title}, each in its unit (legend); {note}", fontsize=9)
         fig.tight_layout()
         written.append(_save(fig, out_dir / name))
 

@@ -84,7 +84,9 @@ class Model:
         vehicle_changes = {k: v for k, v in changes.items() if k in VEHICLE_FIELDS}
         model_changes = {k: v for k, v in changes.items() if k not in VEHICLE_FIELDS}
         vehicle = replace(self.vehicle, **vehicle_changes) if vehicle_changes else self.vehicle
-        _check_vehicle_values(vehicle, vehicle.source or "<modified vehicle>")
+        # a changed value is named as a parameter, not as a field of a file the user never saw
+        _check_vehicle_values(vehicle, "parameters" if vehicle_changes
+                              else vehicle.source or "<modified vehicle>")
         return replace(self, vehicle=vehicle, **model_changes)
 
     def arrays(self):

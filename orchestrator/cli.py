@@ -1,12 +1,13 @@
 """Command line: ``python -m orchestrator`` (or ``fwmav-cosim``)
-``{run,montecarlo,check-fmu,package-controller,export-ssp,list}``.
+``{run,montecarlo,check-fmu,package-controller,export-ssp,list,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
 still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130 a
 Monte Carlo campaign interrupted (Ctrl-C; what finished is on disk, ``--resume`` continues).
-``package-controller`` is a build tool: it uses the project's packaging
-(``fwmav_fmu.slaves.packaging``); the master itself knows only the contract.
+``package-controller`` and ``build`` are build tools: they use the project's packaging
+(``fwmav_fmu.slaves.packaging``, ``fwmav_fmu.builder``); the master itself knows only the
+contract.
 """
 
 import argparse
@@ -18,16 +19,17 @@ from . import results as _results
 from .contract import ROLES, check_fmu, contract_problems, unit_fix
 from .errors import ContractError, OrchestratorError
 from .master import prepare, run_scenario
-from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, list_scenarios, load_scenario,
-                       with_overrides)
+from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, last_build_record,
+                       list_scenarios, load_scenario, with_overrides)
 
 __all__ = ["main", "entry", "build_parser"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
-_FMU_DIR_HELP = ("look every FMU up by the file name of its path in DIR instead of relative "
-                 "to the scenario file; repeat it for more folders (the first folder that has "
-                 "the file wins), e.g. --fmu-dir my_fmus --fmu-dir fmus")
+_FMU_DIR_HELP = ("look every FMU up by the file name of its path in DIR first; repeat it for "
+                 "more folders (the first that has the file wins), e.g. --fmu-dir my_fmus "
+                 "--fmu-dir fmus. Then: the scenario's path, ./fmus, $FWMAV_FMU_DIR, where "
+                 "'build' wrote last. To swap one role's FMU whatever its file name: --fmu")
 
 
 OPTION_NAMES = {"algorithm": "--algorithm", "step": "--step", "stop_time": "--stop-time",
@@ -60,6 +62,13 @@ def _positive_int(text):
     return value
 
 
+def _positive_number(text):
+    value = _number(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
+    return value
+
+
 def _nonnegative_int(text):
     try:
         value = int(text)
@@ -77,7 +86,7 @@ def _prog():
 
 
 def build_parser():
-    """The argparse parser of the command line."""
+    """The argparse parser of the command line: one small function per subcommand."""
     parser = argparse.ArgumentParser(
         prog=_prog(),
         description="Co-simulation master for the FWMAV FMUs (FMI 2.0 Co-Simulation, fmpy). "
@@ -85,21 +94,45 @@ def build_parser():
         epilog=f"Run '{_prog()} <command> --help' for a command's options. Docs: "
                "docs/orchestrator.md, docs/interface.md (the contract).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
+    for add in (_add_run, _add_montecarlo, _add_check, _add_package, _add_export, _add_list,
+                _add_plot, _add_build):
+        add(sub)
+    return parser
 
+
+def _add_fmu_options(parser, overrides=True):
+    """--fmu-dir (every subcommand that reads a scenario); --fmu and --set (run, montecarlo)."""
+    parser.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
+                        help=_FMU_DIR_HELP)
+    if not overrides:
+        return
+    parser.add_argument("--fmu", action="append", default=None, metavar="ROLE=PATH",
+                        help="fly this FMU file in ROLE instead of the scenario's, e.g. "
+                             "--fmu controller=my_fmus/MyController.fmu (repeatable; "
+                             "summary.json lists it)")
+    parser.add_argument("--set", dest="set_values", action="append", default=None,
+                        metavar="ROLE.VARIABLE=VALUE",
+                        help="a start value or parameter, over the scenario's, e.g. "
+                             "--set plant.mass=1.7e-3 or --set \"reference.profile=0:0, 5:1\" "
+                             "(repeatable; checked like the scenario file: variable, type, "
+                             "range)")
+
+
+def _add_run(sub):
     run = sub.add_parser(
         "run", help="run a scenario and write results.csv, summary.json and plots",
         description="Run a TOML scenario. Results go to OUT/<scenario name>/: results.csv "
                     "(time and recorded variables, units in the header), summary.json "
-                    "(status, timing, tracking metrics), controls.png and tracking.png. "
+                    "(status, timing, tracking metrics), controls.png and tracking.png; "
+                    "the files of an earlier run there are removed first. "
                     "Exit code 0 if the run completed or diverged (a run status), 1 if an "
                     "FMU failed (results up to the failure are written), 2 for a bad "
-                    "scenario or FMU.")
+                    "scenario or FMU (nothing is written).")
     run.add_argument("scenario", help="scenario file, or the name of a shipped scenario "
                                       f"({SCENARIO_DIR}/<name>.toml; see 'list')")
     run.add_argument("--out", default="results", type=Path,
                      help="parent directory of the results (default: %(default)s)")
-    run.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
-                     help=_FMU_DIR_HELP)
+    _add_fmu_options(run)
     run.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                      help="override the scenario's master algorithm")
     run.add_argument("--step", type=_number, default=None,
@@ -120,16 +153,20 @@ def build_parser():
                      help="with event stepping, also record on a fixed grid of SECONDS (e.g. "
                           "1e-3): tracking.png then shows vx, vz and chi within each wingbeat "
                           "under their wingbeat means, as the paper's Fig. 6; the controller "
-                          "still acts at its half-wingbeat events")
+                          "still acts at its half-wingbeat events, and the metrics are "
+                          "computed on those events only (the same as without)")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     run.add_argument("--quiet", action="store_true",
                      help="no progress bar and no warnings; only the results path")
     run.set_defaults(func=_cmd_run)
 
+
+def _add_montecarlo(sub):
     mc = sub.add_parser(
         "montecarlo", help="run a Monte Carlo campaign of a scenario on dask.distributed",
         description="Sample the uncertain start values declared in the scenario's "
-                    "[montecarlo.parameters] table (docs/montecarlo.md) up front from "
+                    "[montecarlo.parameters] table (docs/montecarlo.md; a scenario without "
+                    "that table is refused) up front from "
                     "numpy's Generator(PCG64(seed)), one row per run, and run the samples "
                     "in dask tasks on a local cluster or an existing one (--scheduler; the "
                     "FMU files travel with the work). Finished runs are written to "
@@ -154,6 +191,23 @@ def build_parser():
     mc.add_argument("--seed", type=_nonnegative_int, default=None,
                     help="seed of the PCG64 generator (default: [montecarlo] seed, else 0; "
                          "on --resume the stored campaign's)")
+    _add_cluster_options(mc)
+    mc.add_argument("--resume", action="store_true",
+                    help="continue the campaign in OUT/<name>_montecarlo: run only the runs "
+                         "not on disk yet (same scenario, FMUs, runs, seed and stop time)")
+    mc.add_argument("--batch-size", type=_positive_int, default=None, metavar="N",
+                    help="runs per dask task (default: up to 8, fewer for small campaigns)")
+    mc.add_argument("--out", default="results", type=Path,
+                    help="parent directory of the results (default: %(default)s)")
+    _add_fmu_options(mc)
+    mc.add_argument("--stop-time", type=_number, default=None,
+                    help="override the stop time of every run, s")
+    mc.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    mc.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
+    mc.set_defaults(func=_cmd_montecarlo)
+
+
+def _add_cluster_options(mc):
     where = mc.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_positive_int, default=2,
                        help="worker processes of the local dask cluster, one thread each "
@@ -162,28 +216,19 @@ def build_parser():
                        help="use an existing dask cluster: tcp://HOST:PORT, or tls://HOST:PORT "
                             "for a TLS-secured one (see --tls-*); its workers need this "
                             "package installed, not the FMU files (docs/montecarlo.md)")
-    mc.add_argument("--tls-ca-file", default=None, metavar="PEM",
-                    help="with a tls:// scheduler: the certificate authority (else dask's "
-                         "distributed.comm.tls configuration applies)")
-    mc.add_argument("--tls-cert", default=None, metavar="PEM",
-                    help="with a tls:// scheduler: this client's certificate")
-    mc.add_argument("--tls-key", default=None, metavar="PEM",
-                    help="with a tls:// scheduler: this client's private key")
-    mc.add_argument("--resume", action="store_true",
-                    help="continue the campaign in OUT/<name>_montecarlo: run only the runs "
-                         "not on disk yet (same scenario, FMUs, runs, seed and stop time)")
-    mc.add_argument("--batch-size", type=_positive_int, default=None, metavar="N",
-                    help="runs per dask task (default: up to 8, fewer for small campaigns)")
-    mc.add_argument("--out", default="results", type=Path,
-                    help="parent directory of the results (default: %(default)s)")
-    mc.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
-                    help=_FMU_DIR_HELP)
-    mc.add_argument("--stop-time", type=_number, default=None,
-                    help="override the stop time of every run, s")
-    mc.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
-    mc.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
-    mc.set_defaults(func=_cmd_montecarlo)
+    mc.add_argument("--scheduler-timeout", type=_positive_number, default=None,
+                    metavar="SECONDS",
+                    help="with --scheduler: give up reaching it after SECONDS (default: "
+                         "dask's distributed.comm.timeouts.connect, 30 s)")
+    for option, what in (("--tls-ca-file", "the certificate authority (else dask's "
+                                            "distributed.comm.tls configuration applies)"),
+                         ("--tls-cert", "this client's certificate"),
+                         ("--tls-key", "this client's private key")):
+        mc.add_argument(option, default=None, metavar="PEM",
+                        help=f"with a tls:// scheduler: {what}")
 
+
+def _add_check(sub):
     chk = sub.add_parser(
         "check-fmu", help="check an FMU against a role's interface contract",
         description="Read an FMU's modelDescription.xml and list every departure from the "
@@ -195,6 +240,8 @@ def build_parser():
     chk.add_argument("--role", required=True, choices=ROLES, help="the role it should play")
     chk.set_defaults(func=_cmd_check)
 
+
+def _add_package(sub):
     pkg = sub.add_parser(
         "package-controller", help="package a pythonfmu script as an FMU with the contract's "
                                    "units, and check it",
@@ -203,7 +250,10 @@ def build_parser():
                     "the project's own FMUs are completed: the contract's units on every "
                     "contract variable (pythonfmu's Real() takes none), unit definitions, "
                     "ModelStructure, a default experiment. Then check it against the role's "
-                    "contract. Template: examples/my_controller/ (docs/interface.md). Exit "
+                    "contract; the FMU is written to --dest only if it honours it. Files the "
+                    "script opens at run time go in with --project-file and are opened from "
+                    "the FMU's resources folder (self.resources; docs/interface.md, 'Your "
+                    "own controller'). Template: examples/my_controller/. Exit "
                     "code 0 if it honours the contract, 1 if not, 2 if it cannot be built.",
         epilog="Example: fwmav-cosim package-controller examples/my_controller/MyController.py "
                "--project-file fmus/design/gain_schedule.json --dest examples/my_controller/build")
@@ -213,36 +263,72 @@ def build_parser():
                      help="folder the .fmu is written to (default: the current folder)")
     pkg.add_argument("--project-file", type=Path, action="append", default=[], metavar="FILE",
                      help="a file or folder the script needs at run time, put in the FMU's "
-                          "resources folder (repeat for more)")
+                          "resources folder (repeat for more); the slave opens it as "
+                          "Path(self.resources) / NAME")
     pkg.add_argument("--role", choices=ROLES, default="controller",
                      help="the role the FMU plays (default: %(default)s)")
     pkg.set_defaults(func=_cmd_package)
 
+
+def _add_export(sub):
     ssp = sub.add_parser(
         "export-ssp", help="write a scenario as an SSP 1.0 archive (e.g. for libcosim)",
         description="Write SystemStructure.ssd and resources/<role>.fmu into an SSP archive: "
-                    "components, connectors, connections, the start values as inline "
-                    "parameter bindings, and the default experiment with the step as an OSP "
+                    "components, connectors with their units, connections, every parameter "
+                    "value (the FMUs' own, with the scenario's start values over them) as a "
+                    "parameter set, and the default experiment with the step as an OSP "
                     "fixed-step annotation. The master algorithm, event stepping, outputs "
-                    "and bounds have no SSP equivalent and are not carried.")
+                    "and bounds have no SSP equivalent and are not carried (docs/ssp.md).")
     ssp.add_argument("scenario", help="scenario file or shipped scenario name")
     ssp.add_argument("out", type=Path, help="the .ssp file to write")
-    ssp.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
-                     help=_FMU_DIR_HELP)
+    _add_fmu_options(ssp)
     ssp.add_argument("--step", type=_number, default=None,
                      help="the fixed communication step written to the SSP, s (default: the "
                           "scenario's step; 1e-3 if the scenario uses event stepping, whose "
                           "step is only a cap)")
     ssp.set_defaults(func=_cmd_export)
 
+
+def _add_list(sub):
     lst = sub.add_parser("list", help="list the shipped scenarios",
                          description=f"List the scenarios in {SCENARIO_DIR}.")
     lst.set_defaults(func=_cmd_list)
-    return parser
+
+
+def _add_plot(sub):
+    plot = sub.add_parser(
+        "plot", help="plot variables of a results.csv against time",
+        description="A quick look at a results file (results.csv of 'run'): one panel per "
+                    "VARIABLE against time, labelled with the unit of the file's header.")
+    plot.add_argument("results", type=Path, help="a results.csv")
+    plot.add_argument("variables", nargs="+", metavar="VARIABLE",
+                      help="column names as in the header without the unit, e.g. plant.vx")
+    plot.add_argument("--out", type=Path, default=None,
+                      help="the PNG to write (default: RESULTS_plot.png beside the file)")
+    plot.set_defaults(func=_cmd_plot)
+
+
+def _add_build(sub):
+    # a build tool, like package-controller: the project's design and FMU packaging
+    from fwmav_fmu.builder import add_arguments
+    build = sub.add_parser(
+        "build", help="design the controller and build the FMUs (what build.py does)",
+        description="Stage 1 (design): trim, linearisation, LQR, Floquet analysis -> "
+                    "DEST/design/gain_schedule.json and figures; stage 2 (fmus): the FMUs "
+                    "into DEST. The shipped scenarios then find them (docs/orchestrator.md, "
+                    "'Where the FMUs are found').")
+    add_arguments(build, default_dest=Path("fmus"))
+    build.set_defaults(func=_cmd_build)
+
+
+def _load(args):
+    """The scenario of ``args`` with its --fmu-dir, --fmu and --set (when the command has them)."""
+    return load_scenario(args.scenario, fmu_dir=args.fmu_dir, fmu=getattr(args, "fmu", None),
+                         set_values=getattr(args, "set_values", None))
 
 
 def _cmd_run(args):
-    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    scenario = _load(args)
     scenario = _overrides(scenario, algorithm=args.algorithm, step=args.step,
                           stop_time=args.stop_time, stepping=args.stepping,
                           event_margin=args.event_margin, event_slack=args.event_slack,
@@ -263,6 +349,8 @@ def _cmd_run(args):
             figures.close()
     if not args.quiet:
         m = _metrics.tracking_metrics(result)
+        if m.get("warning"):
+            print(f"warning: {m['warning']}", file=sys.stderr)
         print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "
               f"{result.n_steps} steps, {result.wall_time:.3g} s wall")
         if m.get("max_abs_vx_error") is not None:
@@ -291,7 +379,12 @@ def _resume_command(args):
     import shlex
     words = ["python", "-m", "orchestrator", "montecarlo", str(args.scenario),
              "--out", str(args.out)]
-    for option, value in (("--fmu-dir", args.fmu_dir), ("--stop-time", args.stop_time),
+    for option, values in (("--fmu-dir", args.fmu_dir), ("--fmu", args.fmu),
+                           ("--set", args.set_values)):
+        for value in values or ():
+            words += [option, str(value)]
+    for option, value in (("--stop-time", args.stop_time),
+                          ("--scheduler-timeout", args.scheduler_timeout),
                           ("--scheduler", args.scheduler), ("--tls-ca-file", args.tls_ca_file),
                           ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
         if value is not None:
@@ -305,10 +398,18 @@ def _cmd_montecarlo(args):
     import signal
 
     from .montecarlo import CampaignInterrupted, run_montecarlo, summarize, write_montecarlo
-    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    scenario = _load(args)
+    if scenario.montecarlo is None:
+        raise OrchestratorError(
+            f"{scenario.label}: no [montecarlo] table, so every run would fly the same "
+            "flight; declare the uncertain parameters in [montecarlo.parameters] "
+            "(docs/montecarlo.md; e.g. the shipped montecarlo_hover)")
     if args.stop_time is not None:
         scenario = _overrides(scenario, stop_time=args.stop_time)
     prepared = prepare(scenario)
+    if not args.quiet:
+        for w in prepared[2]:
+            print(f"warning: {w}", file=sys.stderr)
     resume = _resume_command(args)
     tls = dict(tls_ca_file=args.tls_ca_file, tls_cert=args.tls_cert, tls_key=args.tls_key)
 
@@ -322,7 +423,8 @@ def _cmd_montecarlo(args):
         mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
                             scheduler=args.scheduler, progress=False if args.quiet else None,
                             prepared=prepared, out_dir=args.out, resume=args.resume,
-                            resume_command=resume, batch_size=args.batch_size, tls=tls)
+                            resume_command=resume, batch_size=args.batch_size, tls=tls,
+                            connect_timeout=args.scheduler_timeout)
     except CampaignInterrupted as exc:
         print(f"{exc}; resume with:\n  {resume}", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -343,6 +445,12 @@ def _cmd_montecarlo(args):
             if st["n"]:
                 print(f"  {key}: mean {st['mean']:.3g}, std {st['std']:.3g}, p5 {st['p5']:.3g}, "
                       f"p50 {st['p50']:.3g}, p95 {st['p95']:.3g}")
+    single = [r["index"] for r in mc.rows if "single wingbeat-mean sample" in
+              (r.get("message") or "")]
+    if single and not args.quiet:
+        print(f"warning: the tracking metrics of {len(single)} run(s) come from a single "
+              f"wingbeat-mean sample (they count from {_metrics.METRICS_FROM_TIME:g} s after "
+              "the start): a longer --stop-time gives meaningful figures", file=sys.stderr)
     lost = [r for r in mc.rows if r["status"] == "lost"]
     if lost:
         print(f"{len(lost)} run(s) lost with their workers (not written as done); run them "
@@ -375,22 +483,34 @@ def _cmd_check(args):
 
 
 def _cmd_package(args):
-    # a build tool, not part of the master: it uses the project's FMU packaging
+    # a build tool, not part of the master: it uses the project's FMU packaging. The FMU is
+    # built and checked in a scratch folder and reaches --dest only if it honours the role
+    import shutil
+    import tempfile
+
     from fwmav_fmu.slaves.packaging import PackagingError, package_script
-    try:
-        fmu = package_script(args.script, args.dest, role=args.role,
-                             project_files=args.project_file)
-    except PackagingError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    with tempfile.TemporaryDirectory(prefix="fwmav-package-") as scratch:
+        try:
+            built = package_script(args.script, scratch, role=args.role,
+                                   project_files=args.project_file)
+        except PackagingError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        args.fmu = built
+        code = _cmd_check(args)
+        if code != EXIT_OK:
+            print(f"nothing written to {args.dest}", file=sys.stderr)
+            return code
+        args.dest.mkdir(parents=True, exist_ok=True)
+        fmu = args.dest / built.name
+        shutil.move(str(built), fmu)
     print(f"FMU written to {fmu}")
-    args.fmu = fmu
-    return _cmd_check(args)
+    return code
 
 
 def _cmd_export(args):
     from .ssp import export_ssp
-    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir)
+    scenario = _load(args)
     step = args.step
     if step is None and scenario.stepping == "events":
         step = 1e-3
@@ -414,6 +534,26 @@ def _cmd_list(args):
         except Exception as exc:
             desc = f"(unreadable: {exc})"
         print(f"{name:18s} {desc}")
+    return EXIT_OK
+
+
+def _cmd_plot(args):
+    from .plot import plot_results
+    out = plot_results(args.results, args.variables, args.out)
+    print(f"plot written to {out}")
+    return EXIT_OK
+
+
+def _cmd_build(args):
+    from fwmav_fmu.builder import build
+    build(args, prog=f"{_prog()} build")
+    if args.stage in ("all", "fmus"):
+        record = last_build_record()
+        try:
+            record.parent.mkdir(parents=True, exist_ok=True)
+            record.write_text(f"{args.dest.resolve()}\n")
+        except OSError as exc:
+            print(f"warning: could not note the FMU folder in {record}: {exc}", file=sys.stderr)
     return EXIT_OK
 
 

@@ -78,6 +78,13 @@ class RunResult:
         Contract warnings and other notes.
     fmu_guids : dict of str to str
         GUID of each role's FMU.
+    data_notes : list of str
+        ``"<FMU file>: <its description>"`` of each FMU whose modelDescription says it runs
+        on stand-in data (its description mentions "stand-in"): the figures carry it.
+    events : numpy.ndarray or None
+        Per recorded row, True if it is a communication point of the run's own stepping
+        (every row, except the extra ``record_step`` grid points); the metrics use these
+        rows only, so they do not depend on what else is recorded. None: every row.
     """
 
     scenario: object
@@ -92,6 +99,8 @@ class RunResult:
     error: FmuStepError | None = None
     warnings: list = field(default_factory=list)
     fmu_guids: dict = field(default_factory=dict)
+    data_notes: list = field(default_factory=list)
+    events: np.ndarray | None = None
 
     def column(self, name):
         """Values of column ``name`` (``role.variable``), or None if it was not recorded."""
@@ -129,7 +138,7 @@ def prepare(scenario):
     ScenarioError
         If the scenario references variables the FMUs do not have, or has wrong types.
     """
-    mds, warnings = {}, []
+    mds, warnings = {}, list(scenario.command_line.get("notes", []))
     for role, spec in scenario.fmus.items():
         try:
             md = read_model_description(str(spec.path))
@@ -255,7 +264,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
     policy = StepPolicy(scenario)
     exchange = Exchange(instances, scenario.connections, recorded, also_read=policy.also_read)
     bounds = _BoundsCheck(scenario.bounds, recorded)
-    times, rows = [], []
+    times, rows, event_rows = [], [], []
     status, message, error, n_steps, t = "completed", "", None, 0, scenario.start_time
     wall0 = _time.perf_counter()
     bar = None
@@ -263,6 +272,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
         _initialise(scenario, order, exchange)
         rows.append(exchange.row())
         times.append(t)
+        event_rows.append(True)
         bar = _progress_bar(scenario, progress)
         reason = bounds(t, rows[-1])
         while reason is None and t < scenario.stop_time:
@@ -271,6 +281,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
             n_steps, t = n_steps + 1, t_next
             rows.append(exchange.row())
             times.append(t)
+            event_rows.append(not policy.last_was_record_point)
             if bar is not None:
                 bar.update(times[-1] - times[-2])
             reason = bounds(t, rows[-1])
@@ -291,7 +302,16 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
                             for r, v in (c.split(".") for c in recorded)],
                      time=np.array(times), data=data, status=status, message=message,
                      n_steps=n_steps, wall_time=_time.perf_counter() - wall0, error=error,
-                     warnings=warnings, fmu_guids={r: md.guid for r, md in mds.items()})
+                     warnings=warnings, fmu_guids={r: md.guid for r, md in mds.items()},
+                     data_notes=stand_in_notes(scenario, mds),
+                     events=np.array(event_rows[:len(times)], dtype=bool))
+
+
+def stand_in_notes(scenario, model_descriptions):
+    """``"<FMU file>: <description>"`` of every FMU whose description mentions stand-in data."""
+    return [f"{scenario.fmus[r].path.name}: {md.description}"
+            for r, md in model_descriptions.items()
+            if md.description and "stand-in" in md.description.lower()]
 
 
 def _progress_bar(scenario, enabled):

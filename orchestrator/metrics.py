@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 __all__ = ["METRICS_FROM_TIME", "chi_reference", "wingbeat_average", "tracking_signals",
+           "event_signals",
            "tracking_errors", "tracking_metrics", "DEFAULT_VX_TOLERANCE", "wind_role",
            "has_disturbance", "gust_window", "recovery_time", "disturbance_metrics"]
 
@@ -128,6 +129,17 @@ def tracking_signals(result):
     return dict(time=t, vx=vx, vz=vz, chi=chi, vx_ref=vx_ref, chi_ref=chi_ref, source=source)
 
 
+def event_signals(result):
+    """:func:`tracking_signals` at the rows of the run's own communication points only
+    (``result.events``): the metrics' samples, the same whatever ``record_step`` added."""
+    sig = tracking_signals(result)
+    events = getattr(result, "events", None)
+    if sig is None or events is None or len(events) != len(result.time) or events.all():
+        return sig
+    return {k: (v[events] if isinstance(v, np.ndarray) and len(v) == len(events) else v)
+            for k, v in sig.items()}
+
+
 def tracking_errors(sig):
     """The tracking errors of :func:`tracking_signals`: (t, vx - vx_ref [m/s], vz [m/s],
     chi - chi_ref [deg]), NaN where the signals are not wingbeat means yet."""
@@ -154,24 +166,32 @@ def tracking_metrics(result, from_time=None):
     -------
     dict
         ``max_abs_vx_error``, ``rms_vx_error`` (m/s), ``max_abs_vz``, ``rms_vz`` (m/s),
-        ``max_abs_chi_error_deg``, ``rms_chi_error_deg`` (deg), ``from_time`` and ``source``;
-        the metric values are None when there are no samples after ``from_time``.
+        ``max_abs_chi_error_deg``, ``rms_chi_error_deg`` (deg), ``from_time``, ``source``,
+        ``n_samples`` (the wingbeat-mean samples they come from: the run's own communication
+        points at t >= from_time, never the extra ``record_step`` points) and ``warning``
+        (None, or why the figures mean little: a single sample); the metric values are
+        None when there are no samples after ``from_time``.
     """
     if from_time is None:
         from_time = result.scenario.start_time + METRICS_FROM_TIME
-    sig = tracking_signals(result)
+    sig = event_signals(result)
     keys = ["max_abs_vx_error", "rms_vx_error", "max_abs_vz", "rms_vz",
             "max_abs_chi_error_deg", "rms_chi_error_deg"]
     metrics = dict.fromkeys(keys)
-    metrics["from_time"] = from_time
+    metrics.update(from_time=from_time, n_samples=0, warning=None)
     if sig is None:
         metrics["source"] = "not available (plant velocities not recorded)"
         return metrics
     metrics["source"] = sig["source"]
     t, ev, ez, ec = tracking_errors(sig)
     sel = (t >= from_time) & np.isfinite(ev) & np.isfinite(ez) & np.isfinite(ec)
+    metrics["n_samples"] = int(np.count_nonzero(sel))
     if not np.any(sel):
         return metrics
+    if metrics["n_samples"] == 1:
+        metrics["warning"] = (f"the tracking metrics come from a single wingbeat-mean sample "
+                              f"(t = {float(t[sel][0]):.6g} s; they count from t >= "
+                              f"{from_time:g} s): a longer run gives meaningful figures")
     ts = t[sel]
     for name, e in (("vx_error", ev), ("vz", ez), ("chi_error_deg", ec)):
         es = e[sel]
@@ -310,7 +330,7 @@ def disturbance_metrics(result, tolerance=None):
                peak_vz=None, peak_vz_time=None, peak_chi_error_deg=None,
                peak_chi_error_deg_time=None, pre_gust_max_abs_vx_error=None,
                recovery_time_after_start=None, recovery_time_after_end=None, note="")
-    sig = tracking_signals(result)
+    sig = event_signals(result)
     if sig is None or start is None:
         out["note"] = "no gust found" if sig is not None else "plant velocities not recorded"
         return out

@@ -36,7 +36,7 @@ import numpy as np
 
 from .errors import OrchestratorError, ScenarioError
 from .montecarlo_store import METRIC_UNITS
-from .scenario import Checker, effective_start
+from .scenario import Checker, effective_start, require_in_range, variable_range
 
 __all__ = ["DISTRIBUTIONS", "MonteCarloParameter", "MonteCarloPlan", "MonteCarloResult",
            "CampaignInterrupted", "parse_montecarlo", "sample", "scenario_for_run", "run_one",
@@ -279,6 +279,24 @@ def sample(plan, runs, seed=None):
     return out
 
 
+def require_samples_in_range(scenario, plan, samples, model_descriptions):
+    """Every sampled value within its variable's modelDescription min and max, checked
+    like a scenario's start value (:func:`scenario.require_in_range`) before anything runs:
+    the first run whose value is outside is named."""
+    check = Checker(scenario.label)
+    for j, p in enumerate(plan.parameters):
+        role, var = p.name.split(".")
+        variable = {v.name: v for v in model_descriptions[role].modelVariables}[var]
+        low, high = variable_range(variable)
+        column = samples[:, j]
+        bad = np.flatnonzero((column < low if low is not None else False) |
+                             (column > high if high is not None else False))
+        if len(bad):
+            require_in_range(check, f'montecarlo.parameters."{p.name}" (run {bad[0]} of '
+                             f'{len(column)}; narrow the distribution)', p.name,
+                             float(column[bad[0]]), variable)
+
+
 def scenario_for_run(scenario, names, values):
     """The scenario with the sampled start values (they replace any ``start`` or
     ``perturb`` entry of the same variable)."""
@@ -353,6 +371,8 @@ def run_one(index, scenario, names, values, prepared=None, instances=None):
                    failed_fmu=result.error.role if result.error is not None else "")
         m = tracking_metrics(result)
         metrics.update({k: m.get(k) for k in METRIC_KEYS})
+        if m.get("warning") and not row["message"]:
+            row["message"] = _short(f"warning: {m['warning']}")
         if gust:
             d = disturbance_metrics(result)
             metrics.update({k: d.get(k) for k in DISTURBANCE_KEYS})
@@ -563,7 +583,8 @@ def _stored_campaign(out_dir, name):
 
 def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, client=None,
                    progress=None, prepared=None, out_dir=None, resume=False,
-                   resume_command=None, batch_size=None, tls=None, flush_seconds=1.0):
+                   resume_command=None, batch_size=None, tls=None, flush_seconds=1.0,
+                   connect_timeout=None):
     """Run a Monte Carlo campaign, writing each batch of finished runs to disk.
 
     Parameters
@@ -600,6 +621,8 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
         (:func:`orchestrator.montecarlo_cluster.open_client`).
     flush_seconds : float, optional
         Finished runs wait at most about this long in memory before they are written.
+    connect_timeout : float, optional
+        Seconds to reach ``scheduler`` (``--scheduler-timeout``); None: dask's default.
 
     Returns
     -------
@@ -643,6 +666,7 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
                                    not isinstance(batch_size, int) or batch_size < 1):
         raise OrchestratorError(f"batch_size = {batch_size!r}: must be an integer >= 1")
     samples = sample(plan, runs, seed)
+    require_samples_in_range(scenario, plan, samples, mds)
     bundle = CampaignBundle.from_scenario(scenario, plan.names,
                                           hashlib.sha256(samples.tobytes()).hexdigest())
     gust = _has_gust(scenario)
@@ -677,7 +701,8 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
         try:
             if todo:
                 if own:
-                    client, cluster = open_client(workers, scheduler, **(tls or {}))
+                    client, cluster = open_client(workers, scheduler, **(tls or {}),
+                                                  connect_timeout=connect_timeout)
                 store.begin()               # nothing is written before the cluster is there
                 n_workers, threads, _ = cluster_threads(client)
                 client.register_plugin(BundlePlugin(bundle), name=bundle.plugin_name)
@@ -802,6 +827,16 @@ def write_montecarlo(mc, out_dir, plots=True):
         _plot(mc, target)
     return target
 
+def column_label(mc, name):
+    """``name [unit]`` with the unit of the campaign's table (schema field metadata)."""
+    unit = METRIC_UNITS.get(name, "")
+    schema = getattr(mc, "schema", None)
+    if schema is not None and name in schema.names:
+        meta = schema.field(name).metadata or {}
+        unit = meta.get(b"unit", unit.encode()).decode() or unit
+    return f"{name} [{unit}]" if unit else name
+
+
 def _plot(mc, target):
     import matplotlib
     matplotlib.use("Agg")
@@ -815,7 +850,8 @@ def _plot(mc, target):
         v = [r.get(k) for r in ok if r.get(k) is not None and math.isfinite(r.get(k))]
         if v:
             ax.hist(v, bins=max(5, min(30, len(v) // 2)), color="C0", alpha=0.8)
-        ax.set_title(k, fontsize=9)
+        ax.set_title(column_label(mc, k), fontsize=9)
+        ax.set_xlabel(column_label(mc, k), fontsize=8)
         ax.set_ylabel("runs")
     for ax in list(axes.flat)[len(keys):]:
         ax.axis("off")
@@ -839,9 +875,9 @@ def _plot(mc, target):
                 if pts:
                     ax.scatter(*zip(*pts), s=10, color=color, label=status)
             if i == len(ys) - 1:
-                ax.set_xlabel(name, fontsize=9)
+                ax.set_xlabel(column_label(mc, name), fontsize=9)
             if j == 0:
-                ax.set_ylabel(y, fontsize=9)
+                ax.set_ylabel(column_label(mc, y), fontsize=9)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{mc.scenario.name}: metrics vs sampled parameters")
     fig.tight_layout()

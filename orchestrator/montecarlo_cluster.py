@@ -263,7 +263,9 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
         return client, cluster
     address = check_address(scheduler)
     security = _security(address, tls_ca_file, tls_cert, tls_key)
+    option = "--scheduler-timeout"
     if connect_timeout is None:
+        option = "dask's distributed.comm.timeouts.connect; change it with --scheduler-timeout"
         import dask
         from dask.utils import parse_timedelta
         connect_timeout = parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"),
@@ -274,8 +276,8 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
         tls = " (tls://: give --tls-ca-file, --tls-cert and --tls-key, or dask's " \
               "distributed.comm.tls configuration)" if address.startswith("tls://") else ""
         raise OrchestratorError(f"cannot connect to the dask scheduler at {address} within "
-                                f"{connect_timeout:g} s{tls}: {type(exc).__name__}: "
-                                f"{exc}") from None
+                                f"{connect_timeout:g} s ({option}){tls}: "
+                                f"{type(exc).__name__}: {exc}") from None
     try:
         try:
             client.wait_for_workers(1, timeout=workers_timeout)

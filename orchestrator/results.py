@@ -27,7 +27,9 @@ def summary(result):
         real_time_factor=(simulated / result.wall_time) if result.wall_time > 0 else None,
         fmus={r: dict(path=str(s.path), guid=result.fmu_guids.get(r))
               for r, s in sc.fmus.items()},
+        command_line={k: v for k, v in sc.command_line.items() if k in ("fmu", "set")},
         warnings=list(result.warnings),
+        data=list(getattr(result, "data_notes", [])),
         metrics=tracking_metrics(result),
     )
     if has_disturbance(sc):
@@ -48,6 +50,22 @@ def _json_safe(obj):
     return obj
 
 
+RUN_FILES = ("results.csv", "summary.json", "controls.png", "tracking.png",
+             "results_plot.png")
+"""The files a run (and ``plot`` of its results.csv) writes into its folder."""
+
+
+def remove_run_files(folder):
+    """Remove an earlier run's files (:data:`RUN_FILES`) from ``folder``, so that it holds
+    one run only: a run that writes no figure (it failed before its second sample, or
+    ``--no-plots``) leaves none of the earlier run's behind."""
+    for name in RUN_FILES:
+        try:
+            (Path(folder) / name).unlink()
+        except FileNotFoundError:
+            pass
+
+
 def write_results(result, out_dir, plots=True, figures=None):
     """Write ``<out_dir>/<scenario>/results.csv``, ``summary.json`` and the figures.
 
@@ -65,10 +83,12 @@ def write_results(result, out_dir, plots=True, figures=None):
     Returns
     -------
     pathlib.Path
-        The scenario's result directory.
+        The scenario's result directory, holding this run's files only (an earlier run's
+        :data:`RUN_FILES` are removed first).
     """
     target = Path(out_dir) / result.scenario.name
     target.mkdir(parents=True, exist_ok=True)
+    remove_run_files(target)
     header = ",".join(["time [s]"] + [f"{c} [{u}]" if u else c
                                       for c, u in zip(result.columns, result.units)])
     table = np.column_stack([result.time, result.data]) if len(result.time) else \
@@ -91,6 +111,15 @@ def _figure(**kwargs):
     to measure it: half the drawing time)."""
     from matplotlib.figure import Figure
     return Figure(**kwargs)
+
+
+def _label_data(fig, result):
+    """The "stand-in data" label of the FMUs that say so (``result.data_notes``), at the
+    foot of a figure, as the design figures carry it."""
+    notes = getattr(result, "data_notes", [])
+    if notes:
+        fig.text(0.5, 0.005, "; ".join(notes), ha="center", va="bottom", fontsize=6,
+                 color="C3", wrap=True)
 
 
 def plot_controls(result, path):
@@ -118,7 +147,8 @@ def plot_controls(result, path):
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(f"{result.scenario.name}: wing kinematics commands ({result.status})")
-    fig.subplots_adjust(left=0.13, right=0.97, top=0.94, bottom=0.08, hspace=0.12)
+    fig.subplots_adjust(left=0.13, right=0.97, top=0.94, bottom=0.09, hspace=0.12)
+    _label_data(fig, result)
     fig.savefig(path, dpi=120)
 
 
@@ -142,13 +172,15 @@ def plot_tracking(result, path):
     instantaneous = sc.stepping != "events" or sc.record_step
     if sig is not None:
         if instantaneous:
-            for name, color in (("plant.vx", "C0"), ("plant.vz", "C1")):
+            for name, color, label in (("plant.vx", "C0", r"$v_x$"), ("plant.vz", "C1", r"$v_z$")):
                 y = result.column(name)
                 if y is not None:
-                    ax1.plot(t, y, color=color, lw=0.5, alpha=0.4)
+                    ax1.plot(t, y, color=color, lw=0.5, alpha=0.4,
+                             label=f"{label} within the wingbeat")
             chi = result.column("plant.chi")
             if chi is not None:
-                ax2.plot(t, np.degrees(chi), color="C0", lw=0.5, alpha=0.4)
+                ax2.plot(t, np.degrees(chi), color="C0", lw=0.5, alpha=0.4,
+                         label=r"$\chi$ within the wingbeat")
         ax1.plot(t, sig["vx"], color="C0", lw=1.6, label=r"$v_x$ (wingbeat mean)")
         ax1.plot(t, sig["vx_ref"], "k--", lw=1.0, label=r"$v_{x,ref}$")
         ax1.plot(t, sig["vz"], color="C1", lw=1.6, label=r"$v_z$ (wingbeat mean)")
@@ -163,5 +195,6 @@ def plot_tracking(result, path):
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
     ax1.set_title(f"{result.scenario.name}: tracking ({result.status})")
-    fig.subplots_adjust(left=0.12, right=0.97, top=0.94, bottom=0.09, hspace=0.1)
+    fig.subplots_adjust(left=0.12, right=0.97, top=0.94, bottom=0.1, hspace=0.1)
+    _label_data(fig, result)
     fig.savefig(path, dpi=120)

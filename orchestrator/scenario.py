@@ -74,7 +74,9 @@ __all__ = [
     "require_controller_in_loop",
     "require_bounds_plant", "require_inputs_connected_once", "require_disturbance_window",
     "resolve_scenario_path", "list_scenarios", "load_scenario", "with_overrides",
-    "validate_against_fmus", "effective_start", "closest",
+    "validate_against_fmus", "effective_start", "closest", "require_in_range",
+    "variable_range", "fmu_search_path", "last_build_record", "FMU_DIR_ENV", "BUILD_HINT",
+    "parse_assignment", "parse_value", "command_line_names",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -189,7 +191,10 @@ class Scenario:
     record_step : float or None
         With event stepping: also record (and communicate) on the grid start_time + k
         record_step, s, so the figures show the instantaneous signals within each wingbeat
-        (the controller still acts at its half-wingbeat events); None: at the events only.
+        (the controller still acts at its half-wingbeat events); None: at the events only.    command_line : dict
+        What the command line changed: ``{"fmu": {role: path}, "set": {"role.var": value}}``
+        (``--fmu``, ``--set``; empty if nothing); messages name the option, summary.json
+        shows it.
     """
 
     name: str
@@ -209,6 +214,7 @@ class Scenario:
     disturbance: dict | None = None
     montecarlo: dict | None = None
     record_step: float | None = None
+    command_line: dict = field(default_factory=dict)
 
     @property
     def label(self):
@@ -571,27 +577,62 @@ def _check_role(check, name, spec, where):
 
 def _fmu_dirs(fmu_dir):
     if fmu_dir is None:
-        return None
+        return []
     if isinstance(fmu_dir, (str, Path)):
         return [Path(fmu_dir)]
     return [Path(d) for d in fmu_dir]
 
 
-def _find_fmu(check, where, rel, base, fmu_dir):
-    """Resolve ``path`` relative to the scenario file, or by file name in the --fmu-dir
-    folders (the first folder that has it)."""
-    dirs = _fmu_dirs(fmu_dir)
-    if not dirs:
-        candidates = [base / rel]
-        how = f"relative to {base}"
-    else:
-        candidates = [d / Path(rel).name for d in dirs]
-        how = "by file name in --fmu-dir " + ", ".join(str(d) for d in dirs)
-    for candidate in candidates:
+FMU_DIR_ENV = "FWMAV_FMU_DIR"
+"""str: the environment variable naming a folder of FMUs (the fifth place looked in)."""
+
+
+def last_build_record():
+    """pathlib.Path: the file in which ``fwmav-cosim build`` notes the folder it wrote
+    (``$XDG_CACHE_HOME/fwmav-cosim/last_build`` or ``~/.cache/fwmav-cosim/last_build``)."""
+    import os
+    cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(cache) / "fwmav-cosim" / "last_build"
+
+
+def fmu_search_path(base, fmu_dir=None):
+    """Where an FMU named in a scenario is looked for, in order (docs/orchestrator.md,
+    "Where the FMUs are found"): each ``--fmu-dir``, the scenario's own path (relative to
+    its file: ``base``), ``./fmus``, ``$FWMAV_FMU_DIR``, the folder ``fwmav-cosim build``
+    wrote last. Returns (how, folder or None) pairs; None means "the path as written"."""
+    import os
+    places = [(f"--fmu-dir {d}", d) for d in _fmu_dirs(fmu_dir)]
+    places.append((f"the scenario's path (relative to {base})", None))
+    places.append(("./fmus", Path.cwd() / "fmus"))
+    if os.environ.get(FMU_DIR_ENV):
+        places.append((f"${FMU_DIR_ENV}", Path(os.environ[FMU_DIR_ENV])))
+    try:
+        last = last_build_record().read_text().strip()
+    except OSError:
+        last = ""
+    if last:
+        places.append((f"where 'build' wrote last ({last_build_record()})", Path(last)))
+    return places
+
+
+BUILD_HINT = ("build them with 'fwmav-cosim build' (writes ./fmus; --dest DIR for another "
+              "folder), or point to them with --fmu-dir DIR, --fmu ROLE=PATH or "
+              f"${FMU_DIR_ENV}")
+
+
+def _find_fmu(check, where, rel, base, fmu_dir, used=None):
+    """Resolve ``path`` along :func:`fmu_search_path`: the first place that has it.
+    ``used`` (a dict) collects which ``--fmu-dir`` supplied which file."""
+    tried = []
+    for how, folder in fmu_search_path(base, fmu_dir):
+        candidate = (base / rel) if folder is None else folder / Path(rel).name
         if candidate.resolve().is_file():
+            if used is not None and how.startswith("--fmu-dir"):
+                used.setdefault(how, []).append(Path(rel).name)
             return candidate.resolve()
-    tried = ", ".join(str(c.resolve()) for c in candidates)
-    check.fail(f"{where}.path = {rel!r}: FMU file not found (looked {how}: {tried})")
+        tried.append(f"{how}: {candidate.resolve()}")
+    check.fail(f"{where}.path = {rel!r}: FMU file not found (looked in order at "
+               f"{'; '.join(tried)}); {BUILD_HINT}")
 
 
 def _read_start(check, spec, where):
@@ -616,8 +657,8 @@ def _read_perturb(check, spec, where, start):
     return {var: float(value) for var, value in perturb.items()}
 
 
-def _read_fmu(check, role, spec, base, fmu_dir):
-    """One ``[fmus.<role>]`` table."""
+def _read_fmu(check, role, spec, base, fmu_dir, given=None, used=None):
+    """One ``[fmus.<role>]`` table; ``given`` is the ``--fmu`` path for this role."""
     where = f"fmus.{role}"
     if not _ROLE_RE.match(role):
         check.fail(f"[{where}]: role names must be identifiers")
@@ -626,17 +667,78 @@ def _read_fmu(check, role, spec, base, fmu_dir):
     check.unknown_keys(spec, _FMU_KEYS, where)
     _check_role(check, role, spec, where)
     rel = check.string(spec, "path", where, required=True)
-    path = _find_fmu(check, where, rel, base, fmu_dir)
+    path = _given_fmu(check, role, given) if given is not None else \
+        _find_fmu(check, where, rel, base, fmu_dir, used)
     start = _read_start(check, spec, where)
     return FmuSpec(role, path, start, _read_perturb(check, spec, where, start))
 
 
-def _read_fmus(check, doc, base, fmu_dir):
+def _given_fmu(check, role, path):
+    """The FMU file ``--fmu ROLE=PATH`` names (relative to the current folder)."""
+    path = Path(path)
+    if path.suffix != ".fmu" or not path.is_file():
+        check.fail(f"--fmu {role}={str(path)!r}: FMU file not found (a .fmu file, relative "
+                   f"to the current folder {Path.cwd()})")
+    return path.resolve()
+
+
+def _read_fmus(check, doc, base, fmu_dir, fmu_paths, used):
     fmus_doc = doc.get("fmus")
     if not isinstance(fmus_doc, dict) or not fmus_doc:
         check.fail("missing required table [fmus] with at least one [fmus.<role>] "
                    f"(contract roles: {', '.join(CONTRACT)})")
-    return {role: _read_fmu(check, role, spec, base, fmu_dir) for role, spec in fmus_doc.items()}
+    for role, path in fmu_paths.items():
+        check.role(role, fmus_doc, "--fmu", f"{role}={path}")
+    return {role: _read_fmu(check, role, spec, base, fmu_dir, fmu_paths.get(role), used)
+            for role, spec in fmus_doc.items()}
+
+
+def parse_assignment(check, text, option, separator="="):
+    """``"NAME=VALUE"`` of a command-line option, split in two; fails naming the option."""
+    if not isinstance(text, str) or separator not in text or not text.split(separator)[0]:
+        check.fail(f"{option} {text!r}: must be NAME{separator}VALUE")
+    name, value = text.split(separator, 1)
+    return name.strip(), value.strip()
+
+
+def parse_value(text):
+    """A ``--set`` value as a scenario file would give it: a TOML literal (1e3, 64, true,
+    'text'), else the text itself (a String such as ``0:0, 2:1``)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _apply_set(check, fmus, assignments):
+    """``--set ROLE.VARIABLE=VALUE``: the start values, over those of the file (and in place
+    of a ``perturb`` of the same variable)."""
+    values = {}
+    for text in assignments:
+        ref, raw = parse_assignment(check, text, "--set")
+        role, var = check.reference(ref, f"--set {text!r}: the name")
+        check.role(role, fmus, "--set", text)
+        value = parse_value(raw)
+        if not isinstance(value, (bool, int, float, str)):
+            check.fail(f"--set {ref} = {raw!r}: must be a number, true/false or a string")
+        values[f"{role}.{var}"] = value
+    for ref, value in values.items():
+        role, var = ref.split(".")
+        spec = fmus[role]
+        fmus[role] = dataclasses.replace(
+            spec, start={**spec.start, var: value},
+            perturb={k: v for k, v in spec.perturb.items() if k != var})
+    return values
+
+
+def command_line_names(command_line):
+    """How fields changed on the command line are named in messages
+    (:class:`Checker` ``names``): ``fmus.plant.start.mass`` -> ``--set plant.mass``."""
+    names = {}
+    for ref in (command_line or {}).get("set", {}):
+        role, var = ref.split(".")
+        names[f"fmus.{role}.start.{var}"] = f"--set {ref}"
+    return names
 
 
 def _read_connection(check, i, conn, fmus):
@@ -734,7 +836,7 @@ def _read_toml(path):
         raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
 
 
-def load_scenario(path, fmu_dir=None):
+def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
     """Read and validate a scenario file (without opening the FMUs).
 
     Parameters
@@ -742,9 +844,15 @@ def load_scenario(path, fmu_dir=None):
     path : str or pathlib.Path
         A ``.toml`` file, or a shipped scenario's name (see :func:`resolve_scenario_path`).
     fmu_dir : str, pathlib.Path or list of them, optional
-        If given, every FMU is looked up by the file name of its path in these folders, the
-        first that has it, instead of relative to the scenario file. None means paths are
-        relative to the scenario file.
+        Folders in which every FMU is looked up by the file name of its path, before the
+        other places of :func:`fmu_search_path` (the scenario's own path, ``./fmus``,
+        ``$FWMAV_FMU_DIR``, where ``build`` wrote last). None: only those.
+    fmu : dict of str to path, or list of "ROLE=PATH" str, optional
+        The FMU file of a role (``--fmu``), in place of the scenario's.
+    set_values : list of str, optional
+        ``"ROLE.VARIABLE=VALUE"`` start values (``--set``), over the file's; checked with
+        the file's rules (and, by :func:`validate_against_fmus`, against the FMUs: unknown
+        variable, type, range), messages naming ``--set ROLE.VARIABLE``.
 
     Returns
     -------
@@ -764,7 +872,22 @@ def load_scenario(path, fmu_dir=None):
     description = check.string(doc, "description", default="")
     settings = _read_settings(check, doc)
     default_connections = check.boolean(doc, "default_connections", default=True)
-    fmus = _read_fmus(check, doc, path.parent, fmu_dir)
+    fmu_paths = _fmu_paths(check, fmu)
+    used = {}
+    fmus = _read_fmus(check, doc, path.parent, fmu_dir, fmu_paths, used)
+    command_line = {}
+    if fmu_paths:
+        command_line["fmu"] = {r: str(fmus[r].path) for r in fmu_paths}
+    if set_values:
+        command_line["set"] = _apply_set(check, fmus, set_values)
+    unused = [how for how, _ in fmu_search_path(path.parent, fmu_dir)
+              if how.startswith("--fmu-dir") and how not in used]
+    if unused:
+        command_line["notes"] = [
+            f"{how}: none of the scenario's FMU files "
+            f"({', '.join(sorted({s.path.name for s in fmus.values()}))}) is in it, so it "
+            "changes nothing (FMUs are found by file name); name one role's FMU with "
+            "--fmu ROLE=PATH" for how in unused]
     require_event_plant(check, settings["stepping"], fmus)
     require_controller_in_loop(check, fmus, default_connections)
     connections = _read_connections(check, doc, fmus, default_connections)
@@ -774,7 +897,17 @@ def load_scenario(path, fmu_dir=None):
     montecarlo = _read_montecarlo(check, doc)
     return Scenario(name=name, source=path, fmus=fmus, connections=connections,
                     outputs=outputs, bounds=bounds, description=description,
-                    disturbance=disturbance, montecarlo=montecarlo, **settings)
+                    disturbance=disturbance, montecarlo=montecarlo,
+                    command_line=command_line, **settings)
+
+
+def _fmu_paths(check, fmu):
+    """``--fmu`` as a dict role -> path (from a dict or a list of "ROLE=PATH")."""
+    if fmu is None:
+        return {}
+    if isinstance(fmu, dict):
+        return dict(fmu)
+    return dict(parse_assignment(check, text, "--fmu") for text in fmu)
 
 
 OVERRIDABLE = ("algorithm", "stepping", "step", "stop_time", "event_margin", "event_slack",
@@ -858,15 +991,49 @@ class _Variables:
 
 def _check_start_values(check, lookup, role, spec):
     for var, value in spec.start.items():
-        v = lookup(role, var, f"fmus.{role}.start.{var}", value)
+        name = check.name(var, f"fmus.{role}.start")
+        v = lookup(role, var, name, value)
         if v.causality in ("output", "local", "independent") or v.variability == "constant":
-            check.fail(f"fmus.{role}.start.{var} = {value!r}: '{role}.{var}' is a "
+            check.fail(f"{name} = {value!r}: '{role}.{var}' is a "
                        f"{v.variability} {v.causality} and cannot be given a start value "
                        "(only parameters and inputs can)")
         if not _value_matches(value, v.type):
-            check.fail(f"fmus.{role}.start.{var} = {value!r}: '{role}.{var}' is declared "
+            check.fail(f"{name} = {value!r}: '{role}.{var}' is declared "
                        f"{v.type} in the modelDescription, so the value must be "
                        f"{_PY_TYPES.get(v.type, ((), 'of type ' + v.type))[1]}")
+        require_in_range(check, name, f"{role}.{var}", value, v)
+
+
+def variable_range(variable):
+    """(min, max) a model variable declares in its modelDescription, each None if absent."""
+    def number(text):
+        return None if text is None else float(text)
+    return number(getattr(variable, "min", None)), number(getattr(variable, "max", None))
+
+
+def require_in_range(check, name, ref, value, variable):
+    """A start value within the variable's modelDescription ``min`` and ``max``.
+
+    Parameters
+    ----------
+    check : Checker or str
+    name : str
+        The field shown (``fmus.plant.start.mass``, ``--set plant.mass``, a Monte Carlo
+        parameter).
+    ref : str
+        ``role.variable``.
+    value : float or int
+    variable : fmpy ModelVariable
+    """
+    check = Checker.of(check)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return
+    low, high = variable_range(variable)
+    if (low is not None and not value >= low) or (high is not None and not value <= high):
+        unit = f" {variable.unit}" if getattr(variable, "unit", None) else ""
+        shown = f"[{'-inf' if low is None else repr(low)}, {'inf' if high is None else repr(high)}]"
+        check.fail(f"{name} = {value!r}: {ref} is outside its range {shown}{unit} (the "
+                   "modelDescription's min and max; docs/interface.md, \"Parameter ranges\")")
 
 
 def _check_perturbations(check, lookup, role, spec):
@@ -879,6 +1046,9 @@ def _check_perturbations(check, lookup, role, spec):
         if v.start is None:
             check.fail(f"fmus.{role}.perturb.{var}: '{role}.{var}' declares no start "
                        f"value to perturb; use fmus.{role}.start instead")
+        base = float(v.start)
+        require_in_range(check, f"fmus.{role}.perturb.{var}", f"{role}.{var}",
+                         base + value if v.type == "Real" else int(round(base + value)), v)
 
 
 def _check_connection(check, lookup, conn):
@@ -939,7 +1109,7 @@ def validate_against_fmus(scenario, model_descriptions):
         match the variable's declared type, a start value on an output, or a connection
         from a non-output / to a non-input / between different types.
     """
-    check = Checker(scenario.label)
+    check = Checker(scenario.label, command_line_names(scenario.command_line))
     lookup = _Variables(check, scenario, model_descriptions)
     for role, spec in scenario.fmus.items():
         _check_start_values(check, lookup, role, spec)

@@ -23,9 +23,10 @@ next H is computed with the f the plant will fly.
 
 ``record_step`` (event stepping only) adds communication points on a fixed grid
 t0 + k record_step, so the instantaneous outputs are recorded within the wingbeat (the
-paper's Fig. 6). The controller still acts at its half-wingbeat events: it updates when psi
-has passed a multiple of pi, and a grid point cut into an event step only shortens it (the
-next step is computed from there and still ends just past the crossing).
+paper's Fig. 6). The controller still acts at its half-wingbeat events, at the very instants
+it would without ``record_step``: an event step's end is computed where the step starts, and
+the grid points cut into it end where it would have (nothing between them changes psi's
+rate: f changes only at the controller's updates).
 
 The same crossing formula is ``fwmav_fmu.plant.Plant.time_to_next_crossing`` on the physics
 side (the orchestrator imports nothing from ``fwmav_fmu``); a test checks they agree.
@@ -98,6 +99,10 @@ class StepPolicy:
         self.also_read = EVENT_READS if self.events else {}
         self.record_step = scenario.record_step if self.events else None
         self._settle = False
+        self._target, self._crossing, self._target_settle = None, None, False
+        self.last_was_record_point = False
+        """bool: the last :meth:`next_time` was a ``record_step`` grid point cut into an
+        event step (recorded, but not a point the run's own stepping would have)."""
         t0, step, stop = scenario.start_time, scenario.step, scenario.stop_time
         self._n_fixed = max(1, int(round((stop - t0) / step)))
         if t0 + self._n_fixed * step < stop - 1e-9 * step:
@@ -106,9 +111,32 @@ class StepPolicy:
     def next_time(self, t, n_steps, exchange):
         """The communication point after ``t``, ``n_steps`` steps having been taken."""
         sc = self.scenario
+        self.last_was_record_point = False
         if not self.events:
             t_next = min(sc.start_time + (n_steps + 1) * sc.step, sc.stop_time)
             return sc.stop_time if n_steps + 1 >= self._n_fixed else t_next
+        if self._target is None:
+            self._target, self._crossing, self._target_settle = self._event_target(t, exchange)
+        t_next, settle = self._target, self._target_settle
+        if self.record_step:
+            grid = sc.start_time + (math.floor((t - sc.start_time) / self.record_step + 1e-9) + 1) \
+                * self.record_step
+            # only before the crossing: a point between the crossing and the step's end
+            # (the slack) would let the controller act there, earlier than without it
+            if grid < t_next - 1e-12 and grid < self._crossing:
+                # a recording point cut into the event step; the step still ends where it
+                # would without it (the target was computed at the step's start, and nothing
+                # between changes psi's rate), so the controller acts at the same instants
+                self.last_was_record_point = grid < sc.stop_time
+                return min(grid, sc.stop_time)
+        self._target = None
+        self._settle = settle
+        return sc.stop_time if t_next > sc.stop_time - sc.event_margin else t_next
+
+    def _event_target(self, t, exchange):
+        """Where the event step that starts at ``t`` ends, when psi crosses k pi in it (its
+        end if it has no crossing), and the next settle flag."""
+        sc = self.scenario
         psi = exchange.output("plant", "psi")
         f = exchange.input("plant", "f")
         settle = self._settle
@@ -119,14 +147,8 @@ class StepPolicy:
             settle = not settle and h < sc.step
         else:
             h = event_step(psi, f, sc.step, sc.event_margin, sc.event_slack)
-        t_next = t + h
-        if self.record_step:
-            grid = sc.start_time + (math.floor((t - sc.start_time) / self.record_step + 1e-9) + 1) \
-                * self.record_step
-            if grid < t_next - 1e-12:
-                return min(grid, sc.stop_time)      # a recording point: the event step waits
-        self._settle = settle
-        return sc.stop_time if t_next > sc.stop_time - sc.event_margin else t_next
+        crossing = t + event_step(psi, f, math.inf, 0.0) if f > 0 else t + h
+        return t + h, min(crossing, t + h), settle
 
     def advance(self, order, exchange, t, h):
         """Step every instance of ``order`` over [t, t + h] and exchange, per the algorithm."""

@@ -58,6 +58,45 @@ PLANT = [
     ("z_hinge", "parameter", "m", "wing hinge, body z (down)"),
     ("aero_scale", "parameter", "1", "factor on every aerodynamic coefficient"),
 ]
+# The range of every plant parameter: (name, low, high, scale, reason). ``scale`` None: low
+# and high are absolute (SI); "vehicle": they are factors on the vehicle file's value (the
+# packaging multiplies them out). The packaging writes them as the modelDescription's min
+# and max (the FMU's native layer refuses a value outside them, the orchestrator refuses
+# one before anything runs); docs/interface.md, "Parameter ranges", gives the reasons and
+# is checked against this table by tests/test_parameter_ranges.py.
+PLANT_RANGES = [
+    ("u_start", -10.0, 10.0, None, "initial speeds beyond 10 m/s are far outside the trimmed envelope (0..6 m/s)"),
+    ("w_start", -10.0, 10.0, None, "as u_start"),
+    ("q_start", -100.0, 100.0, None, "100 rad/s is about 16 turns a second, 2/3 of a turn a wingbeat: no flight state"),
+    ("chi_start", -3.141592653589793, 3.141592653589793, None, "a pitch angle: one turn, -pi..pi"),
+    ("x_start", -1000.0, 1000.0, None, "positions do not enter the dynamics; the bound keeps them finite"),
+    ("z_start", -1000.0, 1000.0, None, "as x_start"),
+    ("psi_start", 0.0, 6.283185307179586, None, "a phase within the first wingbeat; psi counts up from it"),
+    ("phi_amp", 0.017453292519943295, 1.5533430342749532, None, "stroke amplitude 1..89 deg: at 0 the wing does not stroke; at 90 deg the wings of Eq. 1 meet (the vehicle file's rule is 0 < phi_amp < pi/2)"),
+    ("alpha_amp", 0.0, 1.5707963267948966, None, "feathering amplitude up to 90 deg: further, the chord turns over and the folded angle of attack no longer describes it"),
+    ("C_alpha", 0.01, 10.0, None, "Eq. 1 divides by tanh(C_alpha) (0 excluded); at 10 the waveform is a square wave to 4e-9, larger only stiffens the integration"),
+    ("mass", 0.25, 4.0, "vehicle", "a factor 4 either way: the hover trim frequency scales as sqrt(mass), so 12..48 Hz for the stand-in (24 Hz), the range the trim was continued over (up to 51 Hz)"),
+    ("Iyy", 0.25, 4.0, "vehicle", "a factor 4 either way on the stand-in's ellipsoid estimate: the plausible mass distributions of a body of this size"),
+    ("x_hinge", -0.025, 0.025, None, "the wing root lies on the body: the stand-in body is 48 mm long"),
+    ("z_hinge", -0.01, 0.01, None, "the wing root lies on the body: the stand-in body is 12 mm thick (a margin included)"),
+    ("aero_scale", 0.25, 4.0, None, "a factor 4 either way on every coefficient: like mass, the hover frequency moves by a factor 2 (12..48 Hz)"),
+    ("steps_per_beat", 2, 10000, None, "RK4 needs one step a half wingbeat at least (the count is even); 10000 is 6 times the 1600 steps that converge to 1e-9 m/s"),
+]
+
+
+def parameter_range(name, nominal=None):
+    """(min, max) of a plant parameter from :data:`PLANT_RANGES`; ``nominal`` is the
+    vehicle file's value, needed for the ranges given as factors on it. None if the
+    parameter has no range."""
+    for entry in PLANT_RANGES:
+        if entry[0] == name:
+            low, high, scale = entry[1:4]
+            if scale == "vehicle":
+                low, high = sorted((low * nominal, high * nominal))
+            return low, high
+    return None
+
+
 # Integer parameter of the plant (not in the contract; an accuracy knob)
 PLANT_STEPS_PER_BEAT = ("steps_per_beat", "parameter", "1",
                         "RK4 steps per wingbeat inside doStep (even); the default 64 keeps the "

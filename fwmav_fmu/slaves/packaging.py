@@ -18,7 +18,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from ..plant import SIMULATION_STEPS_PER_BEAT
-from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, load_vehicle
+from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, load_coefficients, load_vehicle
 from . import fmi2_export, interface
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -45,8 +45,19 @@ def _stage_package(staging: Path, stamp: str) -> Path:
     return target
 
 
+STAND_IN_NOTE = "STAND-IN data (not the paper's values; docs/model.md section 4)"
+"""Appended to the modelDescription's description of an FMU built from stand-in data: the
+orchestrator labels its figures and summary.json with it."""
+
+
+def stand_in_note(vehicle_data, coefficients_path):
+    """:data:`STAND_IN_NOTE` if the vehicle or the K(J) table is marked stand-in, else None."""
+    table = load_coefficients(coefficients_path)
+    return STAND_IN_NOTE if vehicle_data.stand_in or table.stand_in else None
+
+
 def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.0, step=1e-3,
-           library=None):
+           library=None, ranges=False, note=None):
     from pythonfmu.builder import FmuBuilder
     (staging / "fwmav_config.json").write_text(json.dumps(config, indent=1))
     shutil.copy2(SLAVES_DIR / "fwmav_boot.py", staging / "fwmav_boot.py")
@@ -57,7 +68,7 @@ def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.
     dest.mkdir(parents=True, exist_ok=True)
     fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
                                     canGetAndSetFMUstate=True))
-    complete_model_description(fmu, xml_fixer, default_stop, step)
+    complete_model_description(fmu, xml_fixer, default_stop, step, ranges=ranges, note=note)
     install_export_layer(fmu, library or fmi2_export.build_library(staging / "native"))
     return fmu
 
@@ -106,7 +117,8 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
         config = {"vehicle": "vehicle.toml", "coefficients": "coefficients.csv", "start": start}
         written.append(_build("FwmavPlant", stage, config,
                               [stage / "vehicle.toml", stage / "coefficients.csv"], Path(out_dir),
-                              _plant_structure, library=library))
+                              _plant_structure, library=library, ranges=True,
+                              note=stand_in_note(vehicle_data, coefficients_path)))
         for name in CONTROLLERS:
             stage = tmp / name
             stage.mkdir()
@@ -165,14 +177,38 @@ def _reference_structure(variables):
     return {"output_deps": [], "initial_deps": params}
 
 
-def complete_model_description(fmu: Path, structure, stop_time: float, step: float):
+def _set_range(sv):
+    """min and max of a plant parameter from :data:`interface.PLANT_RANGES` (factors on the
+    vehicle's value are multiplied by the variable's start value, the vehicle file's)."""
+    element = sv.find("Real")
+    if element is None:
+        element = sv.find("Integer")
+    if element is None or sv.get("causality") != "parameter":
+        return
+    start = element.get("start")
+    bounds = interface.parameter_range(sv.get("name"), float(start) if start else None)
+    if bounds is None:
+        return
+    if start is not None and not bounds[0] <= float(start) <= bounds[1]:
+        raise ValueError(f"{sv.get('name')} = {start}: the default is outside its range "
+                         f"[{bounds[0]!r}, {bounds[1]!r}] (interface.PLANT_RANGES)")
+    fmt = repr if element.tag == "Real" else (lambda v: str(int(v)))
+    element.set("min", fmt(bounds[0]))
+    element.set("max", fmt(bounds[1]))
+
+
+def complete_model_description(fmu: Path, structure, stop_time: float, step: float,
+                               ranges=False, note=None):
     """Rewrite ``modelDescription.xml`` inside ``fmu`` with units, ModelStructure and a
-    DefaultExperiment."""
+    DefaultExperiment; with ``ranges``, the plant parameters' min and max
+    (:data:`interface.PLANT_RANGES`); ``note`` is appended to the model's description."""
     with zipfile.ZipFile(fmu) as zin:
         entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
     root = ET.fromstring(entries["modelDescription.xml"])
     tables = [interface.PLANT, [interface.PLANT_STEPS_PER_BEAT], interface.CONTROLLER,
               interface.REFERENCE, interface.WIND]
+    if note and note not in root.get("description", ""):
+        root.set("description", f"{root.get('description', '')}; {note}".lstrip("; "))
     model_variables = root.find("ModelVariables")
     used_units = []
     indexed = []
@@ -186,6 +222,8 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
                 used_units.append(unit)
         if sv.get("causality") == "output":
             sv.set("initial", "calculated") if sv.get("initial") is None else None
+        if ranges:
+            _set_range(sv)
     # UnitDefinitions must come before ModelVariables (after CoSimulation / LogCategories)
     for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + \
             root.findall("ModelStructure"):
