@@ -14,7 +14,8 @@ import warnings
 import numpy as np
 
 from .aero import wing_loads
-from .dynamics import MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance, global_velocity
+from .dynamics import (GRID_TOLERANCE, MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance,
+                       global_velocity)
 from .errors import FwmavError
 from .params import Model
 
@@ -64,13 +65,49 @@ class Plant:
         self.means = np.array([u, w, q, chi, *global_velocity(u, w, chi)])
         self._clamp_warned = False
         self._loads_valid = False
+        self._anchor = None     # (state, time, inputs) of the grid point before self.time
 
     def advance(self, t_end):
-        """Integrate to ``t_end`` (> time) at the held controls and wind."""
+        """Integrate to ``t_end`` (> time) at the held controls and wind.
+
+        The RK4 grid is anchored in phase: a ``t_end`` between two grid points is reached by
+        a shortened last step from the grid point before it, and that grid point's state is
+        kept (``_anchor``). If the next call comes with the same controls and wind, it
+        integrates on from the kept grid point, not from ``t_end``: a communication point
+        at which no input changes (a recording point) then leaves the trajectory exactly as
+        it was without it. Only a changed input starts the integration at ``t_end``.
+        """
         f, phi0, alpha0 = self.controls.tolist()
         wind_x, wind_z = self.wind.tolist()
         if not (f * self._tip_speed_per_hz > 0 and math.isfinite(f + phi0 + alpha0 + wind_x + wind_z)):
             self._explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z)
+        if t_end - self.time <= 0:
+            return
+        inputs = (f, phi0, alpha0, wind_x, wind_z)
+        if self._anchor is not None:
+            y_grid, t_grid, held, y_left, t_left = self._anchor
+            # the same inputs, and the state as the last call left it (not reset or changed
+            # from outside, e.g. a perturbation): integrate on from the grid point
+            if inputs == held and self.time == t_left and np.array_equal(self.y, y_left):
+                self.y, self.time = y_grid.copy(), t_grid
+            self._anchor = None
+        omega = 2.0 * math.pi * f
+        h_grid = 2.0 * math.pi / self.steps_per_beat
+        psi = float(self.y[6])
+        psi_end = psi + omega * (t_end - self.time)
+        psi_grid = math.floor(psi_end / h_grid + GRID_TOLERANCE) * h_grid
+        if psi_end - psi_grid <= GRID_TOLERANCE * h_grid:      # ends on a grid point
+            self._integrate(t_end, f, phi0, alpha0, wind_x, wind_z)
+            return
+        if psi_grid > psi + GRID_TOLERANCE * h_grid:
+            self._integrate(self.time + (psi_grid - psi) / omega, f, phi0, alpha0, wind_x, wind_z)
+        y_grid, t_grid = self.y.copy(), self.time
+        self._integrate(t_end, f, phi0, alpha0, wind_x, wind_z)
+        self._anchor = (y_grid, t_grid, inputs, self.y.copy(), self.time)
+
+    def _integrate(self, t_end, f, phi0, alpha0, wind_x, wind_z):
+        """The RK4 grid integration to ``t_end`` (:func:`dynamics.advance`), the crossings
+        into ``history``, the means."""
         dt = t_end - self.time
         if dt <= 0:
             return
@@ -153,12 +190,16 @@ class Plant:
 
     # ---- state save / restore (FMI get/set FMU state)
     def get_state(self):
+        anchor = None if self._anchor is None else tuple(
+            a.copy() if isinstance(a, np.ndarray) else a for a in self._anchor)
         return (self.y.copy(), self.time, self.start_time, [h.copy() for h in self.history],
                 self.means.copy(), self.controls.copy(), self.wind.copy(), self._loads.copy(),
-                self._loads_valid)
+                self._loads_valid, anchor)
 
     def set_state(self, state):
-        y, self.time, self.start_time, history, means, controls, wind, loads, valid = state
+        y, self.time, self.start_time, history, means, controls, wind, loads, valid, anchor = state
         self.y, self.history, self.means = y.copy(), [h.copy() for h in history], means.copy()
         self.controls, self.wind = controls.copy(), wind.copy()
         self._loads, self._loads_valid = loads.copy(), valid
+        self._anchor = None if anchor is None else tuple(
+            a.copy() if isinstance(a, np.ndarray) else a for a in anchor)

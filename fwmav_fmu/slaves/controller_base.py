@@ -33,9 +33,13 @@ class ControllerSlave(ThinSlave):
         if not self.started:
             self.controller.reset(t, self.psi, self.vx_ref)
             self.started = True
+        sampled = self.controller.last_half
         self.controller.step(t, self.psi, [getattr(self, n) for n in CONTROLLER_MEANS], self.vx_ref)
         self.f, self.phi0, self.alpha0 = self.controller.controls.tolist()
-        self.chi_ref = self._chi_reference(self.vx_ref)
+        if self.controller.last_half != sampled:
+            # renewed at the half-wingbeat sampling instants and held between, like the
+            # commands: the recorded chi_ref does not depend on extra communication points
+            self.chi_ref = self._chi_reference(self.vx_ref)
 
     def _core_state(self):
         return self.controller.get_state() if self.controller else None

@@ -114,7 +114,7 @@ CONTROLLER = [
     ("f", "output", "Hz", "stroke frequency command, held between updates"),
     ("phi0", "output", "rad", "mean stroke angle command, held between updates"),
     ("alpha0", "output", "rad", "mean feathering angle command, held between updates"),
-    ("chi_ref", "output", "rad", "reference pitch 70 deg - 20 deg/(m/s) vx_ref"),
+    ("chi_ref", "output", "rad", "reference pitch 70 deg - 20 deg/(m/s) vx_ref, renewed at each half-wingbeat update, held between"),
 ]
 
 REFERENCE = [
