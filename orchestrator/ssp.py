@@ -2,10 +2,13 @@
 
 The archive holds ``SystemStructure.ssd`` and ``resources/<role>.fmu``. The SSD has one
 ``ssd:Component`` per FMU (named by its role, so the same names work in libcosim, OMSimulator
-or any SSP importer), an ``ssd:Connector`` for every connected variable and every variable
-given a start value (``ssc:Real`` / ``ssc:Integer`` / ``ssc:Boolean`` / ``ssc:String``), the
-``ssd:Connections``, inline ``ssd:ParameterBindings`` with the scenario's start values
-(``ssv:Real`` ... ``ssv:String``, so the reference's ``profile`` string is carried), and a
+or any SSP importer), an ``ssd:Connector`` for every connected variable and every parameter
+(``ssc:Real`` with the FMU's unit / ``ssc:Integer`` / ``ssc:Boolean`` / ``ssc:String``;
+the units defined once in ``ssd:Units`` with their SI base-unit exponents), the
+``ssd:Connections``, inline ``ssd:ParameterBindings`` with an SSV parameter set of every
+parameter's value in our run (the FMU's defaults, such as the vehicle, with the scenario's
+start values over them; ``ssv:Real`` ... ``ssv:String``, so the reference's ``profile``
+string is carried), and a
 ``ssd:DefaultExperiment`` with the start and stop times plus an OSP annotation
 (``osp:FixedStepAlgorithm baseStepSize``) giving the communication step to libcosim.
 
@@ -36,12 +39,56 @@ _TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer",
 
 def _fmt(value, fmi_type):
     if fmi_type == "Boolean":
+        if isinstance(value, str):          # a modelDescription's start attribute
+            return "true" if value.strip().lower() in ("true", "1") else "false"
         return "true" if value else "false"
     if fmi_type == "Real":
         return repr(float(value))
     if fmi_type in ("Integer", "Enumeration"):
         return str(int(value))
     return str(value)
+
+
+_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+def _unit_definitions(model_descriptions):
+    """name -> fmpy BaseUnit (or None) of every unit the FMUs define."""
+    units = {}
+    for md in model_descriptions.values():
+        for unit in md.unitDefinitions or ():
+            units.setdefault(unit.name, unit.baseUnit)
+    return units
+
+
+def _add_units(root, used, definitions):
+    """``ssd:Units`` (SSP 1.0) with a ``ssc:Unit`` and its ``ssc:BaseUnit`` per used unit."""
+    if not used:
+        return
+    c = f"{{{SSC_NS}}}"
+    units = ET.Element(f"{{{SSD_NS}}}Units")
+    for name in used:
+        unit = ET.SubElement(units, c + "Unit", dict(name=name))
+        base = definitions.get(name)
+        attrs = {k: str(getattr(base, k)) for k in _BASE_UNITS if base is not None
+                 and getattr(base, k)}
+        if base is not None and base.factor != 1.0:
+            attrs["factor"] = repr(float(base.factor))
+        if base is not None and base.offset:
+            attrs["offset"] = repr(float(base.offset))
+        ET.SubElement(unit, c + "BaseUnit", attrs)
+    # schema order: System, Enumerations, Units, DefaultExperiment
+    root.insert(list(root).index(root.find(f"{{{SSD_NS}}}System")) + 1, units)
+
+
+def parameter_values(spec, model_description):
+    """Every parameter's value in a run of ``spec``: the FMU's declared start values, with
+    the scenario's start values and perturbations over them (and its start inputs)."""
+    values = {v.name: v.start for v in model_description.modelVariables
+              if v.causality == "parameter" and v.variability != "constant"
+              and v.start is not None}
+    values.update(effective_start(spec, model_description))
+    return values
 
 
 def system_structure(scenario, model_descriptions=None):
@@ -77,11 +124,12 @@ def system_structure(scenario, model_descriptions=None):
     if scenario.description:
         system.set("description", scenario.description)
     elements = ET.SubElement(system, d + "Elements")
+    used_units = []
     for role, spec in scenario.fmus.items():
         variables = {mv.name: mv for mv in model_descriptions[role].modelVariables}
         names = [x.src_var for x in scenario.connections if x.src_role == role]
         names += [x.dst_var for x in scenario.connections if x.dst_role == role]
-        start = effective_start(spec, model_descriptions[role])
+        start = parameter_values(spec, model_descriptions[role])
         names += list(start)
         comp = ET.SubElement(elements, d + "Component",
                              dict(name=role, type="application/x-fmu-sharedlibrary",
@@ -95,7 +143,10 @@ def system_structure(scenario, model_descriptions=None):
             kind = mv.causality if mv.causality in ("input", "output", "parameter") else \
                 "calculatedParameter" if mv.causality == "calculatedParameter" else "inout"
             conn = ET.SubElement(connectors, d + "Connector", dict(name=name, kind=kind))
-            ET.SubElement(conn, c + _TYPES[mv.type])
+            unit = getattr(mv, "unit", None) if mv.type == "Real" else None
+            ET.SubElement(conn, c + _TYPES[mv.type], dict(unit=unit) if unit else {})
+            if unit and unit not in used_units:
+                used_units.append(unit)
         if start:
             bindings = ET.SubElement(comp, d + "ParameterBindings")
             binding = ET.SubElement(bindings, d + "ParameterBinding")
@@ -112,6 +163,7 @@ def system_structure(scenario, model_descriptions=None):
         ET.SubElement(connections, d + "Connection",
                       dict(startElement=x.src_role, startConnector=x.src_var,
                            endElement=x.dst_role, endConnector=x.dst_var))
+    _add_units(root, used_units, _unit_definitions(model_descriptions))
     experiment = ET.SubElement(root, d + "DefaultExperiment",
                                dict(startTime=repr(scenario.start_time),
                                     stopTime=repr(scenario.stop_time)))

@@ -56,6 +56,24 @@ def stand_in_note(vehicle_data, coefficients_path):
     return STAND_IN_NOTE if vehicle_data.stand_in or table.stand_in else None
 
 
+RUNTIME_PACKAGES = ("numpy", "scipy", "numba", "pythonfmu")
+"""What the Python an FMU runs in needs (numba only for speed), written with the build's
+versions into each FMU's ``resources/requirements.txt`` (docs/ssp.md, "On another machine")."""
+
+
+def requirements_text():
+    """``resources/requirements.txt``: the runtime packages pinned to this build's versions."""
+    from importlib.metadata import PackageNotFoundError, version
+    lines = ["# the Python this FMU runs in (FWMAV_PYTHON on another machine) needs these;",
+             "# the versions it was built and tested with: pip install -r requirements.txt"]
+    for name in RUNTIME_PACKAGES:
+        try:
+            lines.append(f"{name}=={version(name)}")
+        except PackageNotFoundError:
+            lines.append(name)
+    return "\n".join(lines) + "\n"
+
+
 def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.0, step=1e-3,
            library=None, ranges=False, note=None):
     from pythonfmu.builder import FmuBuilder
@@ -63,8 +81,9 @@ def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.
     shutil.copy2(SLAVES_DIR / "fwmav_boot.py", staging / "fwmav_boot.py")
     script = staging / f"{name}.py"
     shutil.copy2(SLAVES_DIR / f"{name}.py", script)
+    (staging / "requirements.txt").write_text(requirements_text())
     project = [staging / "fwmav_fmu", staging / "fwmav_boot.py", staging / "fwmav_config.json",
-               *extra_files]
+               staging / "requirements.txt", *extra_files]
     dest.mkdir(parents=True, exist_ok=True)
     fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
                                     canGetAndSetFMUstate=True))
@@ -291,6 +310,13 @@ def add_contract_units(fmu, role="controller", stop_time=18.0, step=1e-3):
     return fmu
 
 
+PROJECT_FILE_HINT = (
+    ". pythonfmu instantiates the slave once while building, in a temporary folder: a file "
+    "the slave opens must be packaged with --project-file FILE and opened from the FMU's "
+    "resources folder, Path(self.resources) / 'FILE' (docs/interface.md, \"Files your FMU "
+    "opens at run time\")")
+
+
 def package_script(script, dest=".", role="controller", project_files=()):
     """Package a user's pythonfmu slave script as an FMU and add the contract's units.
 
@@ -320,8 +346,9 @@ def package_script(script, dest=".", role="controller", project_files=()):
         fmu = Path(FmuBuilder.build_FMU(script.resolve(), dest=Path(dest),
                                         project_files=[f.resolve() for f in files]))
     except Exception as exc:  # pythonfmu raises plain exceptions (and runs the script)
+        hint = PROJECT_FILE_HINT if isinstance(exc, FileNotFoundError) else ""
         raise PackagingError(f"{script}: pythonfmu could not build it: "
-                             f"{type(exc).__name__}: {exc}") from exc
+                             f"{type(exc).__name__}: {exc}{hint}") from exc
     add_contract_units(fmu, role)
     try:
         install_export_layer(fmu)       # the project's export layer replaces pythonfmu's
