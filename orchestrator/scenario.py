@@ -1047,7 +1047,8 @@ def _check_perturbations(check, lookup, role, spec):
             check.fail(f"fmus.{role}.perturb.{var}: '{role}.{var}' declares no start "
                        f"value to perturb; use fmus.{role}.start instead")
         base = float(v.start)
-        require_in_range(check, f"fmus.{role}.perturb.{var}", f"{role}.{var}",
+        require_in_range(check, f"fmus.{role}.perturb.{var} = {value!r}: the start value",
+                         f"{role}.{var}",
                          base + value if v.type == "Real" else int(round(base + value)), v)
 
 
