@@ -374,3 +374,18 @@ def test_build_subcommand_is_the_build_script():
     assert args.func is cli._cmd_build and args.dest == Path("x") and args.stage == "fmus"
     script = (ROOT / "build.py").read_text()
     assert "from fwmav_fmu.builder import" in script
+
+
+def test_a_non_editable_install_carries_every_data_file():
+    """What `pip install .` copies besides the .py files (package-data) covers every such
+    file of the packages: the native layer's C sources too (``fwmav-cosim build`` compiles
+    them). The install itself is checked by .ci/user_install."""
+    import fnmatch
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]
+    for package in ("fwmav_fmu", "orchestrator"):
+        for path in (ROOT / package).rglob("*"):
+            if path.is_file() and path.suffix not in (".py", ".pyc") and \
+                    "__pycache__" not in path.parts and path.name != "_stamp.txt":
+                relative = path.relative_to(ROOT / package).as_posix()
+                assert any(fnmatch.fnmatch(relative, g) for g in data[package]), relative

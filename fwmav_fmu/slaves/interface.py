@@ -75,11 +75,11 @@ PLANT_RANGES = [
     ("phi_amp", 0.017453292519943295, 1.5533430342749532, None, "stroke amplitude 1..89 deg: at 0 the wing does not stroke; at 90 deg the wings of Eq. 1 meet (the vehicle file's rule is 0 < phi_amp < pi/2)"),
     ("alpha_amp", 0.0, 1.5707963267948966, None, "feathering amplitude up to 90 deg: further, the chord turns over and the folded angle of attack no longer describes it"),
     ("C_alpha", 0.01, 10.0, None, "Eq. 1 divides by tanh(C_alpha) (0 excluded); at 10 the waveform is a square wave to 4e-9, larger only stiffens the integration"),
-    ("mass", 0.25, 4.0, "vehicle", "a factor 4 either way: the hover trim frequency scales as sqrt(mass), so 12..48 Hz for the stand-in (24 Hz), the range the trim was continued over (up to 51 Hz)"),
+    ("mass", 0.25, 4.0, "vehicle", "a factor 4 either way: the hover trim frequency goes as sqrt(mass), and the stand-in hovers (trims) at both ends, at 12.1 and 48.0 Hz (24.0 Hz nominal); beyond, the flapping leaves the hawkmoth-like regime the stand-in coefficients describe"),
     ("Iyy", 0.25, 4.0, "vehicle", "a factor 4 either way on the stand-in's ellipsoid estimate: the plausible mass distributions of a body of this size"),
     ("x_hinge", -0.025, 0.025, None, "the wing root lies on the body: the stand-in body is 48 mm long"),
     ("z_hinge", -0.01, 0.01, None, "the wing root lies on the body: the stand-in body is 12 mm thick (a margin included)"),
-    ("aero_scale", 0.25, 4.0, None, "a factor 4 either way on every coefficient: like mass, the hover frequency moves by a factor 2 (12..48 Hz)"),
+    ("aero_scale", 0.25, 4.0, None, "a factor 4 either way on every coefficient: like mass, it moves the hover frequency by a factor 2; the stand-in trims at both ends (48.5 Hz at 0.25, 11.8 Hz at 4)"),
     ("steps_per_beat", 2, 10000, None, "RK4 needs one step a half wingbeat at least (the count is even); 10000 is 6 times the 1600 steps that converge to 1e-9 m/s"),
 ]
 
