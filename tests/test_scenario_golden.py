@@ -17,6 +17,13 @@ from orchestrator_fixtures.scenario_cases import GOLDEN, answers
 
 # Where the new parser answers differently on purpose: case -> the new answer.
 CHANGED = {
+    # issue 18: the FMU search path, and how to build the FMUs
+    ("cases", "fmu path not found"): {
+        "error": "base.toml: fmus.plant.path = 'nope/plant.fmu': FMU file not found (looked "
+                 "in order at the scenario's path (relative to <root>/fmus): "
+                 "<root>/fmus/nope/plant.fmu; ./fmus: <root>/elsewhere/fmus/plant.fmu); build them "
+                 "with 'fwmav-cosim build' (writes ./fmus; --dest DIR for another folder), or "
+                 "point to them with --fmu-dir DIR, --fmu ROLE=PATH or $FWMAV_FMU_DIR"},
     ("overrides", '{"algorithm": "newton"}'): {
         "error": "base.toml (with overrides): algorithm = 'newton': must be one of "
                  "'gauss-seidel', 'jacobi'"},
@@ -28,7 +35,7 @@ CHANGED = {
 
 # Fields added after the refactor, with the value that means "as before": left out of the
 # comparison when they have it.
-NEW_FIELDS = {"record_step": None}
+NEW_FIELDS = {"record_step": None, "command_line": {}}
 
 
 def _without_new_fields(answer):
@@ -53,7 +60,15 @@ def golden():
 
 @pytest.fixture(scope="module")
 def ours(tmp_path_factory):
-    return answers(scenario_module, tmp_path_factory.mktemp("golden"))
+    # the FMU search path (issue 18) names ./fmus and the environment: make them the
+    # work folder's, so that the messages are the same on every machine
+    workdir = tmp_path_factory.mktemp("golden")
+    with pytest.MonkeyPatch.context() as mp:
+        (workdir / "elsewhere").mkdir()
+        mp.chdir(workdir / "elsewhere")
+        mp.setenv("XDG_CACHE_HOME", str(workdir / "no_cache"))
+        mp.delenv("FWMAV_FMU_DIR", raising=False)
+        return answers(scenario_module, workdir)
 
 
 @pytest.mark.parametrize("section", ["shipped", "cases", "overrides"])
