@@ -399,13 +399,13 @@ def _cmd_montecarlo(args):
 
     from .montecarlo import CampaignInterrupted, run_montecarlo, summarize, write_montecarlo
     scenario = _load(args)
+    if args.stop_time is not None:
+        scenario = _overrides(scenario, stop_time=args.stop_time)
     if scenario.montecarlo is None:
         raise OrchestratorError(
             f"{scenario.label}: no [montecarlo] table, so every run would fly the same "
             "flight; declare the uncertain parameters in [montecarlo.parameters] "
             "(docs/montecarlo.md; e.g. the shipped montecarlo_hover)")
-    if args.stop_time is not None:
-        scenario = _overrides(scenario, stop_time=args.stop_time)
     prepared = prepare(scenario)
     if not args.quiet:
         for w in prepared[2]:

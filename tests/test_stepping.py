@@ -29,8 +29,10 @@ FMU_DIR = __import__("pathlib").Path(__file__).resolve().parent.parent / "fmus"
 @pytest.mark.skipif(not (FMU_DIR / "FwmavPlant.fmu").is_file(), reason="FMUs not built (build.py)")
 def test_record_step_records_within_the_wingbeat_and_keeps_the_events():
     """record_step adds a 1 ms recording grid to event stepping; the controller still acts
-    at the half-wingbeat events, so the wingbeat means at the events are those of the
-    events-only run (up to the plant's RK4 steps cut at the extra points: measured ~1e-5)."""
+    at the half-wingbeat events, at the same instants, and the flight is the same: the
+    wingbeat means at the events are those of the events-only run (issue 18; before, the
+    plant's RK4 steps cut at the extra points moved them by ~1e-5). A grid point between a
+    psi crossing and its event step's end (the slack, ~2e-5 s) is left out."""
     from orchestrator.master import run_scenario
     from orchestrator.scenario import load_scenario, with_overrides
     base = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=4.0)
@@ -38,11 +40,11 @@ def test_record_step_records_within_the_wingbeat_and_keeps_the_events():
     fine = run_scenario(with_overrides(base, record_step=1e-3))
     assert events.status == fine.status == "completed"
     on_grid = np.abs(fine.time * 1e3 - np.round(fine.time * 1e3)) < 1e-6
-    assert on_grid.sum() >= 4000 and (~on_grid).sum() >= 0.95 * len(events.time)
+    assert on_grid.sum() >= 0.99 * 4000 and (~on_grid).sum() >= 0.95 * len(events.time)
     # within a wingbeat the instantaneous vx swings (the plot's thin line): it is recorded
     vx = fine.column("plant.vx")[(fine.time > 1.0) & (fine.time < 1.05)]
     assert np.ptp(vx) > 0.05
-    matched = np.searchsorted(fine.time, events.time + 3e-5, side="right") - 1
+    np.testing.assert_allclose(fine.time[fine.events], events.time, rtol=0, atol=1e-12)
     for name in ("plant.vx_mean", "plant.chi_mean"):
-        np.testing.assert_allclose(fine.column(name)[matched], events.column(name), atol=1e-4,
-                                   err_msg=name)
+        np.testing.assert_allclose(fine.column(name)[fine.events], events.column(name),
+                                   rtol=0, atol=1e-9, err_msg=name)
