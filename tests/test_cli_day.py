@@ -389,3 +389,13 @@ def test_a_non_editable_install_carries_every_data_file():
                     "__pycache__" not in path.parts and path.name != "_stamp.txt":
                 relative = path.relative_to(ROOT / package).as_posix()
                 assert any(fnmatch.fnmatch(relative, g) for g in data[package]), relative
+
+
+@real_fmus
+def test_the_plant_says_it_runs_on_stand_in_data(tmp_path):
+    scenario = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=0.2)
+    result = run_scenario(scenario)
+    assert result.data_notes and "STAND-IN data" in result.data_notes[0]
+    assert result.data_notes[0].startswith("FwmavPlant.fmu: ")
+    folder = write_results(result, tmp_path, plots=False)
+    assert json.loads((folder / "summary.json").read_text())["data"] == result.data_notes
