@@ -36,7 +36,7 @@ import numpy as np
 
 from .errors import OrchestratorError, ScenarioError
 from .montecarlo_store import METRIC_UNITS
-from .scenario import Checker, effective_start, require_in_range, variable_range
+from .scenario import Checker, effective_start, require_in_range
 
 __all__ = ["DISTRIBUTIONS", "MonteCarloParameter", "MonteCarloPlan", "MonteCarloResult",
            "CampaignInterrupted", "parse_montecarlo", "sample", "scenario_for_run", "run_one",
@@ -279,22 +279,20 @@ def sample(plan, runs, seed=None):
     return out
 
 
-def require_samples_in_range(scenario, plan, samples, model_descriptions):
-    """Every sampled value within its variable's modelDescription min and max, checked
-    like a scenario's start value (:func:`scenario.require_in_range`) before anything runs:
-    the first run whose value is outside is named."""
+def out_of_range(scenario, names, values, model_descriptions):
+    """``(role, message)`` for the first sampled value outside its variable's
+    modelDescription min and max (the scenario's own check, :func:`scenario.require_in_range`),
+    else None: such a run is recorded as failed without being flown."""
     check = Checker(scenario.label)
-    for j, p in enumerate(plan.parameters):
-        role, var = p.name.split(".")
+    for name, value in zip(names, values):
+        role, var = name.split(".")
         variable = {v.name: v for v in model_descriptions[role].modelVariables}[var]
-        low, high = variable_range(variable)
-        column = samples[:, j]
-        bad = np.flatnonzero((column < low if low is not None else False) |
-                             (column > high if high is not None else False))
-        if len(bad):
-            require_in_range(check, f'montecarlo.parameters."{p.name}" (run {bad[0]} of '
-                             f'{len(column)}; narrow the distribution)', p.name,
-                             float(column[bad[0]]), variable)
+        try:
+            require_in_range(check, f'montecarlo.parameters."{name}": the sample', name,
+                             float(value), variable)
+        except ScenarioError as exc:
+            return role, f"{exc} (not flown)"
+    return None
 
 
 def scenario_for_run(scenario, names, values):
@@ -363,6 +361,16 @@ def run_one(index, scenario, names, values, prepared=None, instances=None):
     gust = has_disturbance(scenario)
     metrics = dict.fromkeys(METRIC_KEYS + (DISTURBANCE_KEYS if gust else ()))
     try:
+        if prepared is None:
+            from .master import prepare
+            prepared = prepare(scenario)
+        refused = out_of_range(scenario, names, values, prepared[0])
+        if refused is not None:
+            row.update(status="failed", message=_short(refused[1]), end_time=scenario.start_time,
+                       failed_fmu=refused[0])
+            row.update(metrics)
+            row["wall_time_s"] = _time.perf_counter() - wall0
+            return row
         sc = scenario_for_run(scenario, names, values)
         result = run_scenario(sc, progress=False, prepared=prepared, instances=instances)
         row.update(status=result.status,
@@ -666,7 +674,6 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
                                    not isinstance(batch_size, int) or batch_size < 1):
         raise OrchestratorError(f"batch_size = {batch_size!r}: must be an integer >= 1")
     samples = sample(plan, runs, seed)
-    require_samples_in_range(scenario, plan, samples, mds)
     bundle = CampaignBundle.from_scenario(scenario, plan.names,
                                           hashlib.sha256(samples.tobytes()).hexdigest())
     gust = _has_gust(scenario)

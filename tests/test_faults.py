@@ -125,15 +125,30 @@ def _initialise(fmu):
         return False
 
 
+def _set_in_range(fmu, name, value):
+    """fmi2Set*: True if taken; False if refused, which it must be only for a value outside
+    the modelDescription's min and max (issue 18), with fmi2Error naming the variable."""
+    try:
+        fmu.set(name, value)
+        return True
+    except FmuCallError:
+        var = fmu.vars[name]
+        low = float(var.min) if var.min is not None else -math.inf
+        high = float(var.max) if var.max is not None else math.inf
+        assert not low <= value <= high, (name, value, list(fmu.log))
+        assert any(re.search(rf"\b{name} = .* is outside its range", m) for m in errors(fmu))
+        return False
+
+
 @settings(SETTINGS, max_examples=20)
 @given(chosen=st.dictionaries(st.sampled_from(PLANT_PARAMETERS), VALUES, min_size=1, max_size=3),
        steps=st.sampled_from([100, 0, -2, 3, 2]))
 def test_plant_parameters_never_crash(chosen, steps):
     plant = _open("FwmavPlant", "plant")
     try:
-        for name, value in chosen.items():
-            plant.set(name, value)
-        plant.set("steps_per_beat", steps)
+        if not all(_set_in_range(plant, n, v) for n, v in {**chosen,
+                                                            "steps_per_beat": steps}.items()):
+            return                      # refused at the set, naming it: the instance is done
         if _initialise(plant):
             _check_step(plant, 0.0, 0.01)
         else:
@@ -149,8 +164,8 @@ def test_plant_parameters_never_crash(chosen, steps):
 def test_smallest_phi_amp_is_refused_naming_it():
     plant = _open("FwmavPlant", "plant")
     try:
-        plant.set("phi_amp", 5e-324)
-        assert not _initialise(plant)            # and _initialise asserts a variable is named
+        # below the modelDescription's min: refused at the set (issue 18), naming phi_amp
+        assert not _set_in_range(plant, "phi_amp", 5e-324)
     finally:
         plant.close()
 

@@ -78,7 +78,8 @@ def test_a_bad_parameter_is_fmi2Error_with_its_name_not_fatal(tmp_path):
     assert run.returncode == 1
     assert "failed with status 3 (error)" in run.stderr, run.stderr[-2000:]
     logged = [line for line in run.stdout.splitlines() if line.startswith("[ERROR]")]
-    assert len(logged) == 1 and "'mass' = -1.0: must be > 0" in logged[0], run.stdout[-2000:]
+    # refused at fmi2SetReal: below the modelDescription's min (issue 18), naming mass
+    assert len(logged) == 1 and "mass = -1 is outside its range" in logged[0], run.stdout[-2000:]
 
 
 # ---- a native host ------------------------------------------------------------------------
@@ -286,8 +287,11 @@ def test_every_variable_type_round_trips_through_the_export_layer():
                     continue
                 vr = [var.valueReference]
                 if var.type == "Real":
-                    inst.call("setReal", vr, [0.125])
-                    assert inst.call("getReal", vr) == [0.125], var.name
+                    value = 0.125          # or inside the declared range (issue 18)
+                    if var.min is not None and not float(var.min) <= value <= float(var.max):
+                        value = (float(var.min) + float(var.max)) / 2
+                    inst.call("setReal", vr, [value])
+                    assert inst.call("getReal", vr) == [value], var.name
                 elif var.type == "Integer":
                     inst.call("setInteger", vr, [42])
                     assert inst.call("getInteger", vr) == [42], var.name

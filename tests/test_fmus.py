@@ -169,15 +169,21 @@ def test_plant_answers_bad_inputs_with_fmi2error(fmu_dir, name, value, message):
         plant.close()
 
 
-def test_bad_parameter_fails_initialisation(fmu_dir):
-    plant = open_fmu(fmu_dir / "FwmavPlant.fmu", "plant", {"mass": -1.0})
+def test_bad_parameter_is_refused_naming_it_not_a_file(fmu_dir):
+    """Below its modelDescription min, mass is refused at fmi2SetReal (issue 18); the
+    physics' own check behind it names the parameter, not the FMU's extracted vehicle file."""
+    plant = open_fmu(fmu_dir / "FwmavPlant.fmu", "plant")
     try:
         with pytest.raises(FmuCallError):
-            plant.call("exitInitializationMode")
-        assert any("'mass' = -1.0: must be > 0" in m for m in errors(plant)), \
+            plant.set("mass", -1.0)
+        assert any("mass = -1 is outside its range" in m for m in errors(plant)), \
             list(plant.log)
     finally:
         plant.close()
+    from fwmav_fmu.errors import DataFileError
+    from fwmav_fmu.params import load_model
+    with pytest.raises(DataFileError, match=r"^parameters: field 'mass' = -1\.0: must be > 0$"):
+        load_model().with_(mass=-1.0)
 
 
 def test_bad_profile_fails_initialisation(fmu_dir):

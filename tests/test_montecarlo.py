@@ -130,7 +130,8 @@ def test_failed_runs_are_recorded_not_lost(tmp_path):
     for r, m in zip(mc.rows, masses):
         if m <= 0:
             assert r["status"] == "failed" and r["failed_fmu"] == "plant"
-            assert "mass" in r["message"] and "must be > 0" in r["message"]
+            # refused before it is flown (issue 18): the modelDescription's min and max
+            assert "plant.mass" in r["message"] and "outside its range" in r["message"]
             assert r["max_abs_vx_error"] is None
         else:
             assert r["status"] == "completed"
