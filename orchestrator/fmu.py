@@ -235,8 +235,9 @@ class FmuInstance:
         whose terminate or free raises is left behind, reported by nothing more.
         ``keep``: a healthy instance is only terminated, for :meth:`open` to reset it;
         returns whether it was kept. An instance still in initialisation mode (another FMU
-        failed first) is freed without ``fmi2Terminate``, which FMI 2.0 allows only after
-        ``fmi2ExitInitializationMode``.
+        failed first) is not terminated (FMI 2.0 allows ``fmi2Terminate`` only after
+        ``fmi2ExitInitializationMode``): kept as it is (``fmi2Reset`` is allowed there), or
+        freed.
         """
         if self.slave is not None and self.slave.component is not None:
             if not self.failed and self.initialized:
@@ -246,6 +247,10 @@ class FmuInstance:
                         return True
                 except Exception:
                     pass
+            elif not self.failed and keep:
+                # healthy but not initialised (another FMU failed before its turn, e.g. a
+                # start value refused): fmi2Reset is allowed from here too
+                return True
             try:
                 self.slave.freeInstance()       # fmi2FreeInstance, then fmpy unloads the binary
             except Exception:

@@ -53,6 +53,7 @@ def test_kept_instances_with_reset_equal_fresh_instances_bit_for_bit(scenario_fi
     assert (masses <= 0).any() and (masses > 0).sum() >= 4      # failures in between
     kept = {}
     controllers = []
+    low = float(next(v.min for v in prepared[0]["plant"].modelVariables if v.name == "mass"))
     for values in samples:
         run_sc = scenario_for_run(sc, plan.names, values)
         reused = run_scenario(run_sc, prepared=prepared, instances=kept)
@@ -61,7 +62,8 @@ def test_kept_instances_with_reset_equal_fresh_instances_bit_for_bit(scenario_fi
         assert reused.n_steps == fresh.n_steps
         np.testing.assert_array_equal(reused.time, fresh.time)
         np.testing.assert_array_equal(reused.data, fresh.data)     # bit for bit (NaN too)
-        assert (reused.status == "failed") == (values[0] <= 0)
+        # failed: below the mass's modelDescription min, refused at fmi2SetReal (issue 18)
+        assert (reused.status == "failed") == (values[0] < low)
         if reused.status == "failed":
             assert reused.error.role == "plant" and "plant" not in kept   # dropped
         else:

@@ -5,8 +5,7 @@ import re
 from pathlib import Path
 
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from fmpy import read_model_description
 
 from fwmav_fmu.params import load_vehicle
 from fwmav_fmu.slaves import interface
@@ -66,19 +65,14 @@ def test_the_model_description_carries_the_ranges():
 
 
 @built
-def test_the_fmu_itself_refuses_a_value_outside(capfd):
-    md = read_model_description(str(PLANT_FMU))
-    vr = next(v.valueReference for v in md.modelVariables if v.name == "mass")
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(PLANT_FMU)),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
-    fmu.instantiate(loggingOn=True)
+def test_the_fmu_itself_refuses_a_value_outside():
+    from fmu_harness import FmuCallError, errors, open_fmu
+    plant = open_fmu(PLANT_FMU, "plant")
     try:
-        fmu.setupExperiment(startTime=0.0)
-        with pytest.raises(Exception, match="fmi2SetReal"):
-            fmu.setReal([vr], [1e3])
+        with pytest.raises(FmuCallError, match="fmi2SetReal"):
+            plant.set("mass", 1e3)
+        log = "\n".join(errors(plant))
     finally:
-        fmu.freeInstance()
-    out = capfd.readouterr()
-    log = out.out + out.err
+        plant.close()
     assert re.search(r"mass = 1000 is outside its range \[0\.00041\d*, 0\.00659\d*\]", log), log
     assert "vehicle.toml" not in log
