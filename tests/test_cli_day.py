@@ -399,3 +399,17 @@ def test_the_plant_says_it_runs_on_stand_in_data(tmp_path):
     assert result.data_notes[0].startswith("FwmavPlant.fmu: ")
     folder = write_results(result, tmp_path, plots=False)
     assert json.loads((folder / "summary.json").read_text())["data"] == result.data_notes
+
+
+# 12 ------------------------------------------------------------------------------------
+
+def test_readme_quick_start_time_is_a_measured_one():
+    """The quick start no longer claims "about a quarter of a second" (measured 0.9-1.4 s of
+    printed wall time): it states the measured range and the command that measures it."""
+    import re
+    text = (ROOT / "README.md").read_text()
+    assert "quarter of a second" not in text
+    m = re.search(r"`run` prints the flight's wall time \(FMU loading and\s+initialisation "
+                  r"included\): ([\d.]+) to ([\d.]+) s here, ([\d.]+) to ([\d.]+) s for the "
+                  r"whole command", text)
+    assert m and float(m[1]) < float(m[2]) < float(m[4]) and "/usr/bin/time" in text
