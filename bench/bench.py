@@ -22,6 +22,12 @@ Sections
   export    our FMU export layer against pythonfmu 0.7's native library (same FMUs, same
             slaves, only binaries/linux64/*.so swapped): warm speed_profile run and the cost
             of one fmi2GetReal / fmi2SetReal, each in its own process, alternated
+  native    the native layer from C hosts (tests/native_host/): fmi2GetReal of the plant's
+            outputs and fmi2SetReal of its inputs from the thread that started Python and
+            from another thread (median ns a call), memory per unload/reload cycle; then
+            speed_profile at a fixed 1 ms step in libcosim, ecos and our master
+            (bench/hosts.py). With --baseline DIR, the same for the FMUs in DIR (another
+            build), side by side in the same run
 Timings are wall-clock on a shared machine: read medians and ratios, not single numbers.
 """
 from __future__ import annotations
@@ -460,16 +466,91 @@ def bench_export(repeat):
                 f"{med['pythonfmu'][m] * 1e6:.2f} us with pythonfmu's")
 
 
+BASELINE = None       # --baseline: a folder of FMUs of another build, for the native section
+
+
+def _compile_host(source, out_dir):
+    import fmpy
+    exe = Path(out_dir) / Path(source).stem
+    subprocess.run([os.environ.get("CC", "cc"), "-O2", "-std=c11",
+                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(exe), str(source),
+                    "-ldl", "-lpthread"], check=True, capture_output=True)
+    return exe
+
+
+def _native_figures(fmu_dir, hosts, repeat):
+    """(call costs {(function, thread): ns}, reload kB/cycle {mode: kB}) for the plant in fmu_dir."""
+    from fmpy import extract, read_model_description
+    path = Path(fmu_dir) / "FwmavPlant.fmu"
+    md = read_model_description(str(path))
+    folder = extract(str(path))
+    real = [v for v in md.modelVariables if v.type == "Real"]
+    outputs = [str(v.valueReference) for v in real if v.causality == "output"]
+    inputs = [str(v.valueReference) for v in real if v.causality == "input"]
+    bare = {"PATH": "/usr/bin:/bin"}
+    run = subprocess.run([str(hosts["call_cost"]), folder, "FwmavPlant", md.guid, "--get",
+                          ",".join(outputs), "--set", ",".join(inputs), "--calls", "100000",
+                          "--repeats", str(max(3, repeat))], capture_output=True, text=True, env=bare)
+    costs = {}
+    for line in run.stdout.splitlines():
+        if line.startswith("cost "):
+            f = dict(kv.split("=", 1) for kv in line.split()[1:])
+            costs[(f"{f['function']} of {f['nvr']}", f["thread"])] = float(f["median_ns"])
+    psi = next(v.valueReference for v in real if v.name == "psi")
+    growth = {}
+    for mode, extra in (("unload and reload", []), ("binary kept loaded", ["--keep-loaded"])):
+        out = subprocess.run([str(hosts["layer_host"]), "reload", "100", *extra, folder, "FwmavPlant",
+                              md.guid, str(psi)], capture_output=True, text=True, env=bare).stdout
+        rss = {int(ln.split("cycle=")[1].split()[0]): int(ln.split("kB=")[1])
+               for ln in out.splitlines() if ln.startswith("rss ")}
+        if 10 in rss and 100 in rss:
+            growth[mode] = (rss[100] - rss[10]) / 90
+    return costs, growth
+
+
+def bench_native(repeat):
+    """The native layer from C hosts, for fmus/ and (--baseline) another build."""
+    variants = {"ours": ROOT / "fmus"}
+    if BASELINE:
+        variants["baseline"] = Path(BASELINE)
+    with tempfile.TemporaryDirectory() as tmp:
+        hosts = {name: _compile_host(ROOT / "tests" / "native_host" / f"{name}.c", tmp)
+                 for name in ("call_cost", "layer_host")}
+        figures = {key: _native_figures(folder, hosts, repeat) for key, folder in variants.items()}
+    costs, growth = figures["ours"]
+    for (what, thread), ns in costs.items():
+        note = ""
+        if "baseline" in figures:
+            note = f"baseline: {figures['baseline'][0].get((what, thread), float('nan')):.0f} ns"
+        row("native", f"{what}, {thread} thread", ns, "ns", note)
+    for mode, kb in growth.items():
+        note = f"baseline: {figures['baseline'][1].get(mode, float('nan')):.1f} kB" if "baseline" in figures else ""
+        row("native", f"memory per instantiate/free cycle, {mode}", kb, "kB", note)
+    for key, folder in variants.items():
+        print(f"  native    fixed 1 ms speed_profile in other hosts, {key} ({folder}):", flush=True)
+        table = subprocess.run([sys.executable, str(ROOT / "bench" / "hosts.py"), "--fmu-dir",
+                                str(folder), "--repeat", str(max(3, min(repeat, 5)))],
+                               capture_output=True, text=True)
+        for line in table.stdout.splitlines():
+            if line.startswith("| ") and not line.startswith("| host") and not line.startswith("|---"):
+                print("            " + line, flush=True)
+
+
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
-            "profile": bench_profile, "montecarlo": bench_montecarlo, "export": bench_export}
+            "profile": bench_profile, "montecarlo": bench_montecarlo, "export": bench_export,
+            "native": bench_native}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
     parser.add_argument("--repeat", type=int, default=5, help="repetitions per measurement (median taken)")
+    parser.add_argument("--baseline", metavar="DIR", help="native section: also measure the FMUs "
+                        "in DIR (another build), side by side")
     args = parser.parse_args(argv)
+    global BASELINE
+    BASELINE = args.baseline
     chosen = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in chosen if s not in SECTIONS]
     if unknown:

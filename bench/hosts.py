@@ -13,6 +13,8 @@ Hosts (every one runs the same exported SSP or the same scenario; every run must
                   environment: env -i PATH=/usr/bin:/bin ecos simulate --path X.ssp
                   --stepSize 0.001 --stopTime 18 --noCsv -l warn
   ecos serial     the same with --noParallel
+  libcosim, do-nothing FMUs   libcosim on the same SSP whose FMUs carry bench/null_fmu.c
+                  instead of our binaries: what libcosim costs by itself for 18 000 steps
   ours            python -m orchestrator run speed_profile --stepping fixed --step 1e-3
                   --algorithm jacobi (figures included, as the README's command; --out a
                   temporary folder); "ours, --no-plots" is printed for information
@@ -27,6 +29,7 @@ from __future__ import annotations
 import argparse
 import glob
 import os
+import re
 import resource
 import shutil
 import stat
@@ -136,7 +139,7 @@ def main(argv=None):
                     help="run every host under `taskset -c CPUS` (e.g. 0: one core, which "
                     "takes cross-core thread hand-offs out of the comparison)")
     ap.add_argument("--only", help="comma-separated subset of: libcosim,ecos-parallel,"
-                    "ecos-serial,ours,ours-no-plots")
+                    "ecos-serial,ours,ours-no-plots,libcosim-do-nothing-FMUs")
     args = ap.parse_args(argv)
     fmu_dir = Path(args.fmu_dir).resolve()
     for name in ("FwmavPlant", "FwmavController", "SpeedReference"):
@@ -150,6 +153,30 @@ def main(argv=None):
         shutil.rmtree(work, ignore_errors=True)
 
 
+def null_fmu_ssp(fmu_dir: Path, work: Path) -> Path:
+    """The speed_profile SSP of copies of the FMUs whose binaries are bench/null_fmu.c."""
+    import fmpy
+    library = work / "null_fmu.so"
+    subprocess.run([os.environ.get("CC", "cc"), "-shared", "-fPIC", "-O2",
+                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-o", str(library),
+                    str(ROOT / "bench" / "null_fmu.c")], check=True, capture_output=True)
+    folder = work / "null_fmus"
+    folder.mkdir()
+    for fmu in fmu_dir.glob("*.fmu"):
+        with zipfile.ZipFile(fmu) as zin:
+            entries = {i.filename: zin.read(i.filename) for i in zin.infolist()}
+        for name in [n for n in entries if n.startswith("binaries/linux64/")]:
+            entries[name] = library.read_bytes()
+        with zipfile.ZipFile(folder / fmu.name, "w") as zout:
+            for name, data in entries.items():
+                zout.writestr(name, data)
+    ssp = work / "null_speed_profile.ssp"
+    subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "speed_profile", str(ssp),
+                    "--fmu-dir", str(folder), "--step", str(STEP)], cwd=ROOT, check=True,
+                   capture_output=True, text=True)
+    return ssp
+
+
 def run_all(args, fmu_dir: Path, work: Path):
     ssp = work / "speed_profile.ssp"
     subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "speed_profile", str(ssp),
@@ -159,6 +186,9 @@ def run_all(args, fmu_dir: Path, work: Path):
     hosts = {}
     hosts["libcosim"] = ([sys.executable, "-c", LIBCOSIM_SNIPPET.format(
         step_ns=round(STEP * 1e9), stop_ns=round(STOP * 1e9)), str(ssp)], None)
+    null_ssp = null_fmu_ssp(fmu_dir, work)
+    hosts["libcosim, do-nothing FMUs"] = ([sys.executable, "-c", LIBCOSIM_SNIPPET.format(
+        step_ns=round(STEP * 1e9), stop_ns=round(STOP * 1e9)), str(null_ssp)], None)
     ecos = find_ecos(args.ecos, work)
     if ecos is None:
         print("ecos not found (pip install ecospy; apt-get install libtbb12): its rows skipped")
@@ -175,7 +205,7 @@ def run_all(args, fmu_dir: Path, work: Path):
     if args.only:
         keep = {k.strip() for k in args.only.split(",")}
         hosts = {h: v for h, v in hosts.items()
-                 if h.replace(", --", "-").replace(" ", "-") in keep}
+                 if re.sub(r"[,\s-]+", "-", h) in keep}
 
     if args.taskset:
         taskset = shutil.which("taskset")
