@@ -715,22 +715,26 @@ int fw_get_state(Instance *inst, void **state)
         return ERROR;
     }
     int status = ERROR;
-    WITH_GIL(inst, "fmi2GetFMUstate", {
-        status = flush(inst);
-        PyObject *value = status < ERROR ? py.PyObject_CallMethodObjArgs(inst->bridge, method.get_state, NULL) : NULL;
-        if (status >= ERROR) {
-        } else if (!value) {
-            status = internal_error(inst, "fmi2GetFMUstate");
-        } else if (value == py.None) {
-            py.Py_DecRef(value);
-            status = ERROR;
-            drain(inst);
-        } else {
-            if (saved->value) py.Py_DecRef(saved->value); /* the host asked to overwrite it */
-            saved->value = value;
-            drain(inst);
-        }
-    });
+    if (py.Py_IsInitialized()) { /* else refused below by WITH_GIL, after freeing saved */
+        WITH_GIL(inst, "fmi2GetFMUstate", {
+            status = flush(inst);
+            PyObject *value = status < ERROR ? py.PyObject_CallMethodObjArgs(inst->bridge, method.get_state, NULL) : NULL;
+            if (status >= ERROR) {
+            } else if (!value) {
+                status = internal_error(inst, "fmi2GetFMUstate");
+            } else if (value == py.None) {
+                py.Py_DecRef(value);
+                status = ERROR;
+                drain(inst);
+            } else {
+                if (saved->value) py.Py_DecRef(saved->value); /* the host asked to overwrite it */
+                saved->value = value;
+                drain(inst);
+            }
+        });
+    } else {
+        fw_log(inst, ERROR, "fmi2GetFMUstate: the host's Python is shutting down");
+    }
     if (status < ERROR) {
         saved->time = inst->time;
         saved->state = inst->state;

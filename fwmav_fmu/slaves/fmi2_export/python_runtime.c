@@ -90,7 +90,8 @@ static int parse_config(FILE *in, PythonConfig *cfg)
     return cfg->executable[0] != 0;
 }
 
-/* `<python> -I <resources>/fwmav_python_runtime.py`, argv passed as is (no shell). */
+/* `<python> -I <resources>/fwmav_python_runtime.py`, argv passed as is (no shell; -I: the
+ * host's PYTHON* variables do not reach that Python either). */
 static int ask_python(const char *python, const char *resources, PythonConfig *cfg, char *why,
                       size_t nwhy)
 {
@@ -110,7 +111,7 @@ static int ask_python(const char *python, const char *resources, PythonConfig *c
     posix_spawn_file_actions_adddup2(&actions, fds[1], 2);
     char *argv[] = {(char *)python, "-I", script, NULL};
     pid_t pid;
-    int rc = posix_spawn(&pid, python, &actions, NULL, argv, environ);
+    int rc = posix_spawnp(&pid, python, &actions, NULL, argv, environ); /* PATH if no '/' */
     posix_spawn_file_actions_destroy(&actions);
     close(fds[1]);
     int ok = 0;
@@ -336,7 +337,10 @@ static void thread_ends(void *state)
  * (ecos in parallel mode: 2.5-2.8 s without the queue, 1.7-1.8 s with it, bench/hosts.py). The lock is one for the whole process, shared by every binary through a
  * capsule on the sys module (looked up with the GIL held, never freed). A thread that
  * already holds the GIL (a host calling with it) does not queue, so no thread ever waits
- * for the queue while holding the GIL. */
+ * for the queue while holding the GIL. (A thread that waits for the queue while holding a
+ * Python-level lock that the slave of the thread in the queue needs would deadlock: a host
+ * calling an FMU from inside a module's import, while another FMU's slave imports that
+ * module. No host we know does that.) */
 typedef struct {
     pthread_mutex_t lock;
 } EntryQueue;
@@ -384,7 +388,9 @@ static void enter_queue(EntryQueue *q)
     if (pthread_mutex_trylock(&q->lock) == 0) return;
     long long until = now_ns() + SPIN_NS;
     for (unsigned i = 1;; i++) {
+#if defined(__x86_64__) || defined(__i386__)
         __builtin_ia32_pause();
+#endif
         if ((i & 63) == 0) {
             if (pthread_mutex_trylock(&q->lock) == 0) return;
             if (now_ns() > until) break;
