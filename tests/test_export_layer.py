@@ -260,3 +260,62 @@ def test_two_python_threads_instantiate_and_fly_one_fmu_at_once():
         assert run.returncode == 0, run.stderr[-3000:]
         first, second = map(float, run.stdout.split())
         assert first == second and first > 0.2 * 24 * 2 * 3.14     # both flew 0.2 s alike
+
+
+REENTRY = """if True:
+    import signal, sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    def make(path, name):
+        md = read_model_description(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName=name,
+                        modelIdentifier=md.coSimulation.modelIdentifier)
+        fmu.instantiate(); fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode(); fmu.exitInitializationMode()
+        return fmu
+
+    plant, reference = make(sys.argv[1], "plant"), make(sys.argv[2], "reference")
+    calls = 0
+
+    def handler(signum, frame):      # runs inside the plant's Python, on the stepping thread
+        global calls
+        state = reference.getFMUstate()
+        reference.freeFMUstate(state)
+        calls += 1
+
+    signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, 0.0003, 0.0003)
+    t = 0.0
+    for k in range(3000):
+        plant.doStep(currentCommunicationPoint=t, communicationStepSize=1e-3)
+        t += 1e-3
+    signal.setitimer(signal.ITIMER_REAL, 0)
+    print(calls)
+"""
+
+
+def test_a_signal_handler_may_call_another_fmu_from_inside_a_call():
+    """A Python host's signal handler (or finaliser, or logger) runs inside the slave's Python
+    on the thread that is in the layer's entry queue, and calls another FMU through ctypes:
+    that thread enters again, it must not wait for itself (it hung on the first step)."""
+    run = subprocess.run([sys.executable, "-c", REENTRY, str(FMU_DIR / "FwmavPlant.fmu"),
+                          str(FMU_DIR / "SpeedReference.fmu")],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert int(run.stdout.split()[-1]) > 10, run.stdout    # the handler did run, many times
+
+
+def test_fmu_states_the_host_did_not_free_go_with_the_instance():
+    import gc
+    inst = open_fmu(FMU_DIR / "SpeedReference.fmu")
+    inst.call("exitInitializationMode")
+    for _ in range(3):
+        inst.call("getFMUstate")                    # never freed by the host
+    gc.collect()
+    alive = sum(type(o).__name__ == "_State" for o in gc.get_objects())
+    assert alive >= 3
+    inst.slave.freeInstance()
+    inst.slave = None
+    gc.collect()
+    assert sum(type(o).__name__ == "_State" for o in gc.get_objects()) == alive - 3

@@ -12,7 +12,8 @@ a timeout, so that a crash is a signal and a hang a failure, never a stuck suite
   communication points, NULL arrays, a wrong GUID, Model Exchange;
 - resource locations with a space, a quote, ``%`` and a shell command in the folder name,
   with and without ``FWMAV_PYTHON``;
-- 100 unload/reload cycles in a C host (flat memory) and in a Python host (no residue);
+- 200 unload/reload cycles in a C host (flat memory after warm-up) and 100 in a Python host
+  (no residue);
 - the per-call cost program (a measurement: only checked to run and to parse).
 
 The FMUs are taken from ``$FWMAV_TEST_FMU_DIR`` (default: fmus/), so the same tests run
@@ -280,25 +281,31 @@ def test_a_plain_path_resource_location_is_taken_as_it_is(host, fmus, tmp_path, 
 
 # ---- unload and reload ---------------------------------------------------------------------
 
-# kB per cycle allowed between cycles 10 and 100 (90 cycles: 1.4 MB in all). Measured on the
-# build of issue 15: 64 kB/cycle with dlclose each cycle (the bridge module and a new slave
-# class of every load stay alive, and the slave script runs again), 7.7 kB/cycle with the
-# binary kept loaded (3.6 kB/cycle over cycles 50-100), i.e. what the interpreter itself
-# keeps. 16 kB is 4x below the leak of a reload and 2x above that background, so it catches
-# any per-reload residue of a slave's size without failing on allocator noise.
+# kB per cycle allowed between cycles 100 and 200, once the interpreter's own caches and
+# allocator arenas have warmed up (over cycles 10-100 the growth is 2-4 times larger and
+# varies from run to run). Measured: the layer before issue 15 grew 63 kB/cycle with dlclose
+# each cycle (the bridge module and a new slave class of every load stayed alive, and the
+# slave script ran again), 2.3 kB/cycle with the binary kept loaded; this layer 4.9 kB/cycle
+# in both modes (the slave script runs again at each first instance, as its modules are
+# released with the last one; valgrind: nothing definitely lost). 16 kB is 4x below the leak
+# of a reload and 3x above what is left, so it catches any per-reload residue of a slave's
+# size without failing on allocator noise.
 RSS_GROWTH_LIMIT_KB = 16
+RELOAD_CYCLES = 200
 
 
 @pytest.mark.parametrize("unload", [True, False], ids=["dlclose-each-cycle", "kept-loaded"])
-def test_100_instantiate_free_cycles_keep_memory_flat(host, fmus, unload):
-    args = [host, "reload", 100, *([] if unload else ["--keep-loaded"]), *fmus[PLANT].spec()]
+def test_200_instantiate_free_cycles_keep_memory_flat(host, fmus, unload):
+    args = [host, "reload", RELOAD_CYCLES, *([] if unload else ["--keep-loaded"]),
+            *fmus[PLANT].spec()]
     outcome = run(args, timeout=600)
     assert outcome.code == 0, outcome.tail()
     rss = {int(c): int(kb) for c, kb in re.findall(r"rss cycle=(\d+) kB=(\d+)", outcome.stdout)}
-    per_cycle = (rss[100] - rss[10]) / 90
+    half = RELOAD_CYCLES // 2
+    per_cycle = (rss[RELOAD_CYCLES] - rss[half]) / (RELOAD_CYCLES - half)
     assert per_cycle <= RSS_GROWTH_LIMIT_KB, (
-        f"VmRSS grows {per_cycle:.1f} kB per cycle between cycles 10 and 100 "
-        f"(cycle 1: {rss[1]} kB, 10: {rss[10]} kB, 100: {rss[100]} kB)")
+        f"VmRSS grows {per_cycle:.1f} kB per cycle between cycles {half} and {RELOAD_CYCLES} "
+        f"(cycle 1: {rss[1]} kB, {half}: {rss[half]} kB, {RELOAD_CYCLES}: {rss[RELOAD_CYCLES]} kB)")
 
 
 PYTHON_HOST = r"""if True:

@@ -113,12 +113,13 @@ def model_table(model_description: bytes) -> str:
     variables = root.find("ModelVariables").findall("ScalarVariable")
     outputs = root.findall("ModelStructure/Outputs/Unknown")
     # a set input changes nothing else the host can read when every output depends on no
-    # input (ModelStructure) and there are no locals or calculated parameters
+    # input (ModelStructure) and there are no locals, calculated or tunable parameters (the
+    # ModelStructure's dependencies do not list tunable parameters)
     independent = (len(outputs) == sum(sv.get("causality") == "output" for sv in variables)
                    and all(u.get("dependencies") is not None and not u.get("dependencies").strip()
                            for u in outputs)
                    and not any(sv.get("causality", "local") in ("local", "calculatedParameter")
-                               for sv in variables))
+                               or sv.get("variability") == "tunable" for sv in variables))
     lines = ["# fwmav-cosim export layer: this FMU's variables, from its modelDescription.xml",
              f"guid {root.get('guid')}",
              f"outputs_independent_of_inputs {int(independent)}"]

@@ -24,8 +24,9 @@ values as ``int32`` (the types of fmi2TypesPlatform.h).
 The interpreter stays clean. The slave script's folder (the FMU's resources) goes at the
 *end* of ``sys.path`` while the FMU is loaded, so the host's own packages win over copies the
 FMU ships (pythonfmu's builder bundles ``pythonfmu``); :func:`release`, called by the C layer
-when the binary's last instance is freed, removes that entry and every module loaded from the
-resources folder.
+when the binary's last instance is freed, removes that entry and the modules the load imported
+from the resources folder. A KeyboardInterrupt in a slave call is an fmi2Error for the call and
+is passed on to the host's main thread (``_thread.interrupt_main``).
 """
 import importlib.util
 import inspect
@@ -41,6 +42,7 @@ _CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDisca
              ERROR: "logStatusError"}
 
 _classes = {}  # resources folder -> slave class (one module load per FMU extraction)
+_loaded = {}   # resources folder -> names of the modules its load put into sys.modules
 
 
 def _inside(path, folder):
@@ -65,12 +67,18 @@ def load_slave_class(resources):
     unique = f"_fmu_{module_name}_{abs(hash(resources)):x}"
     spec = importlib.util.spec_from_file_location(unique, script)
     module = importlib.util.module_from_spec(spec)
+    before = set(sys.modules)
     sys.modules[unique] = module
     try:
         spec.loader.exec_module(module)
     except BaseException:
         del sys.modules[unique]
         raise
+    finally:
+        folder = os.path.realpath(resources)
+        _loaded.setdefault(resources, set()).update(
+            name for name in set(sys.modules) - before
+            if _inside(getattr(sys.modules[name], "__file__", None), folder) or name == unique)
     candidates = [obj for obj in vars(module).values()
                   if inspect.isclass(obj) and issubclass(obj, Fmi2Slave) and obj is not Fmi2Slave
                   and obj.__module__ == unique and not inspect.isabstract(obj)]
@@ -87,14 +95,12 @@ def load_slave_class(resources):
 
 def release(resources):
     """The FMU's last instance is gone: take out of the interpreter what loading it put in
-    (the slave class, every module loaded from ``resources``, its ``sys.path`` entry)."""
+    (the slave class, the modules its load imported from ``resources``, its ``sys.path``
+    entry). Modules another FMU loaded stay, even from this folder."""
     resources = str(resources)
     _classes.pop(resources, None)
-    folder = os.path.realpath(resources)
-    for name, module in list(sys.modules.items()):
-        origin = getattr(module, "__file__", None)
-        if origin and _inside(origin, folder):
-            del sys.modules[name]
+    for name in _loaded.pop(resources, ()):
+        sys.modules.pop(name, None)
     while resources in sys.path:
         sys.path.remove(resources)
     sys.path_importer_cache.pop(resources, None)
@@ -144,6 +150,9 @@ class Instance:
             queue.clear()
 
     def _report(self, where, exc, hint=""):
+        if isinstance(exc, KeyboardInterrupt):   # Ctrl-C in a Python host: the host gets it
+            import _thread
+            _thread.interrupt_main()
         self._drain()
         if getattr(exc, "fmi_logged", False):
             return

@@ -30,8 +30,8 @@
 #define MASK_fmi2DoStep S_STEP_COMPLETE
 
 /* A communication point may differ from where the last step ended by this much, relative
- * to max(1 s, the time): hosts that compute t = t0 + k h instead of adding steps differ by
- * a few ulps; a repeated or skipped step differs by a whole step. */
+ * to max(1 s, the time), and by at most half the step: hosts that compute t = t0 + k h
+ * instead of adding steps differ by a few ulps; a repeated or skipped step by a whole one. */
 #define TIME_TOLERANCE 1e-9
 
 static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
@@ -137,20 +137,22 @@ static int hex(char c)
 static char *resources_path(const char *location, char *why, size_t nwhy)
 {
     const char *s = location;
-    int uri = 1;
+    int uri = !strncmp(s, "file:", 5);
     if (!strncmp(s, "file://", 7)) {
         s += 7;
-        if (!strncmp(s, "localhost/", 10)) s += 9;
-        else if (*s != '/') {
-            snprintf(why, nwhy, "fmuResourceLocation %s is on another host: only local files are supported", location);
+        if (!strncmp(s, "localhost/", 10)) {
+            s += 9;
+        } else if (*s != '/') {
+            snprintf(why, nwhy, "fmuResourceLocation %s is on another host: only local files "
+                     "are supported", location);
             return NULL;
         }
-    } else if (!strncmp(s, "file:", 5)) {
+    } else if (uri) {
         s += 5;
-    } else if (s[0] == '/') {
-        uri = 0;
-    } else {
-        snprintf(why, nwhy, "fmuResourceLocation '%s' is neither a file URI nor an absolute path", location);
+    }
+    if (s[0] != '/') {
+        snprintf(why, nwhy, "fmuResourceLocation '%s' is neither an absolute file URI nor an "
+                 "absolute path", location);
         return NULL;
     }
     char *out = malloc(strlen(s) + 1);
@@ -162,8 +164,9 @@ static char *resources_path(const char *location, char *why, size_t nwhy)
     for (; *s; s++) {
         if (uri && s[0] == '%') {
             int hi = hex(s[1]), lo = hi >= 0 ? hex(s[2]) : -1;
-            if (lo < 0) {
-                snprintf(why, nwhy, "fmuResourceLocation %s: '%%' is not followed by two hex digits", location);
+            if (lo < 0 || (hi == 0 && lo == 0)) {
+                snprintf(why, nwhy, "fmuResourceLocation %s: '%%' is not followed by two hex "
+                         "digits of a character other than NUL", location);
                 free(out);
                 return NULL;
             }
@@ -288,7 +291,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         fw_log(inst, fmi2Error, "fmi2DoStep: communicationStepSize = %g s: must be > 0 and finite", h);
         return fmi2Error;
     }
-    double tolerance = TIME_TOLERANCE * fmax(1.0, fabs(now));
+    double tolerance = fmin(TIME_TOLERANCE * fmax(1.0, fabs(now)), 0.5 * h);
     if (!(fabs(t - now) <= tolerance)) {
         fw_log(inst, fmi2Error, "fmi2DoStep: currentCommunicationPoint = %.17g s, but the instance "
                "is at %.17g s: each step starts where the last one ended (to within %g s)", t, now,

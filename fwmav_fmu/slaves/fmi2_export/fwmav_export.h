@@ -90,7 +90,7 @@ int fw_python_start(const char *resources, char *why, size_t nwhy);
  * thread one thread state for its lifetime (not one per call). */
 typedef struct {
     PyGILState_STATE state;
-    int queued; /* went through the process-wide entry queue (python_runtime.c) */
+    void *queue; /* the process-wide entry queue this call went through (python_runtime.c) */
 } Gil;
 Gil fw_gil_take(void);
 void fw_gil_give(Gil);

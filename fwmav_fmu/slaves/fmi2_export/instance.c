@@ -40,12 +40,24 @@ struct Instance {
     PyObject *bridge;     /* fmi2_bridge.Instance */
     PyObject *messages;   /* its queue of (status, category, text) */
     PyObject *strings;    /* keeps the strings of the last fmi2GetString alive */
+    int in_call;          /* inside a call into Python: log lines wait in `pending` */
+    struct Pending *pending;
+    size_t n_pending, cap_pending;
+    struct SavedState *states; /* FMU states not yet freed by the host (freed with us) */
 };
 
-typedef struct {
+/* A log line made while the GIL is held, handed to the host's logger after it is released
+ * (a host logger that takes a lock of the host's must never wait for it with our GIL). */
+struct Pending {
+    int status;
+    char *category, *text;
+};
+
+typedef struct SavedState {
     PyObject *value;
     double time;
     State state;
+    struct SavedState *prev, *next; /* the instance's list of live states */
 } SavedState;
 
 /* ---- logging ------------------------------------------------------------------------------ */
@@ -78,29 +90,61 @@ static void emit(fw_logger logger, void *env, const char *instance, int status,
     free(escaped);
 }
 
-static void vlog(fw_logger logger, void *env, const char *instance, int status, const char *fmt,
-                 va_list ap)
-{
-    char *text = NULL;
-    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
-    emit(logger, env, instance, status, category_of(status), text ? text : fmt);
-    free(text);
-}
-
 void fw_log_to(fw_logger logger, void *env, const char *instance, int status, const char *fmt, ...)
 {
     va_list ap;
     va_start(ap, fmt);
-    vlog(logger, env, instance ? instance : "?", status, fmt, ap);
+    char *text = NULL;
+    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
     va_end(ap);
+    emit(logger, env, instance ? instance : "?", status, category_of(status), text ? text : fmt);
+    free(text);
+}
+
+/* One line of the instance's: to the logger now, or after the call if inside one. */
+static void post(Instance *inst, int status, const char *category, const char *text)
+{
+    if (!inst->in_call) {
+        emit(inst->logger, inst->env, inst->name, status, category, text);
+        return;
+    }
+    if (inst->n_pending == inst->cap_pending) {
+        size_t cap = inst->cap_pending ? 2 * inst->cap_pending : 8;
+        struct Pending *grown = realloc(inst->pending, cap * sizeof *grown);
+        if (!grown) return; /* out of memory: the line is lost, the call goes on */
+        inst->pending = grown;
+        inst->cap_pending = cap;
+    }
+    struct Pending line = {status, strdup(category), strdup(text)};
+    if (!line.category || !line.text) {
+        free(line.category);
+        free(line.text);
+        return;
+    }
+    inst->pending[inst->n_pending++] = line;
+}
+
+/* The lines made during the call, to the logger (GIL released). */
+static void emit_pending(Instance *inst)
+{
+    for (size_t i = 0; i < inst->n_pending; i++) {
+        struct Pending *line = &inst->pending[i];
+        emit(inst->logger, inst->env, inst->name, line->status, line->category, line->text);
+        free(line->category);
+        free(line->text);
+    }
+    inst->n_pending = 0;
 }
 
 void fw_log(Instance *inst, int status, const char *fmt, ...)
 {
     va_list ap;
     va_start(ap, fmt);
-    vlog(inst->logger, inst->env, inst->name, status, fmt, ap);
+    char *text = NULL;
+    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
     va_end(ap);
+    post(inst, status, category_of(status), text ? text : fmt);
+    free(text);
 }
 
 const char *fw_state_name(State s)
@@ -221,7 +265,7 @@ static void drain(Instance *inst)
         const char *msg = text ? py.PyUnicode_AsUTF8(text) : NULL;
         long level = status ? py.PyLong_AsLong(status) : ERROR;
         if (level < OK || level > ERROR) level = ERROR;
-        if (cat && msg) emit(inst->logger, inst->env, inst->name, (int)level, cat, msg);
+        if (cat && msg) post(inst, (int)level, cat, msg);
         py.PyErr_Clear();
     }
     if (n > 0) py.PyList_SetSlice(inst->messages, 0, n, NULL);
@@ -340,17 +384,24 @@ static int call(Instance *inst, PyObject *name, PyObject *a, PyObject *b, PyObje
     return max_status(status, refresh(inst, where));
 }
 
-#define WITH_GIL(inst, where, ...)                                                           \
+/* Run the statements with the GIL (and the entry queue) held; log lines made meanwhile
+ * reach the host after both are released. */
+#define WITH_GIL_OR(inst, where, on_shutdown, ...)                                           \
     do {                                                                                     \
         if (!py.Py_IsInitialized()) {                                                        \
-            fw_log(inst, ERROR, "%s: the host's Python is shutting down", where);            \
-            return ERROR;                                                                    \
+            on_shutdown;                                                                     \
         }                                                                                    \
-        Gil gil_ = fw_gil_take();                                                                           \
+        (inst)->in_call++;                                                                   \
+        Gil gil_ = fw_gil_take();                                                            \
         __VA_ARGS__;                                                                         \
         py.PyErr_Clear();                                                                    \
         fw_gil_give(gil_);                                                                   \
+        (inst)->in_call--;                                                                   \
+        emit_pending(inst);                                                                  \
     } while (0)
+#define WITH_GIL(inst, where, ...)                                                           \
+    WITH_GIL_OR(inst, where, fw_log(inst, ERROR, "%s: the host's Python is shutting down", where); \
+                return ERROR, __VA_ARGS__)
 
 static int refuse_without_slave(Instance *inst, const char *where)
 {
@@ -363,6 +414,8 @@ static int refuse_without_slave(Instance *inst, const char *where)
 
 static void free_memory(Instance *inst)
 {
+    emit_pending(inst);
+    free(inst->pending);
     free(inst->name);
     free(inst->resources);
     free(inst->reals);
@@ -372,16 +425,52 @@ static void free_memory(Instance *inst)
     free(inst);
 }
 
+/* Make the bridge instance (and the slave) for inst. GIL held. */
+static int create_slave(Instance *inst, const char *resources, int visible, int logging_on)
+{
+    char why[2048];
+    live_instances++; /* first: a last free meanwhile must not release what this loads */
+    PyObject *module = load_bridge(resources, why, sizeof why);
+    if (!module) {
+        fw_log(inst, ERROR, "%s", why);
+        if (--live_instances == 0) release_bridge(resources);
+        return 0;
+    }
+    /* Instance(...) raises nothing: on failure it queues the reason and sets .failed */
+    const Model *model = inst->model;
+    PyObject *args[5] = {py.PyUnicode_FromString(resources), py.PyUnicode_FromString(inst->name),
+                         py.PyLong_FromLong(visible), py.PyLong_FromLong(logging_on),
+                         bytes_of(model->real_vrs, model->n_reals * sizeof(unsigned))};
+    int made = args[0] && args[1] && args[2] && args[3] && args[4];
+    inst->bridge = made ? py.PyObject_CallMethodObjArgs(module, method.Instance, args[0], args[1],
+                                                        args[2], args[3], args[4], NULL)
+                        : NULL;
+    for (int i = 0; i < 5; i++)
+        if (args[i]) py.Py_DecRef(args[i]);
+    inst->messages = inst->bridge ? py.PyObject_GetAttrString(inst->bridge, "messages") : NULL;
+    PyObject *failed = inst->messages ? py.PyObject_GetAttrString(inst->bridge, "failed") : NULL;
+    int ok = failed && py.PyLong_AsLong(failed) == 0;
+    if (failed) py.Py_DecRef(failed);
+    if (!inst->messages) {
+        fw_fetch_error(why, sizeof why);
+        fw_log(inst, ERROR, "cannot create the slave: %s", why);
+    } else {
+        drain(inst);
+    }
+    ok = ok && refresh(inst, "fmi2Instantiate") == OK;
+    if (!ok) {
+        release2(inst->messages, inst->bridge);
+        if (--live_instances == 0) release_bridge(resources);
+    }
+    return ok;
+}
+
 Instance *fw_instantiate(const char *name, const char *resources, const Model *model,
                          fw_logger logger, void *env, int visible, int logging_on)
 {
     char why[2048];
     if (!fw_python_start(resources, why, sizeof why)) {
         fw_log_to(logger, env, name, ERROR, "cannot start the FMU's Python: %s", why);
-        return NULL;
-    }
-    if (!py.Py_IsInitialized()) {
-        fw_log_to(logger, env, name, ERROR, "the host's Python is shutting down");
         return NULL;
     }
     size_t n = model->n_reals ? model->n_reals : 1;
@@ -402,41 +491,11 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
         fw_log_to(logger, env, name, ERROR, "out of memory");
         return NULL;
     }
-    Gil gil = fw_gil_take();
-    PyObject *module = load_bridge(resources, why, sizeof why);
     int ok = 0;
-    if (!module) {
-        fw_log(inst, ERROR, "%s", why);
-    } else {
-        live_instances++; /* from here the bridge stays until this instance is gone */
-        /* Instance(...) raises nothing: on failure it queues the reason and sets .failed */
-        PyObject *args[5] = {py.PyUnicode_FromString(resources), py.PyUnicode_FromString(name),
-                             py.PyLong_FromLong(visible), py.PyLong_FromLong(logging_on),
-                             bytes_of(model->real_vrs, model->n_reals * sizeof(unsigned))};
-        int made = args[0] && args[1] && args[2] && args[3] && args[4];
-        inst->bridge = made ? py.PyObject_CallMethodObjArgs(module, method.Instance, args[0],
-                                                            args[1], args[2], args[3], args[4], NULL)
-                            : NULL;
-        for (int i = 0; i < 5; i++)
-            if (args[i]) py.Py_DecRef(args[i]);
-        inst->messages = inst->bridge ? py.PyObject_GetAttrString(inst->bridge, "messages") : NULL;
-        PyObject *failed = inst->messages ? py.PyObject_GetAttrString(inst->bridge, "failed") : NULL;
-        ok = failed && py.PyLong_AsLong(failed) == 0;
-        if (failed) py.Py_DecRef(failed);
-        if (!inst->messages) {
-            fw_fetch_error(why, sizeof why);
-            fw_log(inst, ERROR, "cannot create the slave: %s", why);
-        } else {
-            drain(inst);
-        }
-        ok = ok && refresh(inst, "fmi2Instantiate") == OK;
-        if (!ok) {
-            release2(inst->messages, inst->bridge);
-            if (--live_instances == 0) release_bridge(resources);
-        }
-    }
-    py.PyErr_Clear();
-    fw_gil_give(gil);
+    WITH_GIL_OR(inst, "fmi2Instantiate",
+                fw_log(inst, ERROR, "fmi2Instantiate: the host's Python is shutting down");
+                free_memory(inst); return NULL,
+                { ok = create_slave(inst, resources, visible, logging_on); });
     if (!ok) {
         free_memory(inst);
         return NULL;
@@ -447,17 +506,20 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
 void fw_free(Instance *inst)
 {
     /* In a Python host that is shutting down, the objects go with the interpreter. */
-    if (py.Py_IsInitialized()) {
-        Gil gil = fw_gil_take();
+    WITH_GIL_OR(inst, "fmi2FreeInstance", free_memory(inst); return, {
+        while (inst->states) { /* states the host did not free */
+            SavedState *saved = inst->states;
+            inst->states = saved->next;
+            if (saved->value) py.Py_DecRef(saved->value);
+            free(saved);
+        }
         PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.free, NULL);
         if (r) py.Py_DecRef(r);
         drain(inst);
         if (inst->strings) py.Py_DecRef(inst->strings);
         release2(inst->messages, inst->bridge);
         if (--live_instances == 0) release_bridge(inst->resources);
-        py.PyErr_Clear();
-        fw_gil_give(gil);
-    }
+    });
     free_memory(inst);
 }
 
@@ -578,7 +640,8 @@ int fw_do_step(Instance *inst, double t, double h)
 
 int fw_get_reals(Instance *inst, const unsigned vr[], size_t n, double out[])
 {
-    if (inst->stale && !inst->no_slave) {
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi2GetReal");
+    if (inst->stale) {
         int status = ERROR;
         WITH_GIL(inst, "fmi2GetReal", {
             status = flush(inst);
@@ -738,6 +801,11 @@ int fw_get_state(Instance *inst, void **state)
     if (status < ERROR) {
         saved->time = inst->time;
         saved->state = inst->state;
+        if (saved != *state) { /* a new one: the instance frees it if the host does not */
+            saved->next = inst->states;
+            if (inst->states) inst->states->prev = saved;
+            inst->states = saved;
+        }
         *state = saved;
     } else if (saved != *state) {
         free(saved);
@@ -767,8 +835,10 @@ int fw_set_state(Instance *inst, void *state)
 void fw_free_state(Instance *inst, void *state)
 {
     SavedState *saved = state;
+    if (saved->prev) saved->prev->next = saved->next;
+    else if (inst->states == saved) inst->states = saved->next;
+    if (saved->next) saved->next->prev = saved->prev;
     if (saved->value && py.Py_IsInitialized()) {
-        (void)inst;
         Gil gil = fw_gil_take();
         py.Py_DecRef(saved->value);
         fw_gil_give(gil);

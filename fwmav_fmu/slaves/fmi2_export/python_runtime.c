@@ -52,6 +52,8 @@ static pthread_mutex_t start_lock = PTHREAD_MUTEX_INITIALIZER; /* this binary's;
 static int started;                                            /* py filled, Python running */
 static pthread_key_t thread_key;                               /* deletes adopted thread states */
 static int thread_key_made;
+static pthread_key_t queue_key; /* set while this thread is in the entry queue */
+static int queue_key_made;
 
 #define PYTHON_HINT "set FWMAV_PYTHON to a Python 3 executable with numpy, scipy, numba and pythonfmu"
 
@@ -198,8 +200,8 @@ static int stdlib_present(const PythonConfig *cfg)
     return access(path, R_OK) == 0;
 }
 
-/* Start the interpreter (libpython loaded and resolved; not yet initialised, as far as we
- * knew without the lock). Holds the process-wide lock on the libpython file meanwhile. */
+/* Start the interpreter unless it runs (libpython loaded and resolved), holding the
+ * process-wide lock on the libpython file (or the executable that has it) meanwhile. */
 static int initialize(void *lib, const char *libpath, const char *resources, PythonConfig *cfg,
                       int have_config, char *why, size_t nwhy)
 {
@@ -253,6 +255,7 @@ static int initialize(void *lib, const char *libpath, const char *resources, Pyt
 }
 
 static void thread_ends(void *state);
+static void queue_abandoned(void *queue);
 
 static int start_locked(const char *resources, char *why, size_t nwhy)
 {
@@ -298,9 +301,12 @@ static int start_locked(const char *resources, char *why, size_t nwhy)
         }
     }
     if (!resolve_api(lib, why, nwhy)) goto done;
-    /* libpython may be in the process and started already (a host's private one) */
-    ok = py.Py_IsInitialized() || initialize(lib, libpath, resources, cfg, have_config, why, nwhy);
+    /* libpython may be in the process and started already (a host's private one). Asked
+     * under the lock even then: CPython says "initialised" before it has imported site,
+     * while the binary that starts it still holds the lock. */
+    ok = initialize(lib, libpath, resources, cfg, have_config, why, nwhy);
     if (ok && !thread_key_made) thread_key_made = pthread_key_create(&thread_key, thread_ends) == 0;
+    if (ok && !queue_key_made) queue_key_made = pthread_key_create(&queue_key, queue_abandoned) == 0;
 done:
     free(cfg);
     free(libpath);
@@ -343,10 +349,13 @@ static void thread_ends(void *state)
  * module. No host we know does that.) */
 typedef struct {
     pthread_mutex_t lock;
+    pthread_t owner; /* the thread in the queue (atomic; 0: none) */
+    int depth;       /* its calls inside the queue: a signal handler, a finaliser or the
+                        host's logger may call an FMU from inside a call of that thread */
 } EntryQueue;
 
-#define ENTRY_CAPSULE "fwmav_cosim.entry_queue.v1"
-#define ENTRY_ATTRIBUTE "_fwmav_cosim_entry_queue"
+#define ENTRY_CAPSULE "fwmav_cosim.entry_queue.v2"
+#define ENTRY_ATTRIBUTE "_fwmav_cosim_entry_queue_v2"
 #define SPIN_NS 200000 /* 0.2 ms: longer than most steps of our FMUs */
 
 static EntryQueue *entry_queue; /* this binary's pointer to the process's queue */
@@ -383,20 +392,52 @@ static long long now_ns(void)
     return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
 }
 
-static void enter_queue(EntryQueue *q)
+static void lock_spinning(pthread_mutex_t *lock)
 {
-    if (pthread_mutex_trylock(&q->lock) == 0) return;
+    if (pthread_mutex_trylock(lock) == 0) return;
     long long until = now_ns() + SPIN_NS;
     for (unsigned i = 1;; i++) {
 #if defined(__x86_64__) || defined(__i386__)
         __builtin_ia32_pause();
 #endif
         if ((i & 63) == 0) {
-            if (pthread_mutex_trylock(&q->lock) == 0) return;
+            if (pthread_mutex_trylock(lock) == 0) return;
             if (now_ns() > until) break;
         }
     }
-    pthread_mutex_lock(&q->lock);
+    pthread_mutex_lock(lock);
+}
+
+static void enter_queue(EntryQueue *q)
+{
+    pthread_t self = pthread_self();
+    if (__atomic_load_n(&q->owner, __ATOMIC_ACQUIRE) == self) { /* a call inside a call */
+        q->depth++;
+        return;
+    }
+    lock_spinning(&q->lock);
+    __atomic_store_n(&q->owner, self, __ATOMIC_RELEASE);
+    q->depth = 1;
+    if (queue_key_made) pthread_setspecific(queue_key, q);
+}
+
+static void leave_queue(EntryQueue *q)
+{
+    if (--q->depth > 0) return;
+    if (queue_key_made) pthread_setspecific(queue_key, NULL);
+    __atomic_store_n(&q->owner, (pthread_t)0, __ATOMIC_RELEASE);
+    pthread_mutex_unlock(&q->lock);
+}
+
+/* A thread ended inside a call (CPython ends a thread that wants the GIL while a Python
+ * host shuts down): the queue must not stay taken by a thread that is gone. */
+static void queue_abandoned(void *queue)
+{
+    EntryQueue *q = queue;
+    if (q && __atomic_load_n(&q->owner, __ATOMIC_ACQUIRE) == pthread_self()) {
+        q->depth = 1;
+        leave_queue(q);
+    }
 }
 
 Gil fw_gil_take(void)
@@ -412,11 +453,11 @@ Gil fw_gil_take(void)
             if (thread_key_made) pthread_setspecific(thread_key, state);
         }
     }
-    Gil gil = {0, 0};
+    Gil gil = {0, NULL};
     EntryQueue *queue = __atomic_load_n(&entry_queue, __ATOMIC_ACQUIRE);
     if (queue && !py.PyGILState_Check()) {
         enter_queue(queue);
-        gil.queued = 1;
+        gil.queue = queue;
     }
     gil.state = py.PyGILState_Ensure();
     if (!entry_resolved) resolve_entry_queue();
@@ -426,13 +467,15 @@ Gil fw_gil_take(void)
 void fw_gil_give(Gil gil)
 {
     py.PyGILState_Release(gil.state);
-    if (gil.queued) pthread_mutex_unlock(&__atomic_load_n(&entry_queue, __ATOMIC_ACQUIRE)->lock);
+    if (gil.queue) leave_queue(gil.queue);
 }
 
 __attribute__((destructor)) static void unloaded(void)
 {
-    /* the key's destructor is code of this binary: no thread may call it once we are gone */
+    /* the keys' destructors are code of this binary: no thread may call them once we are
+     * gone (a thread this binary gave a thread state keeps it: a small leak per thread) */
     if (thread_key_made) pthread_key_delete(thread_key);
+    if (queue_key_made) pthread_key_delete(queue_key);
 }
 
 /* ---- errors ----------------------------------------------------------------------------- */
