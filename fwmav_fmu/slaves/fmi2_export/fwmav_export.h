@@ -26,12 +26,15 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
 
 #define PY_FILE_INPUT 257 /* Py_file_input */
 
-#define PYAPI(X)                                                                              \
-    X(int, Py_IsInitialized, (void))                                                         \
+/* needed only to start an interpreter (resolved then: a Python host may lack them) */
+#define PYSTART(X)                                                                            \
     X(void, Py_InitializeEx, (int))                                                          \
     X(void, Py_SetProgramName, (const wchar_t *))                                            \
     X(wchar_t *, Py_DecodeLocale, (const char *, size_t *))                                  \
-    X(void, PyMem_RawFree, (void *))                                                         \
+    X(void, PyMem_RawFree, (void *))
+
+#define PYAPI(X)                                                                              \
+    X(int, Py_IsInitialized, (void))                                                         \
     X(PyThreadState *, PyEval_SaveThread, (void))                                            \
     X(void, PyEval_RestoreThread, (PyThreadState *))                                         \
     X(PyGILState_STATE, PyGILState_Ensure, (void))                                           \
@@ -75,6 +78,7 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
 #define FW_DECLARE(ret, name, args) ret(*name) args;
 typedef struct {
     PYAPI(FW_DECLARE)
+    PYSTART(FW_DECLARE)
     PyObject *None;
 } PythonApi;
 #undef FW_DECLARE

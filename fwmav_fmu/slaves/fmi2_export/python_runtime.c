@@ -166,12 +166,22 @@ static int resolve_api(void *lib, char *why, size_t nwhy)
     }                                                                                        \
     memcpy(&py.name, &sym, sizeof sym);
     PYAPI(RESOLVE)
-#undef RESOLVE
     py.None = (PyObject *)dlsym(lib, "_Py_NoneStruct");
     if (!py.None) {
         snprintf(why, nwhy, "the Python runtime lacks _Py_NoneStruct");
         return 0;
     }
+    return 1;
+}
+
+/* What starting an interpreter needs besides (legacy start API: Py_SetProgramName and
+ * Py_IgnoreEnvironmentFlag are deprecated since 3.11; PEP 741's PyInitConfig would replace
+ * them on 3.14+, which the FMUs are not built for yet). */
+static int resolve_start_api(void *lib, char *why, size_t nwhy)
+{
+    void *sym;
+    PYSTART(RESOLVE)
+#undef RESOLVE
     return 1;
 }
 
@@ -228,6 +238,7 @@ static int initialize(void *lib, const char *libpath, const char *resources, Pyt
                      "PYTHONHOME / PYTHONPATH: unset them for the host");
             ok = 0;
         }
+        ok = ok && resolve_start_api(lib, why, nwhy);
         if (ok) {
             if (ignore_environment) *ignore_environment = 1; /* the host's PYTHON* are not ours */
             /* The program name makes the interpreter find its prefix and, for a venv, the
