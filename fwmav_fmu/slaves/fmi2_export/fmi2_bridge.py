@@ -104,7 +104,6 @@ def release(resources):
     while resources in sys.path:
         sys.path.remove(resources)
     sys.path_importer_cache.pop(resources, None)
-    importlib.invalidate_caches()
 
 
 class Instance:
