@@ -22,7 +22,8 @@ COLUMNS = ("time", "vx", "vz", "chi", "vx_mean", "vz_mean", "chi_mean", "f", "ph
 
 def run_closed_loop(model: Model, schedule: GainSchedule, profile: Profile, stop_time: float,
                     start_state, step: float = 1e-3, stepping: str = "fixed",
-                    feedback: bool = True, steps_per_beat: int = SIMULATION_STEPS_PER_BEAT):
+                    feedback: bool = True, steps_per_beat: int = SIMULATION_STEPS_PER_BEAT,
+                    controller=None):
     """Simulate and return a dict of arrays (keys ``COLUMNS``) at the communication points.
 
     Parameters
@@ -31,12 +32,15 @@ def run_closed_loop(model: Model, schedule: GainSchedule, profile: Profile, stop
     step : communication step (fixed), or the largest step (events), s
     stepping : "fixed" or "events" (step to just past each crossing of a multiple of pi)
     feedback : False runs the trim controller (open loop)
+    controller : another controller object with ``ScheduledController``'s interface (e.g.
+        ``sampled_lqr.SampledLQRController``); ``schedule`` and ``feedback`` are then unused
     """
     if stepping not in ("fixed", "events"):
         raise ValueError(f"stepping = {stepping!r}: use 'fixed' or 'events'")
     plant = Plant(model, steps_per_beat)
     plant.reset(np.asarray(start_state, float))
-    controller = ScheduledController(schedule, feedback=feedback)
+    if controller is None:
+        controller = ScheduledController(schedule, feedback=feedback)
     controller.reset(0.0, plant.state[6], profile.at(0.0))
     plant.controls[:] = controller.controls
     rows = []

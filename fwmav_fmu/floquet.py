@@ -152,25 +152,36 @@ class SampledDataLoop:
     gain : factor on [K K_I]
     delay : extra delay (s, >= 0) between an update and the command reaching the plant
     plant : a plant object with ``Plant``'s interface (default ``Plant(model, steps_per_beat)``)
+    controller_factory : callable gain -> a controller with ``ScheduledController``'s
+        interface (``reset``, ``step``, ``controls``, ``integral_term``, ``get_state``,
+        ``set_state``; optionally ``memory``, its last issued commands, newest last, which
+        become coordinates of z where the command pipe does not hold them); default: Eq. 17
+        with ``gain`` x [K K_I] (K, K_I are then unused)
     """
 
     def __init__(self, model: Model | None, trim: TrimPoint, K, K_I, gain=1.0, delay=0.0,
-                 steps_per_beat=DEFAULT_STEPS_PER_BEAT, plant=None):
+                 steps_per_beat=DEFAULT_STEPS_PER_BEAT, plant=None, controller_factory=None):
         if not (delay >= 0 and math.isfinite(delay)):
             raise ValueError(f"delay = {delay!r} s: must be finite and >= 0")
         self.trim = trim
         self.speed = trim.speed
         self.delay = float(delay)
         self.plant = plant if plant is not None else Plant(model, steps_per_beat)
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="reference speed", category=UserWarning)
-            self.controller = ScheduledController(point_schedule(trim, K, K_I, gain))
+        if controller_factory is None:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="reference speed", category=UserWarning)
+                self.controller = ScheduledController(point_schedule(trim, K, K_I, gain))
+        else:
+            self.controller = controller_factory(gain)
         half_beat = 0.5 / trim.f
         # commands still acting after an update: the one in force and those in the pipe
         self.n_commands = 1 if self.delay == 0 else int(math.floor(self.delay / half_beat)) + 2
-        self.size = 14 + 3 * self.n_commands
+        # commands the controller remembers that the pipe no longer holds: own coordinates
+        self.n_memory = len(getattr(self.controller, "memory", ()))
+        self.n_extra = max(0, self.n_memory - self.n_commands)
+        self.size = 14 + 3 * (self.n_commands + self.n_extra)
         self.steps = np.concatenate([STATE_STEPS, MEAN_STEPS * half_beat, [DURATION_STEP],
-                                     COMMAND_STEPS, np.tile(COMMAND_STEPS, self.n_commands)])
+                                     COMMAND_STEPS, np.tile(COMMAND_STEPS, self.n_commands + self.n_extra)])
         self.plant.reset(np.array([*trim.state0, 0.0, 0.0, 0.0]))
         self.controller.reset(0.0, 0.0, self.speed)
         self.issued = [(-math.inf, self.controller.controls.copy())]
@@ -220,8 +231,9 @@ class SampledDataLoop:
     def pack(self):
         last, previous = self.plant.history[-1], self.plant.history[-2]
         commands = [c for _, c in self.issued[-self.n_commands:]]
+        extra = self.controller.memory[:self.n_extra] if self.n_extra else []
         return np.concatenate([self.plant.y[:4], last[2:] - previous[2:], [last[0] - previous[0]],
-                               self.controller.integral_term, *commands])
+                               self.controller.integral_term, *commands, *extra])
 
     def _perturb(self, dz):
         self.plant.y[:4] += dz[:4]
@@ -229,8 +241,15 @@ class SampledDataLoop:
         previous[2:] -= dz[4:10]
         previous[0] -= dz[10]
         self.controller.integral_term = self.controller.integral_term + dz[11:14]
-        for i, (_, command) in enumerate(self.issued[-self.n_commands:]):
+        window = self.issued[-self.n_commands:]
+        for i, (_, command) in enumerate(window):
             command += dz[14 + 3 * i:17 + 3 * i]
+            back = len(window) - i                     # 1: the newest
+            if back <= self.n_memory:                  # the controller remembers it too
+                self.controller.memory[-back] += dz[14 + 3 * i:17 + 3 * i]
+        base = 14 + 3 * self.n_commands
+        for e in range(self.n_extra):
+            self.controller.memory[e] += dz[base + 3 * e:base + 3 * e + 3]
         self.controller.controls = self.issued[-1][1].copy()
         self._apply_due()
 
@@ -246,8 +265,10 @@ class SampledDataLoop:
         return monodromy(self.map, self.z0, self.steps * step_scale)
 
 
-def _radius(model, trim, K, K_I, gain=1.0, delay=0.0, steps_per_beat=DEFAULT_STEPS_PER_BEAT):
-    return spectral_radius(SampledDataLoop(model, trim, K, K_I, gain, delay, steps_per_beat).jacobian())
+def _radius(model, trim, K, K_I, gain=1.0, delay=0.0, steps_per_beat=DEFAULT_STEPS_PER_BEAT,
+            controller_factory=None):
+    return spectral_radius(SampledDataLoop(model, trim, K, K_I, gain, delay, steps_per_beat,
+                                           controller_factory=controller_factory).jacobian())
 
 
 def _boundary(radius_at, stable, unstable, tol):
@@ -327,14 +348,16 @@ class SampledDataResult:
 
 def sampled_data_analysis(model: Model, trim: TrimPoint, K, K_I, continuous_eigenvalues,
                           steps_per_beat=DEFAULT_STEPS_PER_BEAT, margins=True,
-                          A=None, B=None, C=None) -> SampledDataResult:
+                          A=None, B=None, C=None, controller_factory=None) -> SampledDataResult:
     """Multipliers, spectral radius, gain margins and delay margin of the sampled-data loop at
     ``trim`` with gains K, K_I; ``continuous_eigenvalues`` (of the LQR closed loop) are mapped
     by exp(lambda T) for comparison. Given the cycle-averaged A, B and C, the same margins of
     the sampled-data loop closed around that linear plant (closed form) are added: what the
-    sampling alone does, without the orbit's periodicity."""
+    sampling alone does, without the orbit's periodicity. ``controller_factory``: another
+    controller (``SampledDataLoop``), whose gains the gain margin then scales."""
     period = 1.0 / trim.f
-    loop = SampledDataLoop(model, trim, K, K_I, steps_per_beat=steps_per_beat)
+    loop = SampledDataLoop(model, trim, K, K_I, steps_per_beat=steps_per_beat,
+                           controller_factory=controller_factory)
     J = loop.jacobian()
     mu, _ = sort_modes(np.linalg.eigvals(J), period)
     coarse, _ = sort_modes(np.linalg.eigvals(loop.jacobian(STEP_STUDY_FACTOR)), period)
@@ -345,7 +368,8 @@ def sampled_data_analysis(model: Model, trim: TrimPoint, K, K_I, continuous_eige
 
         def radius(gain, delay):
             if (gain, delay) not in known:     # the searches revisit their brackets' ends
-                known[gain, delay] = _radius(model, trim, K, K_I, gain, delay, steps_per_beat)
+                known[gain, delay] = _radius(model, trim, K, K_I, gain, delay, steps_per_beat,
+                                             controller_factory)
             return known[gain, delay]
 
         def by_gain(k):
@@ -440,21 +464,24 @@ def averaged_plant_sampled_map(A, B, C, K, K_I, f0, means0, delay):
 
 # ---------------------------------------------------------------- simulation check
 def wingbeat_errors(model: Model, trim: TrimPoint, K, K_I, gain=1.0, n_beats=60,
-                    perturbation=(0.01, 0.0, 0.0, 0.0), steps_per_beat=DEFAULT_STEPS_PER_BEAT):
+                    perturbation=(0.01, 0.0, 0.0, 0.0), steps_per_beat=DEFAULT_STEPS_PER_BEAT,
+                    controller_factory=None):
     """Closed-loop simulation (``closed_loop.run_closed_loop``, event stepping) from the trim
     orbit's phase-0 state plus ``perturbation`` of (u, w, q, chi), at constant reference
     ``trim.speed``. Returns the wingbeat-mean output error (vx - U, vz, chi - chi_ref) at each
-    update at psi = 2 pi k, k = 2 .. n_beats (rows)."""
+    update at psi = 2 pi k, k = 2 .. n_beats (rows). ``controller_factory``: as in
+    ``SampledDataLoop`` (default Eq. 17 with ``gain`` x [K K_I])."""
     from .closed_loop import run_closed_loop
     from .reference import Profile
-    schedule = point_schedule(trim, K, K_I, gain)
+    schedule = point_schedule(trim, K, K_I, gain) if controller_factory is None else None
     start = np.array([*trim.state0, 0.0, 0.0, 0.0])
     start[:4] += perturbation
     with warnings.catch_warnings():     # the one-point schedule is built at vx_ref = 0 first
         warnings.filterwarnings("ignore", message="reference speed", category=UserWarning)
         run = run_closed_loop(model, schedule, Profile([0.0], [trim.speed]),
                               (n_beats + 0.25) / trim.f, start, step=1.0, stepping="events",
-                              steps_per_beat=steps_per_beat)
+                              steps_per_beat=steps_per_beat,
+                              controller=None if controller_factory is None else controller_factory(gain))
     half = np.floor(run["psi"] / math.pi + 1e-12).astype(int)
     rows = [i for i in range(1, len(half)) if half[i] > half[i - 1] and half[i] % 2 == 0 and half[i] >= 4]
     return np.column_stack([run["vx_mean"][rows] - trim.speed, run["vz_mean"][rows],
