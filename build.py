@@ -2,8 +2,9 @@
 """Build everything the simulations need, in two stages.
 
   1. design: trim sweep, cycle-averaged linearisation and LQR at each speed, Floquet
-     analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet)
-     -> fmus/design/gain_schedule.json and the design figures (PNG).
+     analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet),
+     the sampled-data LQR on the periodic model (fwmav_fmu/sampled_lqr.py)
+     -> fmus/design/gain_schedule.json, sampled_lqr_schedule.json and the design figures (PNG).
   2. fmus:   package the FMUs (plant, controllers, speed reference) into fmus/.
 
     python build.py                      # both stages
@@ -82,10 +83,30 @@ def run_design(args) -> Path:
     if env:
         print(f"design: trim envelope (probed {design.envelope['probed'][0]:g}.."
               f"{design.envelope['probed'][-1]:g} m/s): trims from {env[0]:g} to {env[1]:g} m/s")
+    figures += run_sampled_design(design, args)
     print(f"design: wrote {path}")
     for fig in figures:
         print(f"        {fig}")
     return path
+
+
+def run_sampled_design(design, args) -> list:
+    """The sampled-data LQR on the periodic half-wingbeat maps (fwmav_fmu/sampled_lqr.py) at
+    every scheduled speed, with the same Q, R; analysed (as gain_schedule.json's
+    ``sampled_data``) unless --no-floquet. Writes sampled_lqr_schedule.json; returns figures."""
+    from fwmav_fmu.sampled_lqr import (SCHEDULE_FILE, design_sampled_schedule,
+                                       plot_margin_comparison, write_sampled_schedule)
+    content = design_sampled_schedule(design, analysis=not args.no_floquet)
+    path = write_sampled_schedule(content, args.out / SCHEDULE_FILE)
+    print(f"design: sampled-data LQR at {len(content['points'])} speeds in "
+          f"{content['design_seconds']:.2f} s" + ("" if args.no_floquet else " (analysis included)")
+          + f"; wrote {path}")
+    for entry in content["points"] if not args.no_floquet else ():
+        sd = entry["sampled_data"]
+        print(f"design: U = {entry['speed']:4.2f} m/s  sampled-data LQR: r = {sd['spectral_radius']:.5f}, "
+              f"gain margin {sd['gain_margin']} (lower {sd['gain_margin_lower']}), "
+              f"delay margin {sd['delay_margin_s']} s")
+    return [] if args.no_floquet else [plot_margin_comparison(design, content, args.out)]
 
 
 def run_fmus(args):
@@ -148,7 +169,7 @@ def main(argv=None):
 
 
 FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",
-             "GustWind")
+             "GustWind", "FwmavSampledLQR")
 
 
 def build_stamp(args) -> str:

@@ -431,3 +431,43 @@ def write_sampled_schedule(content: dict, path) -> Path:
     tmp.write_text(json.dumps(content, indent=1))
     tmp.replace(path)
     return path
+
+
+def plot_margin_comparison(design, content, out_dir) -> Path:
+    """Spectral radius, gain margins (upper, lower) and delay margin against speed for both
+    designs (the continuous design's ``sampled_data`` and this one's), from the same
+    analysis code. Returns the written path."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    U = np.array([p.trim.speed for p in design.points])
+    ours = [e["sampled_data"] for e in content["points"]]
+    theirs = [p.sampled_data.to_dict() for p in design.points]
+
+    def col(rows, key, scale=1.0):
+        return [np.nan if r.get(key) is None else scale * r[key] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for rows, style, label in ((theirs, "o-", "continuous LQR (paper), as it runs"),
+                               (ours, "s--", "sampled-data LQR, periodic model")):
+        axes[0].plot(U, col(rows, "spectral_radius"), style, label=label)
+        axes[1].plot(U, col(rows, "gain_margin"), style, label=label + ": upper")
+        axes[1].plot(U, col(rows, "gain_margin_lower"), style, mfc="none",
+                     label=label + ": lower")
+        axes[2].plot(U, col(rows, "delay_margin_s", 1e3), style, label=label)
+    axes[0].set_ylabel("spectral radius per wingbeat")
+    axes[1].set_ylabel("gain factor on the feedback gains")
+    axes[1].set_yscale("log")
+    axes[1].axhline(1, color="k", lw=0.8)
+    axes[2].set_ylabel("delay margin (ms)")
+    axes[2].set_yscale("log")
+    for ax in axes:
+        ax.set_xlabel("U (m/s)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Sampled-data closed loop, both designs (floquet.sampled_data_analysis)\n"
+                 "stand-in coefficients and vehicle parameters (not the paper's values)", fontsize=9)
+    fig.tight_layout()
+    path = Path(out_dir) / "margins_sampled_vs_continuous.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

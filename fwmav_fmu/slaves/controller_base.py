@@ -13,13 +13,17 @@ class ControllerSlave(ThinSlave):
     def make_controller(self, schedule):
         raise NotImplementedError
 
-    def initialize(self):
+    def load_schedule(self, path):
+        """The schedule file in the FMU's resources (default: ``gain_schedule.json``'s form)."""
         from fwmav_fmu.control_law import GainSchedule
+        return GainSchedule.from_json(path)
+
+    def initialize(self):
         from fwmav_fmu.errors import FwmavError
         from fwmav_fmu.reference import chi_reference
         self.require_finite(CONTROLLER_INPUTS)
         try:
-            schedule = GainSchedule.from_json(self.resources_dir / self.config["schedule"])
+            schedule = self.load_schedule(self.resources_dir / self.config["schedule"])
         except FwmavError as exc:
             self.fail(str(exc))
         self.controller = self.make_controller(schedule)

@@ -25,6 +25,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent
 SLAVES_DIR = Path(__file__).resolve().parent
 
 CONTROLLERS = ("FwmavController", "TrimController", "FixedGainController")
+SAMPLED_CONTROLLER = "FwmavSampledLQR"          # built when its schedule file exists
+SAMPLED_SCHEDULE = "sampled_lqr_schedule.json"
 DEFAULT_PROFILE = "0:0, 2:0, 6:1, 10:1, 14:0, 18:0"
 
 
@@ -79,7 +81,9 @@ def install_export_layer(fmu: Path, library: Path | None = None):
 
 
 def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quiet=False):
-    """Build FwmavPlant, the three controllers, SpeedReference and GustWind into ``out_dir``."""
+    """Build FwmavPlant, the three controllers (and FwmavSampledLQR if
+    ``sampled_lqr_schedule.json`` lies beside ``schedule_path``), SpeedReference and GustWind
+    into ``out_dir``."""
     schedule_path = Path(schedule_path)
     schedule = json.loads(schedule_path.read_text())
     hover = min(schedule["points"], key=lambda p: abs(p["speed"]))
@@ -117,6 +121,16 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
                                 "chi_ref": hover["chi_ref"], "chi_mean": trim["mean"]["chi"],
                                 "u_mean": trim["mean"]["u"], "w_mean": trim["mean"]["w"]}}
             written.append(_build(name, stage, config, [stage / "gain_schedule.json"],
+                                  Path(out_dir), _no_feedthrough, library=library))
+        # the sampled-data LQR (fwmav_fmu/sampled_lqr.py), from its own schedule file beside
+        sampled = schedule_path.parent / SAMPLED_SCHEDULE
+        if sampled.exists():
+            stage = tmp / SAMPLED_CONTROLLER
+            stage.mkdir()
+            _stage_package(stage, stamp)
+            shutil.copy2(sampled, stage / SAMPLED_SCHEDULE)
+            config = {"schedule": SAMPLED_SCHEDULE, "start": config["start"]}
+            written.append(_build(SAMPLED_CONTROLLER, stage, config, [stage / SAMPLED_SCHEDULE],
                                   Path(out_dir), _no_feedthrough, library=library))
         stage = tmp / "reference"
         stage.mkdir()
