@@ -79,7 +79,8 @@ class HalfBeatMaps:
     ----------
     Phi, Gamma : d x_end / d (x, c), 4x4, 4x3
     Hx, Hc : d (integrals of u, w, q, chi, vx, vz over the half) / d (x, c), 6x4, 6x3
-    dD : d (duration) / d c, (3,) (only f: -1 / (2 f^2))
+    dD : d (duration) / d c, (3,) (for Plant only f: -1 / (2 f^2); 0 for a plant whose
+        phase does not follow f)
     Cy, Dy : d (integral of y = (vx - U, vz, chi - chi_ref)) / d (x, c), 3x4, 3x3
     x_star : the orbit's state at the start of each half
     """
@@ -103,14 +104,15 @@ def half_beat_maps(trim: TrimPoint, plant_factory, state_start=None) -> HalfBeat
     x0 = trim.state0 if state_start is None else np.asarray(state_start, float)
 
     def half(x, c, parity):
+        # one half wingbeat: from psi = parity * pi to the next multiple of pi (the duration
+        # follows the plant's phase rate: 1 / (2 f) for Plant)
         plant.reset(np.array([*x, 0.0, 0.0, parity * math.pi]))
         plant.controls = np.array(c, float)
-        plant.advance(0.5 / c[0])
-        return np.concatenate([plant.y[:4], plant.y[7:13]])
+        plant.advance(plant.time_to_next_crossing())
+        return np.concatenate([plant.y[:4], plant.y[7:13], [plant.time]])
 
     x_star = [x0, half(x0, c0, 0)[:4]]
     out = {k: [] for k in ("Phi", "Gamma", "Hx", "Hc", "dD", "Cy", "Dy")}
-    dD = np.array([-0.5 / c0[0] ** 2, 0.0, 0.0])
     for p in (0, 1):
         def column(vector_x, vector_c, h):
             return (half(x_star[p] + vector_x * h, c0 + vector_c * h, p)
@@ -119,13 +121,14 @@ def half_beat_maps(trim: TrimPoint, plant_factory, state_start=None) -> HalfBeat
         jc = np.column_stack([column(np.zeros(4), np.eye(3)[j], COMMAND_STEPS[j]) for j in range(3)])
         out["Phi"].append(jx[:4])
         out["Gamma"].append(jc[:4])
-        out["Hx"].append(jx[4:])
-        out["Hc"].append(jc[4:])
+        out["Hx"].append(jx[4:10])
+        out["Hc"].append(jc[4:10])
+        dD = jc[10]
         out["dD"].append(dD)
         # y = (vx - U, vz, chi - chi_ref): rows vx, vz, chi of the integrals, minus the
         # constants times the duration
-        out["Cy"].append(jx[4:][[4, 5, 3]])
-        out["Dy"].append(jc[4:][[4, 5, 3]] - np.outer([trim.speed, 0.0, trim.chi_ref], dD))
+        out["Cy"].append(jx[4:10][[4, 5, 3]] - np.outer([trim.speed, 0.0, trim.chi_ref], jx[10]))
+        out["Dy"].append(jc[4:10][[4, 5, 3]] - np.outer([trim.speed, 0.0, trim.chi_ref], dD))
     return HalfBeatMaps(x_star=x_star, **out)
 
 
@@ -447,13 +450,13 @@ def plot_margin_comparison(design, content, out_dir) -> Path:
     def col(rows, key, scale=1.0):
         return [np.nan if r.get(key) is None else scale * r[key] for r in rows]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    for rows, style, label in ((theirs, "o-", "continuous LQR (paper), as it runs"),
-                               (ours, "s--", "sampled-data LQR, periodic model")):
-        axes[0].plot(U, col(rows, "spectral_radius"), style, label=label)
-        axes[1].plot(U, col(rows, "gain_margin"), style, label=label + ": upper")
-        axes[1].plot(U, col(rows, "gain_margin_lower"), style, mfc="none",
+    for rows, style, color, label in ((theirs, "o-", "C0", "continuous LQR (paper), as it runs"),
+                                      (ours, "s--", "C1", "sampled-data LQR, periodic model")):
+        axes[0].plot(U, col(rows, "spectral_radius"), style, color=color, label=label)
+        axes[1].plot(U, col(rows, "gain_margin"), style, color=color, label=label + ": upper")
+        axes[1].plot(U, col(rows, "gain_margin_lower"), style, color=color, mfc="none",
                      label=label + ": lower")
-        axes[2].plot(U, col(rows, "delay_margin_s", 1e3), style, label=label)
+        axes[2].plot(U, col(rows, "delay_margin_s", 1e3), style, color=color, label=label)
     axes[0].set_ylabel("spectral radius per wingbeat")
     axes[1].set_ylabel("gain factor on the feedback gains")
     axes[1].set_yscale("log")
