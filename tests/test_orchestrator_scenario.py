@@ -159,6 +159,7 @@ def test_shipped_scenarios_valid(toy_fmus, tmp_path):
         "reference": "SpeedReference.fmu"})
     builder.copy_as(toy_fmus, fmu_dir, {"controller": "TrimController.fmu"})
     builder.copy_as(toy_fmus, fmu_dir, {"controller": "FixedGainController.fmu"})
+    builder.copy_as(toy_fmus, fmu_dir, {"controller": "FwmavSampledLQR.fmu"})
     import subprocess  # the gust scenarios need GustWind (a source, no contract role)
     import sys
     subprocess.run([sys.executable, "-c", "import sys; from fwmav_fmu.slaves.packaging import "

@@ -16,7 +16,8 @@ from pathlib import Path
 
 GOLDEN = Path(__file__).resolve().parent / "scenario_golden.json"
 SHIPPED_FMU_NAMES = ("FwmavPlant.fmu", "FwmavController.fmu", "SpeedReference.fmu",
-                     "GustWind.fmu", "TrimController.fmu", "FixedGainController.fmu")
+                     "GustWind.fmu", "TrimController.fmu", "FixedGainController.fmu",
+                     "FwmavSampledLQR.fmu")
 BASE_FMU_NAMES = ("plant.fmu", "controller.fmu", "reference.fmu", "wind.fmu")
 
 BASE = {
