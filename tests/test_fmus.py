@@ -16,7 +16,8 @@ from orchestrator.scenario import load_scenario
 from orchestrator.stepping import StepPolicy, gauss_seidel_order
 
 ROOT = Path(__file__).resolve().parent.parent
-NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference")
+NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",
+         "FwmavSampledLQR")
 
 
 @pytest.fixture(scope="session")
@@ -32,6 +33,9 @@ def fmu_dir(tmp_path_factory, small_design):
     from fwmav_fmu.design import write_schedule
     out = tmp_path_factory.mktemp("fmus")
     schedule = write_schedule(small_design, out / "design" / "gain_schedule.json")
+    from fwmav_fmu.sampled_lqr import SCHEDULE_FILE, design_sampled_schedule, write_sampled_schedule
+    write_sampled_schedule(design_sampled_schedule(small_design, analysis=False),
+                           out / "design" / SCHEDULE_FILE)     # FwmavSampledLQR is built too
     subprocess.run([sys.executable, "-c",
                     "import sys; from fwmav_fmu.slaves.packaging import build_all_fmus; "
                     "build_all_fmus(sys.argv[1], sys.argv[2], quiet=True)", str(schedule), str(out)],
@@ -48,6 +52,7 @@ def test_fmpy_validate_reports_no_problem(fmu_dir, name):
 @pytest.mark.parametrize("name,table", [("FwmavPlant", interface.PLANT),
                                         ("FwmavController", interface.CONTROLLER),
                                         ("TrimController", interface.CONTROLLER),
+                                        ("FwmavSampledLQR", interface.CONTROLLER),
                                         ("SpeedReference", interface.REFERENCE)])
 def test_model_description_honours_the_contract(fmu_dir, name, table):
     md = read_model_description(fmu_dir / f"{name}.fmu")

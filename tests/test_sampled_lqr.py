@@ -117,6 +117,8 @@ def test_schedule_file_and_its_analysis():
     if not SCHEDULE.is_file():
         pytest.skip(f"{SCHEDULE} not built (run build.py)")
     data = json.loads(SCHEDULE.read_text())
+    if "sampled_data" not in data["points"][0]:
+        pytest.skip(f"{SCHEDULE} built with --no-floquet (no analysis)")
     assert [p["speed"] for p in data["points"]] == pytest.approx([0.1 * i for i in range(11)])
     assert data["model"]["coefficients_stand_in"] is True       # stand-in stays labelled
     for p in data["points"]:
