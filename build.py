@@ -96,7 +96,8 @@ def run_sampled_design(design, args) -> list:
     ``sampled_data``) unless --no-floquet. Writes sampled_lqr_schedule.json; returns figures."""
     from fwmav_fmu.sampled_lqr import (SCHEDULE_FILE, design_sampled_schedule,
                                        plot_margin_comparison, write_sampled_schedule)
-    content = design_sampled_schedule(design, analysis=not args.no_floquet)
+    content = design_sampled_schedule(design, analysis=not args.no_floquet,
+                                      steps_per_beat=args.steps_per_beat)
     path = write_sampled_schedule(content, args.out / SCHEDULE_FILE)
     print(f"design: sampled-data LQR at {len(content['points'])} speeds in "
           f"{content['design_seconds']:.2f} s" + ("" if args.no_floquet else " (analysis included)")

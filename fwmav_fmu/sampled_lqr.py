@@ -59,9 +59,10 @@ from .plant import Plant
 from .reference import chi_reference
 from .trim import DEFAULT_STEPS_PER_BEAT, TrimPoint
 
-__all__ = ["HalfBeatMaps", "half_beat_maps", "discretised_weights", "periodic_dlqr",
-           "design_point", "SampledSchedule", "SampledLQRController", "design_sampled_schedule",
-           "write_sampled_schedule", "SCHEDULE_FILE"]
+__all__ = ["HalfBeatMaps", "half_beat_maps", "augmented_maps", "discretised_weights",
+           "periodic_dlqr", "reconstruction", "design_point", "SampledSchedule",
+           "SampledLQRController", "point_factory", "design_sampled_schedule",
+           "write_sampled_schedule", "plot_margin_comparison", "SCHEDULE_FILE"]
 
 SCHEDULE_FILE = "sampled_lqr_schedule.json"
 MEAN_KEYS = ("u", "w", "q", "chi", "vx", "vz")
@@ -213,8 +214,18 @@ def reconstruction(maps: HalfBeatMaps, means0, f0, p_end):
 
 def design_point(trim: TrimPoint, A, B, C, Q, R, plant_factory, state_start=None,
                  means0=None) -> dict:
-    """The sampled-data design at one trim: one ``points`` entry of the schedule file
-    (without its analysis). ``means0``: the orbit's wingbeat means (default ``trim.means``)."""
+    """The sampled-data design at one trim (S1-S7): one ``points`` entry of the schedule file,
+    without its analysis.
+
+    Parameters
+    ----------
+    trim : the trim orbit
+    A, B, C : the cycle-averaged model (Eqs. 8, 9, 13), for the weights (S3) only
+    Q, R : the continuous weights (7x7, 3x3), as for ``design.lqr_gains``
+    plant_factory : callable returning a fresh plant (``Plant``'s interface) for S1-S2
+    state_start : (u, w, q, chi) at psi = 0; None: ``trim.state0``
+    means0 : the orbit's wingbeat means (u, w, q, chi, vx, vz); None: ``trim.means``
+    """
     from .design import augment
     maps = half_beat_maps(trim, plant_factory, state_start)
     F, G = zip(*(augmented_maps(maps, p) for p in (0, 1)))
@@ -391,15 +402,17 @@ def point_factory(entry):
 
 
 # ---------------------------------------------------------------- the whole schedule
-def design_sampled_schedule(design, analysis=True, progress=False):
+def design_sampled_schedule(design, analysis=True, progress=False,
+                            steps_per_beat=DEFAULT_STEPS_PER_BEAT):
     """The sampled-data design at every point of ``design`` (a ``design.Design``, its Q and R),
     with, if ``analysis``, ``floquet.sampled_data_analysis`` of the new loop (the same code
     and the same margin searches as the continuous design's ``sampled_data``).
-    Returns the content of ``sampled_lqr_schedule.json``."""
+    ``steps_per_beat``: RK4 steps a wingbeat of the half-wingbeat maps and the analysis (as
+    the design's). Returns the content of ``sampled_lqr_schedule.json``."""
     from .design import schedule_dict
     started = time.perf_counter()
     model = design.model
-    steps = DEFAULT_STEPS_PER_BEAT
+    steps = steps_per_beat
     points = []
     for p in design.points:
         entry = design_point(p.trim, p.A, p.B, p.C, design.Q, design.R,
