@@ -17,7 +17,7 @@ from fwmav_fmu.slaves import fmi2_export
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
 NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
-         "SpeedReference", "GustWind")
+         "FwmavSampledLQR", "SpeedReference", "GustWind")
 
 
 def test_the_library_compiles_with_every_warning_an_error(tmp_path):

@@ -19,7 +19,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
 NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
-         "SpeedReference", "GustWind")
+         "FwmavSampledLQR", "SpeedReference", "GustWind")
 HOST_SOURCE = Path(__file__).resolve().parent / "native_host" / "cosim_host.c"
 BIN = Path(sysconfig.get_path("scripts"))
 BARE_ENV = {"PATH": "/usr/bin:/bin"}        # no venv on PATH, no LD_PRELOAD, no PYTHONHOME
