@@ -3,8 +3,9 @@
 also run by ``fwmav-cosim build``).
 
   1. design: trim sweep, cycle-averaged linearisation and LQR at each speed, Floquet
-     analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet)
-     -> fmus/design/gain_schedule.json and the design figures (PNG).
+     analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet),
+     the sampled-data LQR on the periodic model (fwmav_fmu/sampled_lqr.py)
+     -> fmus/design/gain_schedule.json, sampled_lqr_schedule.json and the design figures (PNG).
   2. fmus:   package the FMUs (plant, controllers, speed reference) into fmus/.
 
     python build.py                      # both stages
