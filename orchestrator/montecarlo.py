@@ -805,6 +805,8 @@ def summarize(mc):
         sessions=len(sessions), time_to_first_run_s=mc.time_to_first_run,
         task_failures=mc.task_failures, duplicates_dropped=mc.duplicates,
         stop_time=sc.stop_time, stepping=sc.stepping, step=sc.step,
+        fmus={r: str(spec.path) for r, spec in sc.fmus.items()},
+        command_line={k: v for k, v in sc.command_line.items() if k in ("fmu", "set")},
         statistics_over="completed runs",
         statistics={k: _stats([r.get(k) for r in completed]) for k in metric_columns(mc)},
         failures=[dict(index=r["index"], status=r["status"], message=r["message"])

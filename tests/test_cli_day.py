@@ -69,6 +69,20 @@ def test_fmu_option_flies_that_fmu_and_summary_says_so(toy_fmus, tmp_path, capsy
     assert float(header[1].split(",")[columns.index("plant.u")]) == 0.05
 
 
+def test_montecarlo_takes_fmu_and_set_and_says_so(toy_fmus, tmp_path, capsys):
+    body = '[montecarlo]\nruns = 2\n[montecarlo.parameters]\n"plant.u_start" = ' \
+           '{ dist = "uniform", low = 0.0, high = 0.01 }\n'
+    path = _toy(tmp_path, toy_fmus, stop_time=0.1, step=1e-2, body=body)
+    mine = builder.copy_as(toy_fmus, tmp_path / "my_fmus", {"controller": "MyCtl.fmu"})
+    out = tmp_path / "mc"
+    assert main(["montecarlo", str(path), "--workers", "1", "--out", str(out), "--quiet",
+                 "--no-plots", "--fmu", f"controller={mine / 'MyCtl.fmu'}",
+                 "--set", "plant.w_start=0.01"]) == 0, capsys.readouterr().err
+    summary = json.loads((out / "toy_montecarlo" / "summary.json").read_text())
+    assert summary["fmus"]["controller"] == str((mine / "MyCtl.fmu").resolve())
+    assert summary["command_line"]["set"] == {"plant.w_start": 0.01}
+
+
 @pytest.mark.parametrize("option, expected", [
     (["--fmu", "contrler=x.fmu"], "unknown role 'contrler' (did you mean 'controller'?)"),
     (["--set", "plant.u_strat=1"], "--set plant.u_strat = 1: unknown variable 'plant.u_strat'"),
