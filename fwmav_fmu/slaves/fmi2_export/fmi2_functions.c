@@ -104,6 +104,21 @@ static int not_settable(Instance *inst, const char *fname, const fmi2ValueRefere
     return 0;
 }
 
+/* The shortest decimal that reads back as x, without an exponent where %g would not need
+ * one for its integer digits (10, not 1e+01). */
+static const char *shortest(double x, char buf[32])
+{
+    int digits = 1;
+    for (; digits < 17; digits++) {
+        snprintf(buf, 32, "%.*g", digits, x);
+        if (strtod(buf, NULL) == x) break;
+    }
+    if (isfinite(x) && fabs(x) >= 1 && fabs(x) < 1e15)
+        digits = (int)fmax(digits, floor(log10(fabs(x))) + 1);
+    snprintf(buf, 32, "%.*g", digits, x);
+    return buf;
+}
+
 /* Values outside the modelDescription's min/max (FMI 2.0 section 2.2.7). */
 static int out_of_range(Instance *inst, const char *fname, const fmi2ValueReference vr[],
                         size_t nvr, const double values[], const int ints[])
@@ -113,8 +128,10 @@ static int out_of_range(Instance *inst, const char *fname, const fmi2ValueRefere
         const Variable *v = &model->vars[vr[i]];
         double x = values ? values[i] : (double)ints[i];
         if (x < v->min || x > v->max) {
-            fw_log(inst, fmi2Error, "%s: %s = %.17g is outside its range [%.17g, %.17g] (the "
-                   "modelDescription's min and max)", fname, v->name, x, v->min, v->max);
+            char a[32], b[32], c[32];
+            fw_log(inst, fmi2Error, "%s: %s = %s is outside its range [%s, %s] (the "
+                   "modelDescription's min and max)", fname, v->name, shortest(x, a),
+                   shortest(v->min, b), shortest(v->max, c));
             return 1;
         }
     }
