@@ -24,7 +24,8 @@ Sections
             of one fmi2GetReal / fmi2SetReal, each in its own process, alternated
   native    the native layer from C hosts (tests/native_host/): fmi2GetReal of the plant's
             outputs and fmi2SetReal of its inputs from the thread that started Python and
-            from another thread (median ns a call), memory per unload/reload cycle; then
+            from another thread (median ns a call), memory per unload/reload cycle (VmRSS,
+            cycles 100 to 200); then
             speed_profile at a fixed 1 ms step in libcosim, ecos and our master
             (bench/hosts.py). With --baseline DIR, the same for the FMUs in DIR (another
             build), side by side in the same run
@@ -499,12 +500,12 @@ def _native_figures(fmu_dir, hosts, repeat):
     psi = next(v.valueReference for v in real if v.name == "psi")
     growth = {}
     for mode, extra in (("unload and reload", []), ("binary kept loaded", ["--keep-loaded"])):
-        out = subprocess.run([str(hosts["layer_host"]), "reload", "100", *extra, folder, "FwmavPlant",
+        out = subprocess.run([str(hosts["layer_host"]), "reload", "200", *extra, folder, "FwmavPlant",
                               md.guid, str(psi)], capture_output=True, text=True, env=bare).stdout
         rss = {int(ln.split("cycle=")[1].split()[0]): int(ln.split("kB=")[1])
                for ln in out.splitlines() if ln.startswith("rss ")}
-        if 10 in rss and 100 in rss:
-            growth[mode] = (rss[100] - rss[10]) / 90
+        if 100 in rss and 200 in rss:       # after warm-up (tests/test_native_layer.py)
+            growth[mode] = (rss[200] - rss[100]) / 100
     return costs, growth
 
 
