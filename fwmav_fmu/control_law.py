@@ -112,7 +112,30 @@ class GainSchedule:
         return row[:3], row[3:7], row[7:19].reshape(3, 4), row[19:28].reshape(3, 3)
 
 
-class ScheduledController:
+class HalfWingbeatClock:
+    """When a controller acts (Eq. 17, docs/interface.md): once each time the phase psi
+    passes a multiple of pi, from the first full wingbeat mean on. ``psi_start``,
+    ``last_half``, ``last_time`` and ``updates`` are part of the controller's state."""
+
+    def _start_clock(self, time, psi):
+        self.psi_start = psi
+        self.last_half = math.floor(psi / math.pi)
+        self.last_time = time
+        self.updates = 0
+
+    def _due(self, time, psi):
+        """The time since the last crossing if the controller acts at ``time``, else None."""
+        half = math.floor(psi / math.pi)
+        if half <= self.last_half:
+            return None
+        dt = time - self.last_time
+        self.last_half, self.last_time = half, time
+        if psi - self.psi_start < 2 * math.pi - 1e-9:
+            return None     # no full wingbeat mean yet: hold the trim
+        return dt
+
+
+class ScheduledController(HalfWingbeatClock):
     """Paper Eq. 17 with half-wingbeat updates, driven by the plant's phase psi.
 
     Parameters
@@ -130,10 +153,7 @@ class ScheduledController:
         """Start at ``time`` with phase ``psi``: controls = trim at ``vx_ref``, S = 0."""
         self.controls = self.schedule.at(vx_ref)[0].copy()
         self.integral_term = np.zeros(3)
-        self.psi_start = psi
-        self.last_half = math.floor(psi / math.pi)
-        self.last_time = time
-        self.updates = 0
+        self._start_clock(time, psi)
 
     def step(self, time, psi, means, vx_ref):
         """Called at every communication point; updates once if psi passed a multiple of pi.
@@ -141,13 +161,9 @@ class ScheduledController:
         means : (u, w, q, chi, vx, vz) over the last completed wingbeat
         Returns True if the controls were updated.
         """
-        half = math.floor(psi / math.pi)
-        if half <= self.last_half:
+        dt = self._due(time, psi)
+        if dt is None:
             return False
-        dt = time - self.last_time
-        self.last_half, self.last_time = half, time
-        if psi - self.psi_start < 2 * math.pi - 1e-9:
-            return False     # no full wingbeat mean yet: hold the trim
         controls, x_trim, K, K_I = self.schedule.at(vx_ref)
         if not self.feedback:
             self.controls = controls

@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .control_law import HalfWingbeatClock
 from .errors import ScheduleError
 from .floquet import COMMAND_STEPS, STATE_STEPS, sampled_data_analysis
 from .plant import Plant
@@ -327,7 +328,7 @@ class SampledSchedule:
         return out
 
 
-class SampledLQRController:
+class SampledLQRController(HalfWingbeatClock):
     """The sampled-data LQR (S5-S7), with ``control_law.ScheduledController``'s interface:
     ``reset``, ``step`` (once every half wingbeat, driven by psi), ``controls``,
     ``integral_term`` (s of S6), ``memory`` (the last two issued commands, newest last),
@@ -347,10 +348,7 @@ class SampledLQRController:
         self.controls = self.schedule.at(vx_ref)["controls"].copy()
         self.integral_term = np.zeros(3)
         self.memory = [self.controls.copy(), self.controls.copy()]
-        self.psi_start = psi
-        self.last_half = math.floor(psi / math.pi)
-        self.last_time = time
-        self.updates = 0
+        self._start_clock(time, psi)
 
     def step(self, time, psi, means, vx_ref):
         """Called at every communication point; updates once if psi passed a multiple of pi.
@@ -358,13 +356,10 @@ class SampledLQRController:
         means : (u, w, q, chi, vx, vz) over the last completed wingbeat
         Returns True if the controls were updated.
         """
-        half = math.floor(psi / math.pi)
-        if half <= self.last_half:
+        dt = self._due(time, psi)
+        if dt is None:
             return False
-        dt = time - self.last_time
-        self.last_half, self.last_time = half, time
-        if psi - self.psi_start < 2 * math.pi - 1e-9:
-            return False     # no full wingbeat mean yet: hold the trim
+        half = self.last_half                   # the half wingbeat that starts now
         table = self.schedule.at(vx_ref)
         means = np.asarray(means, float)
         error = np.array([means[4] - vx_ref, means[5], means[3] - chi_reference(vx_ref)])
