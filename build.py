@@ -6,7 +6,8 @@ also run by ``fwmav-cosim build``).
      analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet),
      the sampled-data LQR on the periodic model (fwmav_fmu/sampled_lqr.py)
      -> fmus/design/gain_schedule.json, sampled_lqr_schedule.json and the design figures (PNG).
-  2. fmus:   package the FMUs (plant, controllers, speed reference) into fmus/.
+  2. fmus:   package the FMUs (plant, controllers, speed reference, gust) into fmus/ (FMI 2.0)
+     and fmus/fmi3/ (FMI 3.0).
 
     python build.py                      # both stages
     python build.py design --speeds 0:1:0.1 --vehicle my_vehicle.toml

@@ -5,7 +5,8 @@ clone and ``fwmav-cosim build`` run this).
      analysis of the trim orbits and of the sampled-data closed loop (skip: --no-floquet),
      the sampled-data LQR on the periodic model (fwmav_fmu/sampled_lqr.py)
      -> DEST/design/gain_schedule.json, sampled_lqr_schedule.json and the design figures (PNG).
-  2. fmus:   package the FMUs (plant, controllers, speed reference) into DEST.
+  2. fmus:   package the FMUs (plant, controllers, speed reference, gust) into DEST as FMI 2.0
+     Co-Simulation FMUs, and into DEST/fmi3 as FMI 3.0 ones.
 
     python build.py                      # both stages, into fmus/ of the clone
     fwmav-cosim build --dest my_fmus     # the same from an installed package
@@ -115,9 +116,11 @@ def run_fmus(args):
     schedule = args.out / "gain_schedule.json"
     if not schedule.exists():
         sys.exit(f"{args.prog} fmus: {schedule} not found: run `{args.prog} design` first")
-    for path in build_all_fmus(schedule, args.dest, vehicle=args.vehicle,
-                               coefficients=args.coefficients, quiet=args.quiet):
-        print(f"fmus: wrote {path}")
+    for version, dest in ((2, args.dest), (3, args.dest / FMI3_FOLDER)):
+        for path in build_all_fmus(schedule, dest, vehicle=args.vehicle,
+                                   coefficients=args.coefficients, quiet=args.quiet,
+                                   fmi_version=version):
+            print(f"fmus: wrote {path}")
 
 
 def add_arguments(parser, default_dest):
@@ -167,7 +170,8 @@ def build(args, prog="build.py"):
     stamp = build_stamp(args)
     stamp_file = args.dest / ".build_stamp"
     if args.if_needed and stamp_file.exists() and stamp_file.read_text() == stamp \
-            and all((args.dest / f"{n}.fmu").exists() for n in FMU_NAMES):
+            and all((args.dest / f"{n}.fmu").exists() and (args.dest / FMI3_FOLDER / f"{n}.fmu").exists()
+                    for n in FMU_NAMES):
         print(f"{prog}: {args.dest} is up to date with the sources (delete it or drop --if-needed to rebuild)")
         return
     if args.stage in ("all", "design"):
@@ -177,6 +181,9 @@ def build(args, prog="build.py"):
         if args.stage == "all":
             stamp_file.write_text(stamp)
 
+
+FMI3_FOLDER = "fmi3"
+"""The FMI 3.0 FMUs (same names and variables) go to DEST/fmi3; the FMI 2.0 ones to DEST."""
 
 FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",
              "GustWind", "FwmavSampledLQR")

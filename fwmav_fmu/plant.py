@@ -66,6 +66,7 @@ class Plant:
         self._clamp_warned = False
         self._loads_valid = False
         self._anchor = None     # (state, time, inputs) of the grid point before self.time
+        self._crossings_flown = 0
 
     def advance(self, t_end):
         """Integrate to ``t_end`` (> time) at the held controls and wind.
@@ -84,13 +85,7 @@ class Plant:
         if t_end - self.time <= 0:
             return
         inputs = (f, phi0, alpha0, wind_x, wind_z)
-        if self._anchor is not None:
-            y_grid, t_grid, held, y_left, t_left = self._anchor
-            # the same inputs, and the state as the last call left it (not reset or changed
-            # from outside, e.g. a perturbation): integrate on from the grid point
-            if inputs == held and self.time == t_left and np.array_equal(self.y, y_left):
-                self.y, self.time = y_grid.copy(), t_grid
-            self._anchor = None
+        self._rebase(inputs)
         omega = 2.0 * math.pi * f
         h_grid = 2.0 * math.pi / self.steps_per_beat
         psi = float(self.y[6])
@@ -105,6 +100,47 @@ class Plant:
         self._integrate(t_end, f, phi0, alpha0, wind_x, wind_z)
         self._anchor = (y_grid, t_grid, inputs, self.y.copy(), self.time)
 
+    def _rebase(self, inputs):
+        """Go back to the kept grid point if the inputs and the state are as the last call
+        left them (:meth:`advance`)."""
+        if self._anchor is not None:
+            y_grid, t_grid, held, y_left, t_left = self._anchor
+            # the same inputs, and the state as the last call left it (not reset or changed
+            # from outside, e.g. a perturbation): integrate on from the grid point
+            if inputs == held and self.time == t_left and np.array_equal(self.y, y_left):
+                self.y, self.time = y_grid.copy(), t_grid
+            self._anchor = None
+
+    def advance_to_crossing(self, t_end):
+        """Integrate to ``t_end``, or stop at the next half-wingbeat crossing before it: the
+        first time at which psi >= k pi (k pi is a grid point, so the crossing and its means
+        are those of a step that ends there). Returns the time reached."""
+        f, phi0, alpha0 = self.controls.tolist()
+        wind_x, wind_z = self.wind.tolist()
+        if not (f * self._tip_speed_per_hz > 0 and math.isfinite(f + phi0 + alpha0 + wind_x + wind_z)):
+            self._explain_bad_inputs(f, phi0, alpha0, wind_x, wind_z)
+        if t_end - self.time <= 0:
+            return self.time
+        self._rebase((f, phi0, alpha0, wind_x, wind_z))
+        omega = 2.0 * math.pi * f
+        psi, time = float(self.y[6]), self.time
+        tolerance = GRID_TOLERANCE * 2.0 / self.steps_per_beat     # a grid tolerance, in pi
+        target = (math.floor(psi / math.pi + tolerance) + 1) * math.pi
+        t_cross = time + (target - psi) / omega
+        for _ in range(8):                  # the first double at which advance reaches k pi
+            if psi + omega * (t_cross - time) >= target:
+                break
+            t_cross = math.nextafter(t_cross, math.inf)
+        if t_cross >= t_end:
+            self.advance(t_end)
+            return self.time
+        self.advance(t_cross)
+        return self.time
+
+    def half_wingbeats(self):
+        """Number of half-wingbeat crossings (psi = k pi) flown since :meth:`reset`."""
+        return self._crossings_flown
+
     def _integrate(self, t_end, f, phi0, alpha0, wind_x, wind_z):
         """The RK4 grid integration to ``t_end`` (:func:`dynamics.advance`), the crossings
         into ``history``, the means."""
@@ -118,6 +154,7 @@ class Plant:
         self._loads_valid = True
         self.time = float(t_end)
         if n:
+            self._crossings_flown += n
             self.history = (self.history + list(self._crossings[:n].copy()))[-3:]
             self._update_means()
         elif not self.history:

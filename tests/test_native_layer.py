@@ -319,8 +319,8 @@ PYTHON_HOST = r"""if True:
         classes = [o for o in gc.get_objects() if isinstance(o, type) and o.__name__ == model
                    and any(b.__name__ == "Fmi2Slave" for b in o.__mro__[1:])]
         modules = [o for o in gc.get_objects() if type(o) is type(sys)
-                   and o.__name__.startswith("fwmav_fmi2_bridge")]
-        return {"sys_modules_bridge": sum(n.startswith("fwmav_fmi2_bridge") for n in sys.modules),
+                   and o.__name__.startswith("fwmav_bridge")]
+        return {"sys_modules_bridge": sum(n.startswith("fwmav_bridge") for n in sys.modules),
                 "sys_modules_slave": sum(n.startswith("_fmu_") for n in sys.modules),
                 "alive_bridge_modules": len(modules), "alive_slave_classes": len(classes),
                 "alive_slaves": sum(type(o) in classes for o in gc.get_objects()),

@@ -20,6 +20,7 @@ from xml.etree import ElementTree as ET
 from ..plant import SIMULATION_STEPS_PER_BEAT
 from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, load_coefficients, load_vehicle
 from . import fmi2_export, interface
+from .scripts import slave_script
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
 SLAVES_DIR = Path(__file__).resolve().parent
@@ -59,16 +60,17 @@ def stand_in_note(vehicle_data, coefficients_path):
 
 
 RUNTIME_PACKAGES = ("numpy", "scipy", "numba", "pythonfmu")
+RUNTIME_PACKAGES_FMI3 = ("numpy", "scipy", "numba", "pythonfmu3")
 """What the Python an FMU runs in needs (numba only for speed), written with the build's
 versions into each FMU's ``resources/requirements.txt`` (docs/ssp.md, "On another machine")."""
 
 
-def requirements_text():
+def requirements_text(fmi_version=2):
     """``resources/requirements.txt``: the runtime packages pinned to this build's versions."""
     from importlib.metadata import PackageNotFoundError, version
     lines = ["# the Python this FMU runs in (FWMAV_PYTHON on another machine) needs these;",
              "# the versions it was built and tested with: pip install -r requirements.txt"]
-    for name in RUNTIME_PACKAGES:
+    for name in RUNTIME_PACKAGES_FMI3 if fmi_version == 3 else RUNTIME_PACKAGES:
         try:
             lines.append(f"{name}=={version(name)}")
         except PackageNotFoundError:
@@ -77,19 +79,25 @@ def requirements_text():
 
 
 def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.0, step=1e-3,
-           library=None, ranges=False, note=None):
-    from pythonfmu.builder import FmuBuilder
+           library=None, ranges=False, note=None, fmi_version=2):
     (staging / "fwmav_config.json").write_text(json.dumps(config, indent=1))
     shutil.copy2(SLAVES_DIR / "fwmav_boot.py", staging / "fwmav_boot.py")
     script = staging / f"{name}.py"
-    shutil.copy2(SLAVES_DIR / f"{name}.py", script)
-    (staging / "requirements.txt").write_text(requirements_text())
+    script.write_text(slave_script(name, fmi_version))
+    (staging / "requirements.txt").write_text(requirements_text(fmi_version))
     project = [staging / "fwmav_fmu", staging / "fwmav_boot.py", staging / "fwmav_config.json",
                staging / "requirements.txt", *extra_files]
     dest.mkdir(parents=True, exist_ok=True)
-    fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
-                                    canGetAndSetFMUstate=True))
-    complete_model_description(fmu, xml_fixer, default_stop, step, ranges=ranges, note=note)
+    if fmi_version == 3:
+        from pythonfmu3.builder import FmuBuilder
+        fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
+                                        canGetAndSetFMUState=True))
+        complete_model_description3(fmu, xml_fixer, default_stop, step, ranges=ranges, note=note)
+    else:
+        from pythonfmu.builder import FmuBuilder
+        fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
+                                        canGetAndSetFMUstate=True))
+        complete_model_description(fmu, xml_fixer, default_stop, step, ranges=ranges, note=note)
     install_export_layer(fmu, library or fmi2_export.build_library(staging / "native"))
     return fmu
 
@@ -106,14 +114,16 @@ def install_export_layer(fmu: Path, library: Path | None = None):
     with zipfile.ZipFile(fmu) as zin:
         entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
     root = ET.fromstring(entries["modelDescription.xml"])
-    fmi2_export.install(entries, root.find("CoSimulation").get("modelIdentifier"), library)
+    fmi2_export.install(entries, root.find("CoSimulation").get("modelIdentifier"), library,
+                        fmi_version=int(root.get("fmiVersion", "2.0").split(".")[0]))
     _write_zip(fmu, entries)
 
 
-def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quiet=False):
+def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quiet=False,
+                   fmi_version=2):
     """Build FwmavPlant, the three controllers (and FwmavSampledLQR if
     ``sampled_lqr_schedule.json`` lies beside ``schedule_path``), SpeedReference and GustWind
-    into ``out_dir``."""
+    into ``out_dir``, as FMI ``fmi_version`` (2 or 3) Co-Simulation FMUs."""
     schedule_path = Path(schedule_path)
     schedule = json.loads(schedule_path.read_text())
     hover = min(schedule["points"], key=lambda p: abs(p["speed"]))
@@ -140,7 +150,7 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
         config = {"vehicle": "vehicle.toml", "coefficients": "coefficients.csv", "start": start}
         written.append(_build("FwmavPlant", stage, config,
                               [stage / "vehicle.toml", stage / "coefficients.csv"], Path(out_dir),
-                              _plant_structure, library=library, ranges=True,
+                              _plant_structure, library=library, ranges=True, fmi_version=fmi_version,
                               note=stand_in_note(vehicle_data, coefficients_path)))
         for name in CONTROLLERS:
             stage = tmp / name
@@ -152,7 +162,8 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
                                 "chi_ref": hover["chi_ref"], "chi_mean": trim["mean"]["chi"],
                                 "u_mean": trim["mean"]["u"], "w_mean": trim["mean"]["w"]}}
             written.append(_build(name, stage, config, [stage / "gain_schedule.json"],
-                                  Path(out_dir), _no_feedthrough, library=library))
+                                  Path(out_dir), _no_feedthrough, library=library,
+                                  fmi_version=fmi_version))
         # the sampled-data LQR (fwmav_fmu/sampled_lqr.py), from its own schedule file beside
         sampled = schedule_path.parent / SAMPLED_SCHEDULE
         if sampled.exists():
@@ -162,17 +173,20 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
             shutil.copy2(sampled, stage / SAMPLED_SCHEDULE)
             config = {"schedule": SAMPLED_SCHEDULE, "start": config["start"]}
             written.append(_build(SAMPLED_CONTROLLER, stage, config, [stage / SAMPLED_SCHEDULE],
-                                  Path(out_dir), _no_feedthrough, library=library))
+                                  Path(out_dir), _no_feedthrough, library=library,
+                                  fmi_version=fmi_version))
         stage = tmp / "reference"
         stage.mkdir()
         _stage_package(stage, stamp)
         written.append(_build("SpeedReference", stage, {"profile": DEFAULT_PROFILE},
-                              [], Path(out_dir), _reference_structure, library=library))
-        written.append(build_wind_fmu(out_dir, tmp / "wind", stamp, library=library))
+                              [], Path(out_dir), _reference_structure, library=library,
+                              fmi_version=fmi_version))
+        written.append(build_wind_fmu(out_dir, tmp / "wind", stamp, library=library,
+                                      fmi_version=fmi_version))
     return written
 
 
-def build_wind_fmu(out_dir, staging=None, stamp=None, library=None):
+def build_wind_fmu(out_dir, staging=None, stamp=None, library=None, fmi_version=2):
     """Build ``GustWind.fmu`` (no wind by default) into ``out_dir``; returns its path."""
     stamp = stamp or package_stamp()
     with tempfile.TemporaryDirectory(prefix="fwmav_wind_build_") as tmp:
@@ -182,7 +196,7 @@ def build_wind_fmu(out_dir, staging=None, stamp=None, library=None):
         config = {"shape": "none", "start": {"amplitude_x": 0.0, "amplitude_z": 0.0,
                                              "start_time": 0.0, "duration": 0.0}}
         return _build("GustWind", stage, config, [], Path(out_dir), _reference_structure,
-                      library=library)
+                      library=library, fmi_version=fmi_version)
 
 
 # ---- modelDescription completion -------------------------------------------------------
@@ -288,6 +302,84 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
         if init_deps is not None:
             kw["dependencies"] = " ".join(map(str, init_deps))
         ET.SubElement(initial, "Unknown", kw)
+    ET.indent(root)
+    entries["modelDescription.xml"] = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
+    _write_zip(fmu, entries)
+
+
+FMI3_TYPES = ("Float64", "Int32", "Boolean", "String")
+
+
+def _set_range3(element):
+    """min and max of an FMI 3.0 plant parameter (as :func:`_set_range`)."""
+    if element.tag not in ("Float64", "Int32") or element.get("causality") != "parameter":
+        return
+    start = element.get("start")
+    bounds = interface.parameter_range(element.get("name"), float(start) if start else None)
+    if bounds is None:
+        return
+    fmt = repr if element.tag == "Float64" else (lambda v: str(int(v)))
+    element.set("min", fmt(bounds[0]))
+    element.set("max", fmt(bounds[1]))
+
+
+def complete_model_description3(fmu: Path, structure, stop_time: float, step: float,
+                                ranges=False, note=None):
+    """The FMI 3.0 counterpart of :func:`complete_model_description` (pythonfmu3's
+    modelDescription): units on the Float64 variables and their definitions, the
+    ModelStructure with dependencies (value references), a DefaultExperiment, Event Mode
+    (``hasEventMode``: the plant's half-wingbeat crossings are events)."""
+    with zipfile.ZipFile(fmu) as zin:
+        entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    tables = [interface.PLANT, [interface.PLANT_STEPS_PER_BEAT], interface.CONTROLLER,
+              interface.REFERENCE, interface.WIND]
+    if note and note not in root.get("description", ""):
+        root.set("description", f"{root.get('description', '')}; {note}".lstrip("; "))
+    cosim = root.find("CoSimulation")
+    cosim.set("hasEventMode", "true")
+    cosim.set("canHandleVariableCommunicationStepSize", "true")
+    model_variables = root.find("ModelVariables")
+    used_units, indexed = [], []
+    for element in model_variables:
+        indexed.append((int(element.get("valueReference")), element.attrib))
+        unit = _unit_of(element.get("name"), tables)
+        if element.get("causality") == "independent":
+            unit = "s"
+        if element.tag == "Float64" and unit is not None:
+            element.set("unit", unit)
+            if unit not in used_units:
+                used_units.append(unit)
+        if element.get("causality") == "output" and element.get("initial") is None:
+            element.set("initial", "calculated")
+        if ranges:
+            _set_range3(element)
+    for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + \
+            root.findall("ModelStructure"):
+        root.remove(old)
+    units = ET.Element("UnitDefinitions")
+    for unit in used_units:
+        u = ET.SubElement(units, "Unit", name=unit)
+        exps = interface.UNITS[unit]
+        if exps:
+            ET.SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
+    # schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories,
+    # DefaultExperiment, ModelVariables, ModelStructure
+    root.insert(list(root).index(cosim) + 1, units)
+    root.insert(list(root).index(model_variables),
+                ET.Element("DefaultExperiment", startTime="0.0", stopTime=repr(stop_time),
+                           stepSize=repr(step)))
+    spec = structure(indexed)
+    ms = ET.SubElement(root, "ModelStructure")
+    outputs = [vr for vr, attrib in indexed if attrib.get("causality") == "output"]
+    for vr in outputs:
+        ET.SubElement(ms, "Output", valueReference=str(vr),
+                      dependencies=" ".join(map(str, spec["output_deps"])))
+    for vr in outputs:
+        kw = {"valueReference": str(vr)}
+        if spec["initial_deps"] is not None:
+            kw["dependencies"] = " ".join(map(str, spec["initial_deps"]))
+        ET.SubElement(ms, "InitialUnknown", kw)
     ET.indent(root)
     entries["modelDescription.xml"] = ET.tostring(root, xml_declaration=True, encoding="UTF-8")
     _write_zip(fmu, entries)

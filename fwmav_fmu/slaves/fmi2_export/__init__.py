@@ -1,12 +1,15 @@
-"""The FMUs' FMI 2.0 export layer: the C library (``fmi2_functions.c``, the FMI 2.0 API, over
-the core in ``instance.c``, ``model.c`` and ``python_runtime.c``; see ``fwmav_export.h``),
-compiled here with the system's C compiler, and ``fmi2_bridge.py``, its Python half. It
-replaces pythonfmu 0.7's native library in every FMU we build; the slaves keep pythonfmu's
-``Fmi2Slave`` API.
+"""The FMUs' export layer: the C library (``fmi2_functions.c``, the FMI 2.0 API, and
+``fmi3_functions.c``, the FMI 3.0 API, over the core in ``instance.c``, ``model.c`` and
+``python_runtime.c``; see ``fwmav_export.h``), compiled here with the system's C compiler,
+and ``bridge.py``, its Python half. It replaces the native libraries of pythonfmu 0.7 and
+pythonfmu3 in every FMU we build; the slaves keep pythonfmu's ``Fmi2Slave`` and pythonfmu3's
+``Fmi3Slave`` APIs. One library serves both versions; the FMU's variable table says which
+version it is, and the other version's entry points refuse to instantiate it.
 
 :func:`install` puts the layer into an FMU's zip entries: the library as
-``binaries/linux64/<model>.so``, and in ``resources/`` the bridge, ``fwmav_model.txt`` (the
-variable table and GUID the C layer checks every call against, from the modelDescription),
+``binaries/linux64/<model>.so`` (FMI 2.0) or ``binaries/x86_64-linux/<model>.so`` (FMI 3.0),
+and in ``resources/`` the bridge, ``fwmav_model.txt`` (the variable table and GUID or
+instantiation token the C layer checks every call against, from the modelDescription),
 ``fwmav_python.cfg`` (the Python this build runs on, see ``python_runtime.py``) and
 ``fwmav_python_runtime.py`` (to describe another Python named by ``$FWMAV_PYTHON``).
 """
@@ -24,14 +27,14 @@ from xml.etree import ElementTree as ET
 from . import python_runtime
 
 HERE = Path(__file__).resolve().parent
-SOURCES = tuple(HERE / name for name in ("fmi2_functions.c", "instance.c", "model.c",
-                                          "python_runtime.c"))
+SOURCES = tuple(HERE / name for name in ("fmi2_functions.c", "fmi3_functions.c", "checks.c",
+                                          "instance.c", "model.c", "python_runtime.c"))
 HEADER = HERE / "fwmav_export.h"
-BRIDGE = HERE / "fmi2_bridge.py"
+BRIDGE = HERE / "bridge.py"
 RUNTIME = HERE / "python_runtime.py"
 
 # what goes into resources/ besides the slave's own files
-BRIDGE_NAME = "fwmav_fmi2_bridge.py"
+BRIDGE_NAME = "fwmav_bridge.py"
 RUNTIME_NAME = "fwmav_python_runtime.py"
 CONFIG_NAME = "fwmav_python.cfg"
 MODEL_NAME = "fwmav_model.txt"
@@ -41,19 +44,21 @@ class ExportBuildError(RuntimeError):
     """The export library could not be compiled (message says why and what to do)."""
 
 
-def platform_folder() -> str:
+def platform_folder(fmi_version=2) -> str:
+    """The binaries/ folder of this platform: ``linux64`` (FMI 2.0), ``x86_64-linux`` (3.0)."""
     if sys.platform != "linux" or platform.machine() not in ("x86_64", "AMD64"):
         raise ExportBuildError(f"the FMU export layer is built for linux64 only (this is "
                                f"{sys.platform} {platform.machine()})")
-    return "linux64"
+    return "x86_64-linux" if fmi_version == 3 else "linux64"
 
 
 def fmi_headers() -> Path:
-    """The FMI 2.0 headers (the standard's own, as shipped by fmpy)."""
+    """The FMI 2.0 and 3.0 headers (the standard's own, as shipped by fmpy)."""
     import fmpy
     path = Path(fmpy.__file__).resolve().parent / "c-code"
-    if not (path / "fmi2Functions.h").exists():
-        raise ExportBuildError(f"FMI 2.0 headers not found in {path} (reinstall fmpy)")
+    for header in ("fmi2Functions.h", "fmi3Functions.h"):
+        if not (path / header).exists():
+            raise ExportBuildError(f"FMI header {header} not found in {path} (reinstall fmpy)")
     return path
 
 
@@ -85,7 +90,7 @@ def build_library(out_dir: Path) -> Path:
     platform_folder()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    target = out_dir / f"libfwmav_fmi2-{source_stamp()}.so"
+    target = out_dir / f"libfwmav_fmi-{source_stamp()}.so"
     if target.exists():
         return target
     tmp = target.with_suffix(f".{os.getpid()}.tmp")
@@ -105,31 +110,41 @@ def python_config() -> str:
 
 
 def model_table(model_description: bytes) -> str:
-    """``fwmav_model.txt``: the GUID, whether a set input can change another value (the
-    ModelStructure's output dependencies), one line per variable (value reference, type,
-    causality, variability, name) and one per declared min/max: what the C layer checks
-    each call against."""
+    """``fwmav_model.txt``: the FMI version, the GUID (FMI 3.0: the instantiation token),
+    whether a set input can change another value (the ModelStructure's output dependencies),
+    one line per variable (value reference, type, causality, variability, name) and one per
+    declared min/max: what the C layer checks each call against."""
     root = ET.fromstring(model_description)
-    variables = root.find("ModelVariables").findall("ScalarVariable")
-    outputs = root.findall("ModelStructure/Outputs/Unknown")
+    version = int(root.get("fmiVersion", "2.0").split(".")[0])
+    if version == 3:
+        variables = [(el, el) for el in root.find("ModelVariables")]
+        outputs = root.findall("ModelStructure/Output")
+        token = root.get("instantiationToken")
+    else:
+        variables = [(sv, next(child for child in sv if child.tag in _FMI2_TYPES))
+                     for sv in root.find("ModelVariables").findall("ScalarVariable")]
+        outputs = root.findall("ModelStructure/Outputs/Unknown")
+        token = root.get("guid")
     # a set input changes nothing else the host can read when every output depends on no
     # input (ModelStructure) and there are no locals, calculated or tunable parameters (the
     # ModelStructure's dependencies do not list tunable parameters)
-    independent = (len(outputs) == sum(sv.get("causality") == "output" for sv in variables)
+    independent = (len(outputs) == sum(sv.get("causality") == "output" for sv, _ in variables)
                    and all(u.get("dependencies") is not None and not u.get("dependencies").strip()
                            for u in outputs)
                    and not any(sv.get("causality", "local") in ("local", "calculatedParameter")
-                               or sv.get("variability") == "tunable" for sv in variables))
+                               or sv.get("variability") == "tunable" for sv, _ in variables))
     lines = ["# fwmav-cosim export layer: this FMU's variables, from its modelDescription.xml",
-             f"guid {root.get('guid')}",
+             f"fmi_version {version}",
+             f"guid {token}",
              f"outputs_independent_of_inputs {int(independent)}"]
-    for sv in variables:
-        element = next(child for child in sv if child.tag in ("Real", "Integer", "Boolean",
-                                                              "String", "Enumeration"))
-        kind = "Integer" if element.tag == "Enumeration" else element.tag
+    for sv, element in variables:
+        kind = _KIND.get(element.tag)
+        if kind is None:
+            raise ValueError(f"variable {sv.get('name')}: type {element.tag} is not supported "
+                             "by the export layer (Real/Float64, Integer/Int32, Boolean, String)")
+        default_variability = "continuous" if kind == "Real" else "discrete"
         lines.append(f"var {sv.get('valueReference')} {kind} {sv.get('causality', 'local')} "
-                     f"{sv.get('variability', 'continuous' if kind == 'Real' else 'discrete')} "
-                     f"{sv.get('name')}")
+                     f"{sv.get('variability', default_variability)} {sv.get('name')}")
         low, high = element.get("min"), element.get("max")
         if kind in ("Real", "Integer") and (low is not None or high is not None):
             lines.append(f"range {sv.get('valueReference')} {low if low is not None else '-inf'} "
@@ -137,15 +152,23 @@ def model_table(model_description: bytes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def install(entries: dict, model_identifier: str, library: Path) -> None:
+_FMI2_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+_KIND = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
+         "String": "String", "Float64": "Real", "Int32": "Integer"}
+"""modelDescription type -> the C layer's (an FMI 3.0 Float64 is a Real, an Int32 an Integer)."""
+
+
+def install(entries: dict, model_identifier: str, library: Path, fmi_version=2) -> None:
     """Put the export layer into an FMU's zip ``entries`` (name -> bytes), in place.
 
     pythonfmu's libraries for other platforms are removed: they carry the defects this
     layer replaces, and the FMU claims only the platform it was built for. Call it after
     the modelDescription is final (the variable table is taken from it)."""
-    for name in [n for n in entries if n.startswith("binaries/")]:
-        del entries[name]
-    entries[f"binaries/{platform_folder()}/{model_identifier}.so"] = Path(library).read_bytes()
+    for name in [n for n in entries if n.startswith("binaries/")
+                 or (fmi_version == 3 and n.startswith("sources/"))]:
+        del entries[name]       # pythonfmu3's C++ sources are not what the FMU runs
+    entries[f"binaries/{platform_folder(fmi_version)}/{model_identifier}.so"] = \
+        Path(library).read_bytes()
     entries[f"resources/{BRIDGE_NAME}"] = BRIDGE.read_bytes()
     entries[f"resources/{RUNTIME_NAME}"] = RUNTIME.read_bytes()
     entries[f"resources/{CONFIG_NAME}"] = python_config().encode()

@@ -34,169 +34,15 @@
  * instead of adding steps differ by a few ulps; a repeated or skipped step by a whole one. */
 #define TIME_TOLERANCE 1e-9
 
-static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
-
 #define INSTANCE(c, mask, fname)                                                              \
     Instance *inst = (Instance *)(c);                                                        \
     if (!inst) return fmi2Error;                                                             \
-    if (!(fw_state(inst) & (mask))) return illegal_state(inst, fname, (mask));
-
-static fmi2Status illegal_state(Instance *inst, const char *fname, int mask)
-{
-    char allowed[160] = "";
-    for (int bit = 1; bit <= S_ERROR; bit <<= 1)
-        if (mask & bit) {
-            size_t used = strlen(allowed);
-            snprintf(allowed + used, sizeof allowed - used, "%s%s", used ? ", " : "", fw_state_name((State)bit));
-        }
-    fw_log(inst, fmi2Error, "%s: not allowed in state '%s' (allowed in: %s)", fname,
-           fw_state_name(fw_state(inst)), allowed[0] ? allowed : "none");
-    return fmi2Error;
-}
-
-/* NULL arrays with nvr > 0, unknown value references, a type that is not `type`. */
-static int bad_references(Instance *inst, const char *fname, const fmi2ValueReference vr[],
-                          size_t nvr, const void *values, VarType type)
-{
-    if (nvr && (!vr || !values)) {
-        fw_log(inst, fmi2Error, "%s: %s is NULL with nvr = %zu", fname, vr ? "value" : "vr", nvr);
-        return 1;
-    }
-    const Model *model = fw_model_of(inst);
-    for (size_t i = 0; i < nvr; i++) {
-        if (vr[i] >= model->n_vars) {
-            fw_log(inst, fmi2Error, "%s: value reference %u does not exist (this FMU has 0 .. %zu)",
-                   fname, vr[i], model->n_vars - 1);
-            return 1;
-        }
-        const Variable *v = &model->vars[vr[i]];
-        if (v->type != type) {
-            fw_log(inst, fmi2Error, "%s: value reference %u is %s, a %s variable, not %s", fname,
-                   vr[i], v->name, TYPE_NAMES[v->type], TYPE_NAMES[type]);
-            return 1;
-        }
-    }
-    return 0;
-}
-
-/* What may be set, and when (FMI 2.0 section 4.2.4): inputs and tunable parameters up to
- * and in step mode; fixed parameters only before fmi2ExitInitializationMode; outputs,
- * locals, calculated parameters and constants never. */
-static int not_settable(Instance *inst, const char *fname, const fmi2ValueReference vr[], size_t nvr)
-{
-    const Model *model = fw_model_of(inst);
-    State state = fw_state(inst);
-    for (size_t i = 0; i < nvr; i++) {
-        const Variable *v = &model->vars[vr[i]];
-        const char *why = NULL;
-        if (v->variability == V_CONSTANT) why = "is a constant";
-        else if (v->causality == C_OUTPUT) why = "is an output: the FMU computes it";
-        else if (v->causality == C_CALCULATED) why = "is a calculated parameter: the FMU computes it";
-        else if (v->causality == C_LOCAL || v->causality == C_INDEPENDENT) why = "is not an input or a parameter";
-        else if (v->causality == C_PARAMETER && v->variability == V_FIXED &&
-                 !(state & (S_INSTANTIATED | S_INITIALIZATION)))
-            why = "is a fixed parameter: set it before fmi2ExitInitializationMode";
-        if (why) {
-            fw_log(inst, fmi2Error, "%s: %s (value reference %u) %s", fname, v->name, vr[i], why);
-            return 1;
-        }
-    }
-    return 0;
-}
-
-/* The shortest decimal that reads back as x, without an exponent where %g would not need
- * one for its integer digits (10, not 1e+01). */
-static const char *shortest(double x, char buf[32])
-{
-    int digits = 1;
-    for (; digits < 17; digits++) {
-        snprintf(buf, 32, "%.*g", digits, x);
-        if (strtod(buf, NULL) == x) break;
-    }
-    if (isfinite(x) && fabs(x) >= 1 && fabs(x) < 1e15)
-        digits = (int)fmax(digits, floor(log10(fabs(x))) + 1);
-    snprintf(buf, 32, "%.*g", digits, x);
-    return buf;
-}
-
-/* Values outside the modelDescription's min/max (FMI 2.0 section 2.2.7). */
-static int out_of_range(Instance *inst, const char *fname, const fmi2ValueReference vr[],
-                        size_t nvr, const double values[], const int ints[])
-{
-    const Model *model = fw_model_of(inst);
-    for (size_t i = 0; i < nvr; i++) {
-        const Variable *v = &model->vars[vr[i]];
-        double x = values ? values[i] : (double)ints[i];
-        if (x < v->min || x > v->max) {
-            char a[32], b[32], c[32];
-            fw_log(inst, fmi2Error, "%s: %s = %s is outside its range [%s, %s] (the "
-                   "modelDescription's min and max)", fname, v->name, shortest(x, a),
-                   shortest(v->min, b), shortest(v->max, c));
-            return 1;
-        }
-    }
-    return 0;
-}
+    if (!(fw_state(inst) & (mask))) return fw_illegal_state(inst, fname, (mask));
 
 /* ---- instance life ----------------------------------------------------------------------- */
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
-
-static int hex(char c)
-{
-    return c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : c >= 'A' && c <= 'F' ? c - 'A' + 10 : -1;
-}
-
-/* fmuResourceLocation -> a folder: "file:///a%20b/resources/", "file://localhost/...",
- * "file:/..." are URIs (percent-decoded); "/a b/resources" is a plain path (as it is).
- * Returns a malloc'ed path, or NULL with a message. */
-static char *resources_path(const char *location, char *why, size_t nwhy)
-{
-    const char *s = location;
-    int uri = !strncmp(s, "file:", 5);
-    if (!strncmp(s, "file://", 7)) {
-        s += 7;
-        if (!strncmp(s, "localhost/", 10)) {
-            s += 9;
-        } else if (*s != '/') {
-            snprintf(why, nwhy, "fmuResourceLocation %s is on another host: only local files "
-                     "are supported", location);
-            return NULL;
-        }
-    } else if (uri) {
-        s += 5;
-    }
-    if (s[0] != '/') {
-        snprintf(why, nwhy, "fmuResourceLocation '%s' is neither an absolute file URI nor an "
-                 "absolute path", location);
-        return NULL;
-    }
-    char *out = malloc(strlen(s) + 1);
-    if (!out) {
-        snprintf(why, nwhy, "out of memory");
-        return NULL;
-    }
-    size_t j = 0;
-    for (; *s; s++) {
-        if (uri && s[0] == '%') {
-            int hi = hex(s[1]), lo = hi >= 0 ? hex(s[2]) : -1;
-            if (lo < 0 || (hi == 0 && lo == 0)) {
-                snprintf(why, nwhy, "fmuResourceLocation %s: '%%' is not followed by two hex "
-                         "digits of a character other than NUL", location);
-                free(out);
-                return NULL;
-            }
-            out[j++] = (char)(hi * 16 + lo);
-            s += 2;
-        } else {
-            out[j++] = *s;
-        }
-    }
-    out[j] = 0;
-    while (j > 1 && out[j - 1] == '/') out[--j] = 0;
-    return out;
-}
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation,
@@ -221,7 +67,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation is NULL");
         return NULL;
     }
-    char *resources = resources_path(fmuResourceLocation, why, sizeof why);
+    char *resources = fw_resources_path(fmuResourceLocation, why, sizeof why);
     if (!resources) {
         fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: %s", why);
         return NULL;
@@ -230,12 +76,16 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Instance *inst = NULL;
     if (!model) {
         fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: %s", why);
+    } else if (model->fmi_version != 2) {
+        fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: this is an FMI %d.0 FMU (its "
+                  "modelDescription's fmiVersion): instantiate it with the FMI %d.0 API",
+                  model->fmi_version, model->fmi_version);
     } else if (!fmuGUID || strcmp(fmuGUID, model->guid) != 0) {
         fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: fmuGUID %s is not this FMU's "
                   "guid %s (is the modelDescription.xml from another build?)",
                   fmuGUID ? fmuGUID : "(NULL)", model->guid);
     } else {
-        inst = fw_instantiate(name, resources, model, logger, env, visible, loggingOn);
+        inst = fw_instantiate(name, resources, model, logger, env, visible, loggingOn, NULL);
     }
     if (!inst && model) fw_model_release();
     free(resources);
@@ -329,7 +179,7 @@ fmi2Status fmi2CancelStep(fmi2Component c)
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
     INSTANCE(c, MASK_fmi2Get, "fmi2GetReal")
-    if (bad_references(inst, "fmi2GetReal", vr, nvr, value, T_REAL)) return fmi2Error;
+    if (fw_bad_references(inst, "fmi2GetReal", vr, nvr, value, T_REAL)) return fmi2Error;
     return nvr ? (fmi2Status)fw_get_reals(inst, vr, nvr, value) : fmi2OK;
 }
 
@@ -337,9 +187,9 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
                        const fmi2Real value[])
 {
     INSTANCE(c, MASK_fmi2Set, "fmi2SetReal")
-    if (bad_references(inst, "fmi2SetReal", vr, nvr, value, T_REAL) ||
-        not_settable(inst, "fmi2SetReal", vr, nvr) ||
-        out_of_range(inst, "fmi2SetReal", vr, nvr, value, NULL))
+    if (fw_bad_references(inst, "fmi2SetReal", vr, nvr, value, T_REAL) ||
+        fw_not_settable(inst, "fmi2SetReal", vr, nvr) ||
+        fw_out_of_range(inst, "fmi2SetReal", vr, nvr, value, NULL))
         return fmi2Error;
     fw_set_reals(inst, vr, nvr, value);
     return fmi2OK;
@@ -350,16 +200,16 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
                              fmi2##Name value[])                                             \
     {                                                                                        \
         INSTANCE(c, MASK_fmi2Get, "fmi2Get" #Name)                                           \
-        if (bad_references(inst, "fmi2Get" #Name, vr, nvr, value, TYPE)) return fmi2Error;   \
+        if (fw_bad_references(inst, "fmi2Get" #Name, vr, nvr, value, TYPE)) return fmi2Error;   \
         return nvr ? (fmi2Status)fw_get_ints(inst, TYPE, vr, nvr, value) : fmi2OK;           \
     }                                                                                        \
     fmi2Status fmi2Set##Name(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,     \
                              const fmi2##Name value[])                                       \
     {                                                                                        \
         INSTANCE(c, MASK_fmi2Set, "fmi2Set" #Name)                                           \
-        if (bad_references(inst, "fmi2Set" #Name, vr, nvr, value, TYPE) ||                   \
-            not_settable(inst, "fmi2Set" #Name, vr, nvr) ||                                  \
-            (TYPE == T_INTEGER && out_of_range(inst, "fmi2Set" #Name, vr, nvr, NULL, value)))  \
+        if (fw_bad_references(inst, "fmi2Set" #Name, vr, nvr, value, TYPE) ||                   \
+            fw_not_settable(inst, "fmi2Set" #Name, vr, nvr) ||                                  \
+            (TYPE == T_INTEGER && fw_out_of_range(inst, "fmi2Set" #Name, vr, nvr, NULL, value)))  \
             return fmi2Error;                                                                \
         return nvr ? (fmi2Status)fw_set_ints(inst, TYPE, vr, nvr, value) : fmi2OK;           \
     }
@@ -370,7 +220,7 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
                          fmi2String value[])
 {
     INSTANCE(c, MASK_fmi2Get, "fmi2GetString")
-    if (bad_references(inst, "fmi2GetString", vr, nvr, value, T_STRING)) return fmi2Error;
+    if (fw_bad_references(inst, "fmi2GetString", vr, nvr, value, T_STRING)) return fmi2Error;
     return nvr ? (fmi2Status)fw_get_strings(inst, vr, nvr, value) : fmi2OK;
 }
 
@@ -378,8 +228,8 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
                          const fmi2String value[])
 {
     INSTANCE(c, MASK_fmi2Set, "fmi2SetString")
-    if (bad_references(inst, "fmi2SetString", vr, nvr, value, T_STRING) ||
-        not_settable(inst, "fmi2SetString", vr, nvr))
+    if (fw_bad_references(inst, "fmi2SetString", vr, nvr, value, T_STRING) ||
+        fw_not_settable(inst, "fmi2SetString", vr, nvr))
         return fmi2Error;
     for (size_t i = 0; i < nvr; i++)
         if (!value[i]) {

@@ -118,7 +118,8 @@ typedef struct {
 } Variable;
 
 typedef struct {
-    char *guid;
+    int fmi_version;     /* 2 or 3: the API that may instantiate this FMU */
+    char *guid;          /* FMI 3.0: the instantiation token */
     int set_changes_others; /* a set input may change outputs (not "independent" in the table) */
     size_t n_vars;       /* value references are 0 .. n_vars - 1 */
     Variable *vars;
@@ -133,7 +134,8 @@ void fw_model_release(void);
 
 /* ---- instances ------------------------------------------------------------------------ */
 
-/* The instance states of FMI 2.0 Co-Simulation (section 4.2.4), as bits for the masks. */
+/* The instance states of FMI 2.0 Co-Simulation (section 4.2.4), and FMI 3.0's Event Mode,
+ * as bits for the masks. */
 typedef enum {
     S_INSTANTIATED = 1 << 0,
     S_INITIALIZATION = 1 << 1,
@@ -141,12 +143,23 @@ typedef enum {
     S_STEP_FAILED = 1 << 3,
     S_TERMINATED = 1 << 4,
     S_ERROR = 1 << 5,
+    S_EVENT = 1 << 6, /* FMI 3.0 Event Mode (S_STEP_COMPLETE is FMI 3.0's Step Mode) */
 } State;
 
 typedef struct Instance Instance;
 
 typedef void (*fw_logger)(void *env, const char *instance, int status, const char *category,
                           const char *message, ...);
+
+/* FMI 3.0's logger (fmi3LogMessageCallback): no instance name, no '#' convention. */
+typedef void (*fw_logger3)(void *env, int status, const char *category, const char *message);
+
+/* What an FMI 3.0 host chose at fmi3InstantiateCoSimulation. */
+typedef struct {
+    int event_mode_used;      /* the plant asks for Event Mode at its crossings */
+    int early_return_allowed; /* the plant's steps stop at its crossings */
+    fw_logger3 logger;
+} Fmi3Options;
 
 /* Log one line through the host's logger ('#' doubled, FMI 2.0 section 2.1.5), or to
  * stderr when the host gave none. */
@@ -159,9 +172,14 @@ State fw_state(const Instance *inst);
 const Model *fw_model_of(const Instance *inst);
 double fw_time(const Instance *inst);
 
-/* Create an instance (Python started, bridge loaded, slave built); NULL after a log line. */
+/* Create an instance (Python started, bridge loaded, slave built); NULL after a log line.
+ * An FMI 3.0 instance has `fmi3` (and logs through its logger), an FMI 2.0 one NULL. */
 Instance *fw_instantiate(const char *name, const char *resources, const Model *model,
-                         fw_logger logger, void *env, int visible, int logging_on);
+                         fw_logger logger, void *env, int visible, int logging_on,
+                         const Fmi3Options *fmi3);
+/* Log one line before an instance exists, to an FMI 3.0 host's logger (or stderr). */
+void fw_log3_to(fw_logger3 logger, void *env, const char *instance, int status,
+                const char *fmt, ...) __attribute__((format(printf, 5, 6)));
 void fw_free(Instance *inst);
 
 /* Calls into the slave. Each returns an FMI status (0 OK ... 3 error) and moves the state
@@ -174,6 +192,13 @@ int fw_exit_initialization(Instance *inst);
 int fw_terminate(Instance *inst);
 int fw_reset(Instance *inst);
 int fw_do_step(Instance *inst, double t, double h);
+/* FMI 3.0: a step that may stop early at an event of the slave (early return allowed);
+ * *reached is the time the step reached, *event whether it reached an event. */
+int fw_do_step3(Instance *inst, double t, double h, int *event, double *reached);
+/* FMI 3.0 Event Mode: the slave's discrete states at an event; the modes themselves. */
+int fw_update_discrete_states(Instance *inst);
+void fw_enter_mode(Instance *inst, State mode);
+int fw_event_mode_used(const Instance *inst);
 
 /* Reals come from the instance's cache (refreshed after every call into Python); set
  * values are handed to the slave before its next call. */
@@ -189,5 +214,20 @@ int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *co
 int fw_get_state(Instance *inst, void **state);
 int fw_set_state(Instance *inst, void *state);
 void fw_free_state(Instance *inst, void *state);
+
+/* ---- the argument checks of both API files (checks.c); each logs why and returns 1 ------ */
+
+/* The call is not allowed in the instance's state: logs the allowed ones, returns Error. */
+int fw_illegal_state(Instance *inst, const char *fname, int mask);
+/* NULL arrays with nvr > 0, unknown value references, a type that is not `type`. */
+int fw_bad_references(Instance *inst, const char *fname, const unsigned vr[], size_t nvr,
+                      const void *values, VarType type);
+/* Outputs, locals, constants, calculated parameters; fixed parameters after initialisation. */
+int fw_not_settable(Instance *inst, const char *fname, const unsigned vr[], size_t nvr);
+/* Values outside the modelDescription's min/max (doubles, or ints when values is NULL). */
+int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[], size_t nvr,
+                    const double values[], const int ints[]);
+/* A resource location (file URI or absolute path) -> a malloc'ed folder, or NULL and why. */
+char *fw_resources_path(const char *location, char *why, size_t nwhy);
 
 #endif

@@ -1,5 +1,5 @@
 /* One FMU instance: its state, its log, its Real value cache, and every call into the
- * Python bridge (fmi2_bridge.py, loaded from the FMU's resources once per binary).
+ * Python bridge (bridge.py, loaded from the FMU's resources once per binary).
  *
  * The value cache. After every call into Python the instance keeps all its Real values
  * on the C side, so fmi2GetReal reads them without entering Python; values set with
@@ -22,10 +22,36 @@
 
 enum { OK = 0, WARNING = 1, DISCARD = 2, ERROR = 3 };
 
+/* The name of a call in the instance's FMI version (messages name the call the host made). */
+static const char *const API_NAMES[][2] = {
+    {"fmi2Instantiate", "fmi3InstantiateCoSimulation"}, {"fmi2FreeInstance", "fmi3FreeInstance"},
+    {"fmi2SetDebugLogging", "fmi3SetDebugLogging"},
+    {"fmi2SetupExperiment", "fmi3EnterInitializationMode"},
+    {"fmi2EnterInitializationMode", "fmi3EnterInitializationMode"},
+    {"fmi2ExitInitializationMode", "fmi3ExitInitializationMode"},
+    {"fmi2Terminate", "fmi3Terminate"}, {"fmi2Reset", "fmi3Reset"}, {"fmi2DoStep", "fmi3DoStep"},
+    {"fmi2GetReal", "fmi3GetFloat64"}, {"fmi2SetReal", "fmi3SetFloat64"},
+    {"fmi2GetInteger", "fmi3GetInt32"}, {"fmi2SetInteger", "fmi3SetInt32"},
+    {"fmi2GetBoolean", "fmi3GetBoolean"}, {"fmi2SetBoolean", "fmi3SetBoolean"},
+    {"fmi2GetString", "fmi3GetString"}, {"fmi2SetString", "fmi3SetString"},
+    {"fmi2GetFMUstate", "fmi3GetFMUState"}, {"fmi2SetFMUstate", "fmi3SetFMUState"},
+};
+
+static const char *api_name(int fmi_version, const char *fmi2_name)
+{
+    if (fmi_version != 3) return fmi2_name;
+    for (size_t i = 0; i < sizeof API_NAMES / sizeof API_NAMES[0]; i++)
+        if (!strcmp(API_NAMES[i][0], fmi2_name)) return API_NAMES[i][1];
+    return fmi2_name;
+}
+#define N(fmi2_name) api_name(inst->model->fmi_version, fmi2_name)
+
 struct Instance {
     char *name;
     char *resources;
     fw_logger logger;
+    fw_logger3 logger3;   /* FMI 3.0: the host's logger (logger is then NULL) */
+    Fmi3Options fmi3;     /* FMI 3.0: the host's choices at instantiation */
     void *env;
     State state;
     double time;          /* the communication point the next fmi2DoStep must start at */
@@ -37,7 +63,7 @@ struct Instance {
     double *dirty_values;
     int stale;            /* the slave may answer other Reals than the cache holds */
     int no_slave;         /* fmi2Reset failed: only fmi2Reset and fmi2FreeInstance help */
-    PyObject *bridge;     /* fmi2_bridge.Instance */
+    PyObject *bridge;     /* bridge.Instance */
     PyObject *messages;   /* its queue of (status, category, text) */
     PyObject *strings;    /* keeps the strings of the last fmi2GetString alive */
     int in_call;          /* inside a call into Python: log lines wait in `pending` */
@@ -101,11 +127,29 @@ void fw_log_to(fw_logger logger, void *env, const char *instance, int status, co
     free(text);
 }
 
+static void emit_inst(Instance *inst, int status, const char *category, const char *text)
+{
+    if (inst->logger3) inst->logger3(inst->env, status, category, text);
+    else emit(inst->logger, inst->env, inst->name, status, category, text);
+}
+
+void fw_log3_to(fw_logger3 logger, void *env, const char *instance, int status, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    char *text = NULL;
+    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
+    va_end(ap);
+    if (logger) logger(env, status, category_of(status), text ? text : fmt);
+    else fprintf(stderr, "%s: %s\n", instance ? instance : "?", text ? text : fmt);
+    free(text);
+}
+
 /* One line of the instance's: to the logger now, or after the call if inside one. */
 static void post(Instance *inst, int status, const char *category, const char *text)
 {
     if (!inst->in_call) {
-        emit(inst->logger, inst->env, inst->name, status, category, text);
+        emit_inst(inst, status, category, text);
         return;
     }
     if (inst->n_pending == inst->cap_pending) {
@@ -129,7 +173,7 @@ static void emit_pending(Instance *inst)
 {
     for (size_t i = 0; i < inst->n_pending; i++) {
         struct Pending *line = &inst->pending[i];
-        emit(inst->logger, inst->env, inst->name, line->status, line->category, line->text);
+        emit_inst(inst, line->status, line->category, line->text);
         free(line->category);
         free(line->text);
     }
@@ -156,6 +200,7 @@ const char *fw_state_name(State s)
     case S_STEP_FAILED: return "step failed";
     case S_TERMINATED: return "terminated";
     case S_ERROR: return "error";
+    case S_EVENT: return "event mode";
     }
     return "?";
 }
@@ -170,7 +215,7 @@ double fw_time(const Instance *inst) { return inst->time; }
     X(Instance) X(release) X(free) X(set_debug_logging) X(setup_experiment)                  \
     X(enter_initialization_mode) X(exit_initialization_mode) X(terminate) X(reset) X(step)   \
     X(get_reals) X(set_reals) X(get_integer) X(get_boolean) X(get_string) X(set_integer)     \
-    X(set_boolean) X(set_string) X(get_state) X(set_state)
+    X(set_boolean) X(set_string) X(get_state) X(set_state) X(update_discrete_states)
 #define DECLARE_NAME(name) PyObject *name;
 static struct { METHODS(DECLARE_NAME) } method;
 #undef DECLARE_NAME
@@ -186,18 +231,18 @@ static const char BOOT[] =
     "    spec.loader.exec_module(module)\n"
     "    return module\n";
 
-/* fwmav_fmi2_bridge.py of this FMU, loaded under a name of this binary's own (two FMUs'
+/* fwmav_bridge.py of this FMU, loaded under a name of this binary's own (two FMUs'
  * bridges never collide) and kept out of sys.modules. No lock: loading may give up the GIL,
  * so two threads may both load it; the second copy is dropped. */
 static PyObject *load_bridge(const char *resources, char *why, size_t nwhy)
 {
     if (bridge_module) return bridge_module;
     char *path = NULL, name[64];
-    if (asprintf(&path, "%s/fwmav_fmi2_bridge.py", resources) < 0) {
+    if (asprintf(&path, "%s/fwmav_bridge.py", resources) < 0) {
         snprintf(why, nwhy, "out of memory");
         return NULL;
     }
-    snprintf(name, sizeof name, "fwmav_fmi2_bridge_%lx", (unsigned long)(size_t)&bridge_module);
+    snprintf(name, sizeof name, "fwmav_bridge_%lx", (unsigned long)(size_t)&bridge_module);
     PyObject *globals = py.PyDict_New();
     PyObject *code = globals ? py.Py_CompileString(BOOT, "<fwmav-fmi2-boot>", PY_FILE_INPUT) : NULL;
     PyObject *done = code ? py.PyEval_EvalCode(code, globals, globals) : NULL;
@@ -335,14 +380,16 @@ static int flush(Instance *inst)
     PyObject *vrs, *values;
     int status = dirty_bytes(inst, &vrs, &values)
                      ? status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.set_reals,
-                                                                     vrs, values, NULL), "fmi2SetReal")
-                     : internal_error(inst, "fmi2SetReal");
+                                                                     vrs, values, NULL), N("fmi2SetReal"))
+                     : internal_error(inst, N("fmi2SetReal"));
     release2(vrs, values);
     return status;
 }
 
-/* Copy the bytes of all Reals (the bridge's answer) into the cache; steals result. */
-static int take_reals(Instance *inst, PyObject *result, const char *where)
+/* Copy the bytes of all Reals (the bridge's answer) into the cache, and `n_tail` doubles
+ * after them into `tail` (an FMI 3.0 step's time reached and event flag); steals result. */
+static int take_reals_and(Instance *inst, PyObject *result, const char *where, double *tail,
+                          size_t n_tail)
 {
     if (!result) return internal_error(inst, where);
     int status = OK;
@@ -351,16 +398,22 @@ static int take_reals(Instance *inst, PyObject *result, const char *where)
     if (result == py.None) {
         status = ERROR; /* the bridge has queued why */
     } else if (py.PyBytes_AsStringAndSize(result, &data, &size) != 0 ||
-               (size_t)size != inst->model->n_reals * sizeof(double)) {
+               (size_t)size != (inst->model->n_reals + n_tail) * sizeof(double)) {
         py.Py_DecRef(result);
         return internal_error(inst, where);
     } else {
-        memcpy(inst->reals, data, (size_t)size);
+        memcpy(inst->reals, data, inst->model->n_reals * sizeof(double));
+        if (n_tail) memcpy(tail, data + inst->model->n_reals * sizeof(double), n_tail * sizeof(double));
         inst->stale = 0;
     }
     py.Py_DecRef(result);
     drain(inst);
     return status;
+}
+
+static int take_reals(Instance *inst, PyObject *result, const char *where)
+{
+    return take_reals_and(inst, result, where, NULL, 0);
 }
 
 /* Ask the slave for all its Reals. */
@@ -405,7 +458,7 @@ static int call(Instance *inst, PyObject *name, PyObject *a, PyObject *b, PyObje
 
 static int refuse_without_slave(Instance *inst, const char *where)
 {
-    fw_log(inst, ERROR, "%s: the instance has no slave since its fmi2Reset failed: reset it "
+    fw_log(inst, ERROR, "%s: the instance has no slave since its reset failed: reset it "
            "again or free it", where);
     return ERROR;
 }
@@ -438,14 +491,18 @@ static int create_slave(Instance *inst, const char *resources, int visible, int 
     }
     /* Instance(...) raises nothing: on failure it queues the reason and sets .failed */
     const Model *model = inst->model;
-    PyObject *args[5] = {py.PyUnicode_FromString(resources), py.PyUnicode_FromString(inst->name),
+    PyObject *args[7] = {py.PyUnicode_FromString(resources), py.PyUnicode_FromString(inst->name),
                          py.PyLong_FromLong(visible), py.PyLong_FromLong(logging_on),
-                         bytes_of(model->real_vrs, model->n_reals * sizeof(unsigned))};
-    int made = args[0] && args[1] && args[2] && args[3] && args[4];
+                         bytes_of(model->real_vrs, model->n_reals * sizeof(unsigned)),
+                         py.PyLong_FromLong(model->fmi_version),
+                         py.PyLong_FromLong(inst->fmi3.early_return_allowed)};
+    int made = 1;
+    for (int i = 0; i < 7; i++) made = made && args[i];
     inst->bridge = made ? py.PyObject_CallMethodObjArgs(module, method.Instance, args[0], args[1],
-                                                        args[2], args[3], args[4], NULL)
+                                                        args[2], args[3], args[4], args[5],
+                                                        args[6], NULL)
                         : NULL;
-    for (int i = 0; i < 5; i++)
+    for (int i = 0; i < 7; i++)
         if (args[i]) py.Py_DecRef(args[i]);
     inst->messages = inst->bridge ? py.PyObject_GetAttrString(inst->bridge, "messages") : NULL;
     PyObject *failed = inst->messages ? py.PyObject_GetAttrString(inst->bridge, "failed") : NULL;
@@ -457,7 +514,7 @@ static int create_slave(Instance *inst, const char *resources, int visible, int 
     } else {
         drain(inst);
     }
-    ok = ok && refresh(inst, "fmi2Instantiate") == OK;
+    ok = ok && refresh(inst, N("fmi2Instantiate")) == OK;
     if (!ok) {
         release2(inst->messages, inst->bridge);
         if (--live_instances == 0) release_bridge(resources);
@@ -466,17 +523,21 @@ static int create_slave(Instance *inst, const char *resources, int visible, int 
 }
 
 Instance *fw_instantiate(const char *name, const char *resources, const Model *model,
-                         fw_logger logger, void *env, int visible, int logging_on)
+                         fw_logger logger, void *env, int visible, int logging_on,
+                         const Fmi3Options *fmi3)
 {
     char why[2048];
     if (!fw_python_start(resources, why, sizeof why)) {
-        fw_log_to(logger, env, name, ERROR, "cannot start the FMU's Python: %s", why);
+        if (fmi3) fw_log3_to(fmi3->logger, env, name, ERROR, "cannot start the FMU's Python: %s", why);
+        else fw_log_to(logger, env, name, ERROR, "cannot start the FMU's Python: %s", why);
         return NULL;
     }
     size_t n = model->n_reals ? model->n_reals : 1;
     Instance *inst = calloc(1, sizeof *inst);
     if (inst) {
-        *inst = (Instance){.name = strdup(name), .resources = strdup(resources), .logger = logger,
+        *inst = (Instance){.name = strdup(name), .resources = strdup(resources),
+                           .logger = fmi3 ? NULL : logger, .logger3 = fmi3 ? fmi3->logger : NULL,
+                           .fmi3 = fmi3 ? *fmi3 : (Fmi3Options){0, 0, NULL},
                            .env = env, .state = S_INSTANTIATED, .model = model,
                            .reals = calloc(n, sizeof(double)), .dirty = calloc(n, 1),
                            .dirty_vrs = calloc(n, sizeof(unsigned)),
@@ -488,12 +549,13 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
         }
     }
     if (!inst) {
-        fw_log_to(logger, env, name, ERROR, "out of memory");
+        if (fmi3) fw_log3_to(fmi3->logger, env, name, ERROR, "out of memory");
+        else fw_log_to(logger, env, name, ERROR, "out of memory");
         return NULL;
     }
     int ok = 0;
-    WITH_GIL_OR(inst, "fmi2Instantiate",
-                fw_log(inst, ERROR, "fmi2Instantiate: the host's Python is shutting down");
+    WITH_GIL_OR(inst, N("fmi2Instantiate"),
+                fw_log(inst, ERROR, "%s: the host's Python is shutting down", N("fmi2Instantiate"));
                 free_memory(inst); return NULL,
                 { ok = create_slave(inst, resources, visible, logging_on); });
     if (!ok) {
@@ -506,7 +568,7 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
 void fw_free(Instance *inst)
 {
     /* In a Python host that is shutting down, the objects go with the interpreter. */
-    WITH_GIL_OR(inst, "fmi2FreeInstance", free_memory(inst); return, {
+    WITH_GIL_OR(inst, N("fmi2FreeInstance"), free_memory(inst); return, {
         while (inst->states) { /* states the host did not free */
             SavedState *saved = inst->states;
             inst->states = saved->next;
@@ -528,7 +590,7 @@ void fw_free(Instance *inst)
 int fw_set_debug_logging(Instance *inst, int on, size_t n, const char *const categories[])
 {
     int status = OK;
-    WITH_GIL(inst, "fmi2SetDebugLogging", {
+    WITH_GIL(inst, N("fmi2SetDebugLogging"), {
         PyObject *list = py.PyList_New((Py_ssize_t_)n);
         for (size_t i = 0; list && i < n; i++) {
             PyObject *s = py.PyUnicode_FromString(categories[i] ? categories[i] : "");
@@ -539,8 +601,8 @@ int fw_set_debug_logging(Instance *inst, int on, size_t n, const char *const cat
         }
         PyObject *flag = py.PyLong_FromLong(on);
         status = list && flag ? status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge,
-                                          method.set_debug_logging, flag, list, NULL), "fmi2SetDebugLogging")
-                              : internal_error(inst, "fmi2SetDebugLogging");
+                                          method.set_debug_logging, flag, list, NULL), N("fmi2SetDebugLogging"))
+                              : internal_error(inst, N("fmi2SetDebugLogging"));
         release2(list, flag);
     });
     return status;
@@ -550,12 +612,12 @@ int fw_setup_experiment(Instance *inst, int tolerance_defined, double tolerance,
                         int stop_defined, double stop)
 {
     int status = ERROR;
-    WITH_GIL(inst, "fmi2SetupExperiment", {
+    WITH_GIL(inst, N("fmi2SetupExperiment"), {
         PyObject *tol = tolerance_defined ? py.PyFloat_FromDouble(tolerance) : (py.Py_IncRef(py.None), py.None);
         PyObject *end = stop_defined ? py.PyFloat_FromDouble(stop) : (py.Py_IncRef(py.None), py.None);
         PyObject *begin = py.PyFloat_FromDouble(start);
-        status = tol && end && begin ? call(inst, method.setup_experiment, begin, end, tol, "fmi2SetupExperiment")
-                                     : internal_error(inst, "fmi2SetupExperiment");
+        status = tol && end && begin ? call(inst, method.setup_experiment, begin, end, tol, N("fmi2SetupExperiment"))
+                                     : internal_error(inst, N("fmi2SetupExperiment"));
         release2(tol, end);
         release2(begin, NULL);
     });
@@ -576,24 +638,40 @@ static int transition(Instance *inst, PyObject **name, State next, const char *w
 int fw_enter_initialization(Instance *inst)
 {
     return transition(inst, &method.enter_initialization_mode, S_INITIALIZATION,
-                      "fmi2EnterInitializationMode");
+                      N("fmi2EnterInitializationMode"));
 }
 
 int fw_exit_initialization(Instance *inst)
 {
-    return transition(inst, &method.exit_initialization_mode, S_STEP_COMPLETE,
-                      "fmi2ExitInitializationMode");
+    /* FMI 3.0: into Event Mode if the host uses it, else Step Mode */
+    return transition(inst, &method.exit_initialization_mode,
+                      inst->fmi3.event_mode_used ? S_EVENT : S_STEP_COMPLETE,
+                      N("fmi2ExitInitializationMode"));
 }
+
+int fw_update_discrete_states(Instance *inst)
+{
+    if (inst->no_slave) return refuse_without_slave(inst, "fmi3UpdateDiscreteStates");
+    int status = ERROR;
+    WITH_GIL(inst, "fmi3UpdateDiscreteStates", {
+        status = call(inst, method.update_discrete_states, NULL, NULL, NULL, "fmi3UpdateDiscreteStates");
+    });
+    if (status >= ERROR) inst->state = S_ERROR;
+    return status;
+}
+
+void fw_enter_mode(Instance *inst, State mode) { inst->state = mode; }
+int fw_event_mode_used(const Instance *inst) { return inst->fmi3.event_mode_used; }
 
 int fw_terminate(Instance *inst)
 {
     if (!py.Py_IsInitialized()) { /* a Python host's objects being torn down at its exit */
-        fw_log(inst, WARNING, "fmi2Terminate: the host's Python is shutting down: the slave's "
-               "terminate is not run");
+        fw_log(inst, WARNING, "%s: the host's Python is shutting down: the slave's terminate "
+               "is not run", N("fmi2Terminate"));
         inst->state = S_TERMINATED;
         return WARNING;
     }
-    return transition(inst, &method.terminate, S_TERMINATED, "fmi2Terminate");
+    return transition(inst, &method.terminate, S_TERMINATED, N("fmi2Terminate"));
 }
 
 int fw_reset(Instance *inst)
@@ -601,51 +679,75 @@ int fw_reset(Instance *inst)
     int status = ERROR;
     memset(inst->dirty, 0, inst->model->n_reals); /* what was set belongs to the old run */
     inst->n_dirty = 0;
-    WITH_GIL(inst, "fmi2Reset", {
-        status = status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.reset, NULL), "fmi2Reset");
+    WITH_GIL(inst, N("fmi2Reset"), {
+        status = status_of(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.reset, NULL), N("fmi2Reset"));
         inst->no_slave = status >= ERROR;
-        status = max_status(status, refresh(inst, "fmi2Reset"));
+        status = max_status(status, refresh(inst, N("fmi2Reset")));
     });
     inst->time = 0.0;
     inst->state = status < ERROR ? S_INSTANTIATED : S_ERROR;
     return status;
 }
 
-int fw_do_step(Instance *inst, double t, double h)
+/* The step, with the FMI 3.0 tail (time reached, event flag) when `tail` is given. */
+static int step(Instance *inst, double t, double h, double *tail)
 {
-    if (inst->no_slave) return refuse_without_slave(inst, "fmi2DoStep");
+    if (inst->no_slave) return refuse_without_slave(inst, N("fmi2DoStep"));
     int status = ERROR;
-    WITH_GIL(inst, "fmi2DoStep", {
+    WITH_GIL(inst, N("fmi2DoStep"), {
         PyObject *vrs, *values;
         if (!dirty_bytes(inst, &vrs, &values)) {
-            status = internal_error(inst, "fmi2DoStep");
+            status = internal_error(inst, N("fmi2DoStep"));
         } else {
             PyObject *start = py.PyFloat_FromDouble(t), *size = py.PyFloat_FromDouble(h);
             /* step(t, h, set value references or None, set values or None): all Reals after
-             * the step as bytes, or None */
+             * the step as bytes (FMI 3.0: and the tail), or None */
             status = start && size
-                         ? take_reals(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.step, start,
-                                                                          size, vrs ? vrs : py.None,
-                                                                          values ? values : py.None, NULL),
-                                      "fmi2DoStep")
-                         : internal_error(inst, "fmi2DoStep");
+                         ? take_reals_and(inst, py.PyObject_CallMethodObjArgs(inst->bridge, method.step, start,
+                                                                              size, vrs ? vrs : py.None,
+                                                                              values ? values : py.None, NULL),
+                                          N("fmi2DoStep"), tail, tail ? 2 : 0)
+                         : internal_error(inst, N("fmi2DoStep"));
             release2(start, size);
         }
         release2(vrs, values);
     });
+    return status;
+}
+
+int fw_do_step(Instance *inst, double t, double h)
+{
+    int status = step(inst, t, h, NULL);
     if (status < ERROR) inst->time = t + h;
     else inst->state = S_ERROR;
     return status;
 }
 
+int fw_do_step3(Instance *inst, double t, double h, int *event, double *reached)
+{
+    double tail[2] = {t + h, 0.0};
+    int status = step(inst, t, h, tail);
+    *event = 0;
+    *reached = t + h;
+    if (status >= ERROR) {
+        inst->state = S_ERROR;
+        return status;
+    }
+    /* the slave may stop only inside the step, and only when the host allows it */
+    if (inst->fmi3.early_return_allowed && tail[0] > t && tail[0] < t + h) *reached = tail[0];
+    *event = tail[1] != 0.0;
+    inst->time = *reached;
+    return status;
+}
+
 int fw_get_reals(Instance *inst, const unsigned vr[], size_t n, double out[])
 {
-    if (inst->no_slave) return refuse_without_slave(inst, "fmi2GetReal");
+    if (inst->no_slave) return refuse_without_slave(inst, N("fmi2GetReal"));
     if (inst->stale) {
         int status = ERROR;
-        WITH_GIL(inst, "fmi2GetReal", {
+        WITH_GIL(inst, N("fmi2GetReal"), {
             status = flush(inst);
-            status = max_status(status, refresh(inst, "fmi2GetReal")); /* after the flush */
+            status = max_status(status, refresh(inst, N("fmi2GetReal"))); /* after the flush */
         });
         if (status >= ERROR) return status;
     }
@@ -674,7 +776,7 @@ static PyObject **int_setter(VarType type) { return type == T_INTEGER ? &method.
 
 int fw_get_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, int out[])
 {
-    const char *where = type == T_INTEGER ? "fmi2GetInteger" : "fmi2GetBoolean";
+    const char *where = type == T_INTEGER ? N("fmi2GetInteger") : N("fmi2GetBoolean");
     if (inst->no_slave) return refuse_without_slave(inst, where);
     int status = ERROR;
     WITH_GIL(inst, where, {
@@ -702,7 +804,7 @@ int fw_get_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, int
 
 int fw_set_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, const int values[])
 {
-    const char *where = type == T_INTEGER ? "fmi2SetInteger" : "fmi2SetBoolean";
+    const char *where = type == T_INTEGER ? N("fmi2SetInteger") : N("fmi2SetBoolean");
     if (inst->no_slave) return refuse_without_slave(inst, where);
     int status = ERROR;
     WITH_GIL(inst, where, {
@@ -716,26 +818,26 @@ int fw_set_ints(Instance *inst, VarType type, const unsigned vr[], size_t n, con
 
 int fw_get_strings(Instance *inst, const unsigned vr[], size_t n, const char *out[])
 {
-    if (inst->no_slave) return refuse_without_slave(inst, "fmi2GetString");
+    if (inst->no_slave) return refuse_without_slave(inst, N("fmi2GetString"));
     int status = ERROR;
-    WITH_GIL(inst, "fmi2GetString", {
+    WITH_GIL(inst, N("fmi2GetString"), {
         status = flush(inst);
         PyObject *refs = status < ERROR ? bytes_of(vr, n * sizeof *vr) : NULL;
         PyObject *result = refs ? py.PyObject_CallMethodObjArgs(inst->bridge, method.get_string, refs, NULL) : NULL;
         if (status >= ERROR) {
         } else if (!result) {
-            status = internal_error(inst, "fmi2GetString");
+            status = internal_error(inst, N("fmi2GetString"));
         } else if (result == py.None) {
             status = ERROR;
             drain(inst);
         } else if (py.PyList_Size(result) != (Py_ssize_t_)n) {
-            status = internal_error(inst, "fmi2GetString");
+            status = internal_error(inst, N("fmi2GetString"));
         } else {
             for (size_t i = 0; i < n && status < ERROR; i++) {
                 PyObject *item = py.PyList_GetItem(result, (Py_ssize_t_)i);
                 const char *s = item ? py.PyUnicode_AsUTF8(item) : NULL;
                 if (s) out[i] = s;
-                else status = internal_error(inst, "fmi2GetString");
+                else status = internal_error(inst, N("fmi2GetString"));
             }
             if (status < ERROR) {
                 if (inst->strings) py.Py_DecRef(inst->strings);
@@ -751,9 +853,9 @@ int fw_get_strings(Instance *inst, const unsigned vr[], size_t n, const char *ou
 
 int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *const values[])
 {
-    if (inst->no_slave) return refuse_without_slave(inst, "fmi2SetString");
+    if (inst->no_slave) return refuse_without_slave(inst, N("fmi2SetString"));
     int status = ERROR;
-    WITH_GIL(inst, "fmi2SetString", {
+    WITH_GIL(inst, N("fmi2SetString"), {
         PyObject *refs = bytes_of(vr, n * sizeof *vr), *list = py.PyList_New((Py_ssize_t_)n);
         for (size_t i = 0; list && i < n; i++) {
             PyObject *s = py.PyUnicode_FromString(values[i]);
@@ -762,8 +864,8 @@ int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *co
                 list = NULL;
             }
         }
-        status = refs && list ? call(inst, method.set_string, refs, list, NULL, "fmi2SetString")
-                              : internal_error(inst, "fmi2SetString");
+        status = refs && list ? call(inst, method.set_string, refs, list, NULL, N("fmi2SetString"))
+                              : internal_error(inst, N("fmi2SetString"));
         release2(refs, list);
     });
     return status;
@@ -771,20 +873,20 @@ int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *co
 
 int fw_get_state(Instance *inst, void **state)
 {
-    if (inst->no_slave) return refuse_without_slave(inst, "fmi2GetFMUstate");
+    if (inst->no_slave) return refuse_without_slave(inst, N("fmi2GetFMUstate"));
     SavedState *saved = *state ? (SavedState *)*state : calloc(1, sizeof *saved);
     if (!saved) {
-        fw_log(inst, ERROR, "fmi2GetFMUstate: out of memory");
+        fw_log(inst, ERROR, "%s: out of memory", N("fmi2GetFMUstate"));
         return ERROR;
     }
     int status = ERROR;
     if (py.Py_IsInitialized()) { /* else refused below by WITH_GIL, after freeing saved */
-        WITH_GIL(inst, "fmi2GetFMUstate", {
+        WITH_GIL(inst, N("fmi2GetFMUstate"), {
             status = flush(inst);
             PyObject *value = status < ERROR ? py.PyObject_CallMethodObjArgs(inst->bridge, method.get_state, NULL) : NULL;
             if (status >= ERROR) {
             } else if (!value) {
-                status = internal_error(inst, "fmi2GetFMUstate");
+                status = internal_error(inst, N("fmi2GetFMUstate"));
             } else if (value == py.None) {
                 py.Py_DecRef(value);
                 status = ERROR;
@@ -796,7 +898,7 @@ int fw_get_state(Instance *inst, void **state)
             }
         });
     } else {
-        fw_log(inst, ERROR, "fmi2GetFMUstate: the host's Python is shutting down");
+        fw_log(inst, ERROR, "%s: the host's Python is shutting down", N("fmi2GetFMUstate"));
     }
     if (status < ERROR) {
         saved->time = inst->time;
@@ -815,13 +917,13 @@ int fw_get_state(Instance *inst, void **state)
 
 int fw_set_state(Instance *inst, void *state)
 {
-    if (inst->no_slave) return refuse_without_slave(inst, "fmi2SetFMUstate");
+    if (inst->no_slave) return refuse_without_slave(inst, N("fmi2SetFMUstate"));
     SavedState *saved = state;
     int status = ERROR;
     memset(inst->dirty, 0, inst->model->n_reals); /* the state replaces what was set */
     inst->n_dirty = 0;
-    WITH_GIL(inst, "fmi2SetFMUstate", {
-        status = call(inst, method.set_state, saved->value, NULL, NULL, "fmi2SetFMUstate");
+    WITH_GIL(inst, N("fmi2SetFMUstate"), {
+        status = call(inst, method.set_state, saved->value, NULL, NULL, N("fmi2SetFMUstate"));
     });
     if (status < ERROR) {
         inst->time = saved->time;

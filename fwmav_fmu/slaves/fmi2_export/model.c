@@ -1,7 +1,8 @@
 /* The FMU's variable table, resources/fwmav_model.txt, written at packaging time from the
  * modelDescription (fmi2_export/__init__.py, model_table):
  *
- *   guid <the modelDescription's guid>
+ *   fmi_version <2|3>                      (2 if absent: tables written before FMI 3.0)
+ *   guid <the modelDescription's guid (FMI 3.0: its instantiationToken)>
  *   outputs_independent_of_inputs <1 if every output depends on no input and there are no
  *                                  locals: a set input changes nothing else the host reads>
  *   var <valueReference> <Real|Integer|Boolean|String> <causality> <variability> <name>
@@ -98,7 +99,10 @@ static Model *read_model(const char *path, char *why, size_t nwhy)
         return NULL;
     }
     Model *m = calloc(1, sizeof *m);
-    if (m) m->set_changes_others = 1; /* unless the table says otherwise */
+    if (m) {
+        m->set_changes_others = 1; /* unless the table says otherwise */
+        m->fmi_version = 2;
+    }
     char *line = NULL;
     size_t cap = 0, vars_cap = 0, number = 0, bad_line = 0;
     int ok = m != NULL;
@@ -108,6 +112,10 @@ static Model *read_model(const char *path, char *why, size_t nwhy)
             line[strcspn(line, "\r\n")] = 0;
             free(m->guid);
             ok = (m->guid = strdup(line + 5)) != NULL;
+        } else if (!strncmp(line, "fmi_version ", 12)) {
+            m->fmi_version = atoi(line + 12);
+            ok = m->fmi_version == 2 || m->fmi_version == 3;
+            if (!ok) bad_line = number;
         } else if (!strncmp(line, "outputs_independent_of_inputs ", 30)) {
             m->set_changes_others = atoi(line + 30) != 1;
         } else if (!strncmp(line, "var ", 4)) {

@@ -41,6 +41,21 @@ _FMI_STATUS = (OK, WARNING, DISCARD, ERROR)
 _CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDiscard",
              ERROR: "logStatusError"}
 
+API = {
+    2: {"base": ("pythonfmu", "Fmi2Slave"), "get_real": "get_real", "set_real": "set_real",
+        "get_integer": "get_integer", "set_integer": "set_integer",
+        "names": {}},
+    3: {"base": ("pythonfmu3", "Fmi3Slave"), "get_real": "get_float64", "set_real": "set_float64",
+        "get_integer": "get_int32", "set_integer": "set_int32",
+        "names": {"fmi2Instantiate": "fmi3InstantiateCoSimulation",
+                  "fmi2SetupExperiment": "fmi3EnterInitializationMode",
+                  "fmi2GetReal": "fmi3GetFloat64", "fmi2SetReal": "fmi3SetFloat64",
+                  "fmi2GetInteger": "fmi3GetInt32", "fmi2SetInteger": "fmi3SetInt32",
+                  "fmi2GetFMUstate": "fmi3GetFMUState", "fmi2SetFMUstate": "fmi3SetFMUState"}},
+}
+"""FMI major version -> the slave base class and the slave methods of each call; ``names``:
+the version's name of a call (messages say ``fmi3GetFloat64`` to an FMI 3.0 host)."""
+
 _classes = {}  # resources folder -> slave class (one module load per FMU extraction)
 _loaded = {}   # resources folder -> names of the modules its load put into sys.modules
 
@@ -52,14 +67,15 @@ def _inside(path, folder):
         return False
 
 
-def load_slave_class(resources):
+def load_slave_class(resources, fmi_version=2):
     """The slave class of the FMU whose resources are in ``resources``."""
     resources = str(resources)
     if resources in _classes:
         return _classes[resources]
     if resources not in sys.path:
         sys.path.append(resources)          # the script's own helpers; the host's packages first
-    from pythonfmu import Fmi2Slave
+    package, base_name = API[fmi_version]["base"]
+    Fmi2Slave = getattr(importlib.import_module(package), base_name)
     module_name = (Path(resources) / "slavemodule.txt").read_text().strip()
     script = Path(resources) / f"{module_name}.py"
     # a module name of this extraction's own: two FMUs whose scripts share a file name
@@ -83,7 +99,7 @@ def load_slave_class(resources):
                   if inspect.isclass(obj) and issubclass(obj, Fmi2Slave) and obj is not Fmi2Slave
                   and obj.__module__ == unique and not inspect.isabstract(obj)]
     if not candidates:
-        raise ImportError(f"{script} defines no Fmi2Slave subclass")
+        raise ImportError(f"{script} defines no {base_name} subclass")
     depth = max(len(c.__mro__) for c in candidates)
     deepest = [c for c in candidates if len(c.__mro__) == depth]
     if len(deepest) > 1:
@@ -112,8 +128,12 @@ class Instance:
     ``real_vrs``: the value references of all the FMU's Reals as packed ``uint32``, the
     order of every packed vector of Reals the C layer sends and receives."""
 
-    def __init__(self, resources, instance_name, visible, logging_on, real_vrs):
+    def __init__(self, resources, instance_name, visible, logging_on, real_vrs, fmi_version=2,
+                 stop_at_events=0):
         self.messages = []
+        self.fmi3 = fmi_version == 3
+        self._api = API[fmi_version]
+        self._stop_at_events = bool(stop_at_events)
         self.logging_on = bool(logging_on)
         self.categories = None          # None: every category
         self.name = instance_name
@@ -124,14 +144,24 @@ class Instance:
         self._real_vrs = list(struct.unpack(f"={n}I", real_vrs))
         self._reals = struct.Struct(f"={n}d")
         try:
-            self._class = load_slave_class(resources)
+            self._class = load_slave_class(resources, fmi_version)
             self._kwargs = {"instance_name": instance_name, "resources": resources,
                             "visible": bool(visible)}
-            self.slave = self._class(**self._kwargs)
+            self.slave = self._make_slave()
             self.failed = False
         except BaseException as exc:    # noqa: BLE001 - reported to the host, never raised
-            self._report("fmi2Instantiate", exc, hint=_environment_hint(exc))
+            self._report("fmi2Instantiate", exc, hint=_environment_hint(exc, fmi_version))
         self._drain()
+
+    def _make_slave(self):
+        slave = self._class(**self._kwargs)
+        if self._stop_at_events:
+            slave.stop_at_events = True
+        return slave
+
+    def _method(self, call):
+        """The slave's method for ``call`` (``get_real`` ...) in this FMU's FMI version."""
+        return getattr(self.slave, self._api[call])
 
     # ---- messages
     def _queue(self, status, category, text):
@@ -155,6 +185,7 @@ class Instance:
         self._drain()
         if getattr(exc, "fmi_logged", False):
             return
+        where = self._api["names"].get(where, where.replace("fmi2", "fmi3") if self.fmi3 else where)
         text = f"{where}: {type(exc).__name__}: {exc}{hint}"
         if not isinstance(exc, (ValueError, TypeError, KeyError, ImportError)):
             text += "\n" + "".join(traceback.format_exception(exc)).rstrip()
@@ -173,6 +204,8 @@ class Instance:
             return ERROR
         if result in _FMI_STATUS and not isinstance(result, bool):
             return int(result)
+        if self.fmi3 and isinstance(result, tuple) and hasattr(result, "status"):
+            return self._status(where, lambda: result.status)     # pythonfmu3's step result
         self._queue(ERROR, "logStatusError", f"{where}: the slave returned {result!r}, which is "
                     "not an FMI status (0 ok, 1 warning, 2 discard, 3 error)")
         return ERROR
@@ -181,23 +214,24 @@ class Instance:
     def get_reals(self):
         """All Reals as packed doubles, or None (the reason queued)."""
         try:
-            return self._reals.pack(*self.slave.get_real(self._real_vrs))
+            return self._reals.pack(*self._method("get_real")(self._real_vrs))
         except BaseException as exc:    # noqa: BLE001
             self._report("fmi2GetReal", exc)
             return None
 
     def _apply(self, vr_bytes, value_bytes):
         n = len(vr_bytes) // 4
-        self.slave.set_real(list(struct.unpack(f"={n}I", vr_bytes)),
-                            list(struct.unpack(f"={n}d", value_bytes)))
+        self._method("set_real")(list(struct.unpack(f"={n}I", vr_bytes)),
+                                 list(struct.unpack(f"={n}d", value_bytes)))
 
     def set_reals(self, vr_bytes, value_bytes):
         """The Reals the host set since the last call (fmi2SetReal)."""
         return self._status("fmi2SetReal", self._apply, vr_bytes, value_bytes)
 
     def step(self, t, h, vr_bytes, value_bytes):
-        """fmi2DoStep: the values set since the last call, the step, then all Reals packed
-        (None if any of it failed, the reason queued)."""
+        """fmi2DoStep / fmi3DoStep: the values set since the last call, the step, then all
+        Reals packed (None if any of it failed, the reason queued); FMI 3.0: then the time
+        reached and the event flag (module docstring)."""
         slave = self.slave
         try:
             if vr_bytes is not None:
@@ -208,9 +242,21 @@ class Instance:
             return None
         if slave.log_queue:
             self._drain()
+        event = bool(getattr(slave, "event_passed", False))
+        if self.fmi3 and isinstance(done, tuple) and hasattr(done, "status"):
+            event = event or bool(done.eventHandlingNeeded)
+            done = int(done.status) < ERROR
         if done is False:               # the slave logged why
             return None
-        return self.get_reals()
+        reals = self.get_reals()
+        if reals is None or not self.fmi3:
+            return reals
+        end = getattr(slave, "event_end", None)
+        return reals + _TAIL.pack(t + h if end is None else float(end), 1.0 if event else 0.0)
+
+    def update_discrete_states(self):
+        """fmi3UpdateDiscreteStates: the slave's Event Mode."""
+        return self._status("fmi3UpdateDiscreteStates", self.slave.update_discrete_states)
 
     # ---- FMI calls (each returns an int status, or bytes / None)
     def set_debug_logging(self, on, categories):
@@ -219,6 +265,8 @@ class Instance:
         return OK
 
     def setup_experiment(self, start, stop, tolerance):
+        if self.fmi3:                   # pythonfmu3's Fmi3Slave.setup_experiment(start_time)
+            return self._status("fmi2SetupExperiment", self.slave.setup_experiment, start)
         return self._status("fmi2SetupExperiment", self.slave.setup_experiment, start, stop, tolerance)
 
     def enter_initialization_mode(self):
@@ -235,7 +283,7 @@ class Instance:
         (the C layer then refuses every call but fmi2Reset and fmi2FreeInstance)."""
         old, self.slave = self.slave, None
         try:
-            self.slave = self._class(**self._kwargs)
+            self.slave = self._make_slave()
         except BaseException as exc:    # noqa: BLE001
             self.slave = old            # for its log queue only
             self._report("fmi2Reset", exc)
@@ -282,7 +330,7 @@ class Instance:
         return OK
 
     def get_integer(self, vr_bytes):
-        return self._get("fmi2GetInteger", self.slave.get_integer, vr_bytes)
+        return self._get("fmi2GetInteger", self._method("get_integer"), vr_bytes)
 
     def get_boolean(self, vr_bytes):
         return self._get("fmi2GetBoolean", self.slave.get_boolean, vr_bytes)
@@ -298,7 +346,8 @@ class Instance:
         return values
 
     def set_integer(self, vr_bytes, value_bytes):
-        return self._set("fmi2SetInteger", self.slave.set_integer, _integers, vr_bytes, value_bytes)
+        return self._set("fmi2SetInteger", self._method("set_integer"), _integers, vr_bytes,
+                         value_bytes)
 
     def set_boolean(self, vr_bytes, value_bytes):
         return self._set("fmi2SetBoolean", self.slave.set_boolean, _booleans, vr_bytes, value_bytes)
@@ -339,9 +388,12 @@ class _State:
         self.value = value
 
 
-def _environment_hint(exc):
+_TAIL = struct.Struct("=2d")
+
+
+def _environment_hint(exc, fmi_version=2):
     if isinstance(exc, ImportError):
         return (f" (the FMU runs in the Python at {sys.executable}, version "
                 f"{sys.version.split()[0]}; set FWMAV_PYTHON to a Python executable that has "
-                "the FMU's packages: numpy, scipy, numba, pythonfmu)")
+                f"the FMU's packages: numpy, scipy, numba, {API[fmi_version]['base'][0]})")
     return ""

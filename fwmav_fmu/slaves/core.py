@@ -1,0 +1,185 @@
+"""What the slaves share, whatever the FMI version: port registration from :mod:`interface`,
+input checks, the FMU-state round trip, and messages that name the variable and the value.
+A family mixes :class:`SlaveCore` with its pythonfmu slave class: :mod:`.base` (FMI 2.0,
+pythonfmu) and :mod:`.fmi3_base` (FMI 3.0, pythonfmu3); the slaves (:mod:`.adapters`) know
+neither."""
+import copy
+import json
+import math
+import operator
+import warnings
+from pathlib import Path
+
+
+class SlaveError(Exception):
+    """Bad input or parameter: logged as fmi2Error with the variable and value."""
+
+    fmi_logged = True   # already logged by SlaveCore.fail: the export layer adds nothing
+
+
+class SlaveCore:
+    """Registers the ports of a variable table; subclasses implement ``initialize`` and
+    ``advance(t, h)`` and list their internal state objects in ``_core_state``. Mixed with
+    a family (``FAMILY``: how ports are declared) and that family's pythonfmu slave class.
+
+    Events (FMI 3.0): a slave whose model has events (the plant's half-wingbeat crossings)
+    sets ``event_end`` in ``advance`` to the time its step stopped at (``stop_at_events``,
+    set by the export layer when the host allows early return, asks it to stop there) and
+    ``event_passed`` when the step ended at or passed one."""
+
+    author = "fwmav-cosim"
+    license = "MIT"
+    FAMILY = None
+    stop_at_events = False
+
+    def __init__(self, table, **kwargs):
+        super().__init__(**kwargs)
+        self.resources_dir = Path(self.resources) if self.resources else Path(__file__).parent
+        config_file = self.resources_dir / "fwmav_config.json"
+        self.config = json.loads(config_file.read_text()) if config_file.exists() else {}
+        starts = self.config.get("start", {})
+        self._table = table
+        self._real_cache = {}
+        self.event_end, self.event_passed = None, False
+        self.time = 0.0
+        for name, causality, _unit, description in table:
+            start = float(starts.get(name, 0.0))
+            setattr(self, name, start)
+            self.register_variable(self.FAMILY.real(name, causality, description, start))
+        self.started = False
+        self._outputs = tuple(name for name, causality, *_ in table if causality == "output")
+
+    def register_integer_parameter(self, spec, start):
+        name, _, _, description = spec
+        setattr(self, name, int(start))
+        self.register_variable(self.FAMILY.integer_parameter(name, description, int(start)))
+
+    def register_string_parameter(self, spec, start):
+        name, _, _, description = spec
+        setattr(self, name, str(start))
+        self.register_variable(self.FAMILY.string_parameter(name, description, str(start)))
+
+    # ---- value access: pythonfmu's get_real/set_real look each variable up and call its
+    # getter; the master asks for the same lists of value references at every step, so the
+    # attribute names are resolved once per list (all Real ports here read attributes)
+    def _real_names(self, vrs):
+        key = tuple(vrs)
+        names = self._real_cache.get(key)
+        if names is None:
+            for vr in key:
+                if not isinstance(self.vars[vr], self.FAMILY.Real):
+                    raise TypeError(f"Variable with valueReference={vr} is not of type Real!")
+            names = [self.vars[vr].local_name for vr in key]
+            getter = operator.attrgetter(*names) if len(names) > 1 else None
+            self._real_cache[key] = names = (names, getter)
+        return names
+
+    def get_real(self, vrs):
+        names, getter = self._real_names(vrs)
+        if getter is None:
+            return [float(getattr(self, name)) for name in names]
+        return [float(v) for v in getter(self)]
+
+    def set_real(self, vrs, values):
+        names, _ = self._real_names(vrs)
+        for name, value in zip(names, values):
+            setattr(self, name, value)
+
+    # ---- checks and messages
+    def fail(self, message):
+        self.log(f"{self.instance_name}: {message}", status=self.FAMILY.ERROR, category="logStatusError")
+        raise SlaveError(message)
+
+    def require_finite(self, names):
+        values = [getattr(self, name) for name in names]
+        try:
+            if math.isfinite(sum(values)):
+                return                          # the common case, in one test
+        except TypeError:
+            pass
+        for name, value in zip(names, values):
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                self.fail(f"{name} = {value!r}: must be a finite number")
+
+    def warn(self, message):
+        """Log ``message`` with status fmi2Warning (the step still succeeds)."""
+        self.log(f"{self.instance_name}: warning: {message}", status=self.FAMILY.WARNING,
+                 category="logStatusWarning")
+
+    def _relay(self, caught, where):
+        # Python warnings of the physics (a reference outside the schedule, J outside the
+        # coefficient table, ...) become FMI log messages with status warning
+        for w in caught:
+            self.warn(f"{where}{w.message}")
+
+    def check_outputs(self):
+        """fmi2Error unless every Real output is finite (a finite but absurd input can
+        overflow the computation; the importer must not receive NaN or inf)."""
+        values = [getattr(self, name) for name in self._outputs]
+        if math.isfinite(sum(values)):
+            return
+        for name, value in zip(self._outputs, values):
+            if not math.isfinite(value):
+                self.fail(f"output {name} = {value!r} is not finite: an input or parameter "
+                          "is out of the range the model can compute")
+
+    # ---- FMI calls
+    def exit_initialization_mode(self):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                self.initialize()
+                self.check_outputs()
+            except SlaveError:
+                raise
+            except Exception as exc:                      # a physics error: name it, then fail
+                self.fail(f"initialisation failed: {exc}")
+            finally:
+                self._relay(caught, "initialisation: ")
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self.time = float(start_time)
+
+    def update_discrete_states(self):
+        """An event (FMI 3.0 Event Mode, at ``self.time``): nothing changes by default."""
+
+    def do_step(self, current_time, step_size):
+        self.event_end, self.event_passed = None, False
+        if not step_size > 0:
+            self.log(f"{self.instance_name}: step_size = {step_size!r}: must be > 0",
+                     status=self.FAMILY.ERROR, category="logStatusError")
+            return False
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                self.advance(current_time, step_size)
+                self.check_outputs()
+            except SlaveError:
+                return False
+            except Exception as exc:
+                self.log(f"{self.instance_name}: t = {current_time:g} s: {exc}",
+                         status=self.FAMILY.ERROR, category="logStatusError")
+                return False
+            finally:
+                if caught:
+                    self._relay(caught, f"t = {current_time:g} s: ")
+        self.time = self.event_end if self.event_end is not None else current_time + step_size
+        return True
+
+    def _core_state(self):
+        return {}
+
+    def _set_core_state(self, state):
+        pass
+
+    def _get_fmu_state(self):
+        values = {name: getattr(self, name) for name, *_ in self._table}
+        return copy.deepcopy({"values": values, "started": self.started, "time": self.time,
+                              "core": self._core_state()})
+
+    def _set_fmu_state(self, state):
+        state = copy.deepcopy(state)
+        for name, value in state["values"].items():
+            setattr(self, name, value)
+        self.started, self.time = state["started"], state["time"]
+        self._set_core_state(state["core"])

@@ -1,0 +1,180 @@
+/* The argument checks both FMI API files make (fmi2_functions.c, fmi3_functions.c): value
+ * references and their types, what may be set and when, ranges, the state machine's
+ * refusals, the resource location. Each refusal is one log line naming the function and
+ * what was wrong (FMI 2.0 and 3.0 share the status numbers: 3 is Error). */
+#define _GNU_SOURCE
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fwmav_export.h"
+
+enum { ERROR_STATUS = 3 };
+
+static const char *const TYPE_NAMES[2][4] = {{"Real", "Integer", "Boolean", "String"},
+                                            {"Float64", "Int32", "Boolean", "String"}};
+
+/* FMI 3.0 calls the state after a step Step Mode. */
+static const char *state_name(State s, int fmi3)
+{
+    return fmi3 && s == S_STEP_COMPLETE ? "step mode" : fw_state_name(s);
+}
+
+int fw_illegal_state(Instance *inst, const char *fname, int mask)
+{
+    char allowed[200] = "";
+    int v3 = fw_model_of(inst)->fmi_version == 3;
+    for (int bit = 1; bit <= S_EVENT; bit <<= 1)
+        if (mask & bit) {
+            size_t used = strlen(allowed);
+            snprintf(allowed + used, sizeof allowed - used, "%s%s", used ? ", " : "",
+                     state_name((State)bit, v3));
+        }
+    fw_log(inst, ERROR_STATUS, "%s: not allowed in state '%s' (allowed in: %s)", fname,
+           state_name(fw_state(inst), v3), allowed[0] ? allowed : "none");
+    return ERROR_STATUS;
+}
+
+/* NULL arrays with nvr > 0, unknown value references, a type that is not `type`. */
+int fw_bad_references(Instance *inst, const char *fname, const unsigned vr[],
+                          size_t nvr, const void *values, VarType type)
+{
+    if (nvr && (!vr || !values)) {
+        fw_log(inst, ERROR_STATUS, "%s: %s is NULL with nvr = %zu", fname, vr ? "value" : "vr", nvr);
+        return 1;
+    }
+    const Model *model = fw_model_of(inst);
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= model->n_vars) {
+            fw_log(inst, ERROR_STATUS, "%s: value reference %u does not exist (this FMU has 0 .. %zu)",
+                   fname, vr[i], model->n_vars - 1);
+            return 1;
+        }
+        const Variable *v = &model->vars[vr[i]];
+        if (v->type != type) {
+            int v3 = model->fmi_version == 3;
+            fw_log(inst, ERROR_STATUS, "%s: value reference %u is %s, a %s variable, not %s", fname,
+                   vr[i], v->name, TYPE_NAMES[v3][v->type], TYPE_NAMES[v3][type]);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* What may be set, and when (FMI 2.0 section 4.2.4, FMI 3.0 section 2.3.3): inputs and tunable parameters up to
+ * and in step mode; fixed parameters only before fmi2ExitInitializationMode; outputs,
+ * locals, calculated parameters and constants never. */
+int fw_not_settable(Instance *inst, const char *fname, const unsigned vr[], size_t nvr)
+{
+    const Model *model = fw_model_of(inst);
+    State state = fw_state(inst);
+    for (size_t i = 0; i < nvr; i++) {
+        const Variable *v = &model->vars[vr[i]];
+        const char *why = NULL;
+        if (v->variability == V_CONSTANT) why = "is a constant";
+        else if (v->causality == C_OUTPUT) why = "is an output: the FMU computes it";
+        else if (v->causality == C_CALCULATED) why = "is a calculated parameter: the FMU computes it";
+        else if (v->causality == C_LOCAL || v->causality == C_INDEPENDENT) why = "is not an input or a parameter";
+        else if (v->causality == C_PARAMETER && v->variability == V_FIXED &&
+                 !(state & (S_INSTANTIATED | S_INITIALIZATION)))
+            why = model->fmi_version == 3
+                      ? "is a fixed parameter: set it before fmi3ExitInitializationMode"
+                      : "is a fixed parameter: set it before fmi2ExitInitializationMode";
+        if (why) {
+            fw_log(inst, ERROR_STATUS, "%s: %s (value reference %u) %s", fname, v->name, vr[i], why);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* The shortest decimal that reads back as x, without an exponent where %g would not need
+ * one for its integer digits (10, not 1e+01). */
+static const char *shortest(double x, char buf[32])
+{
+    int digits = 1;
+    for (; digits < 17; digits++) {
+        snprintf(buf, 32, "%.*g", digits, x);
+        if (strtod(buf, NULL) == x) break;
+    }
+    if (isfinite(x) && fabs(x) >= 1 && fabs(x) < 1e15)
+        digits = (int)fmax(digits, floor(log10(fabs(x))) + 1);
+    snprintf(buf, 32, "%.*g", digits, x);
+    return buf;
+}
+
+/* Values outside the modelDescription's min/max (FMI 2.0 section 2.2.7). */
+int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[],
+                        size_t nvr, const double values[], const int ints[])
+{
+    const Model *model = fw_model_of(inst);
+    for (size_t i = 0; i < nvr; i++) {
+        const Variable *v = &model->vars[vr[i]];
+        double x = values ? values[i] : (double)ints[i];
+        if (x < v->min || x > v->max) {
+            char a[32], b[32], c[32];
+            fw_log(inst, ERROR_STATUS, "%s: %s = %s is outside its range [%s, %s] (the "
+                   "modelDescription's min and max)", fname, v->name, shortest(x, a),
+                   shortest(v->min, b), shortest(v->max, c));
+            return 1;
+        }
+    }
+    return 0;
+}
+
+static int hex(char c)
+{
+    return c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 : c >= 'A' && c <= 'F' ? c - 'A' + 10 : -1;
+}
+
+/* fmuResourceLocation -> a folder: "file:///a%20b/resources/", "file://localhost/...",
+ * "file:/..." are URIs (percent-decoded); "/a b/resources" is a plain path (as it is).
+ * Returns a malloc'ed path, or NULL with a message. */
+char *fw_resources_path(const char *location, char *why, size_t nwhy)
+{
+    const char *s = location;
+    int uri = !strncmp(s, "file:", 5);
+    if (!strncmp(s, "file://", 7)) {
+        s += 7;
+        if (!strncmp(s, "localhost/", 10)) {
+            s += 9;
+        } else if (*s != '/') {
+            snprintf(why, nwhy, "fmuResourceLocation %s is on another host: only local files "
+                     "are supported", location);
+            return NULL;
+        }
+    } else if (uri) {
+        s += 5;
+    }
+    if (s[0] != '/') {
+        snprintf(why, nwhy, "fmuResourceLocation '%s' is neither an absolute file URI nor an "
+                 "absolute path", location);
+        return NULL;
+    }
+    char *out = malloc(strlen(s) + 1);
+    if (!out) {
+        snprintf(why, nwhy, "out of memory");
+        return NULL;
+    }
+    size_t j = 0;
+    for (; *s; s++) {
+        if (uri && s[0] == '%') {
+            int hi = hex(s[1]), lo = hi >= 0 ? hex(s[2]) : -1;
+            if (lo < 0 || (hi == 0 && lo == 0)) {
+                snprintf(why, nwhy, "fmuResourceLocation %s: '%%' is not followed by two hex "
+                         "digits of a character other than NUL", location);
+                free(out);
+                return NULL;
+            }
+            out[j++] = (char)(hi * 16 + lo);
+            s += 2;
+        } else {
+            out[j++] = *s;
+        }
+    }
+    out[j] = 0;
+    while (j > 1 && out[j - 1] == '/') out[--j] = 0;
+    return out;
+}
+

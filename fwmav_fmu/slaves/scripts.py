@@ -1,0 +1,54 @@
+"""The slave script of each FMU, written into its resources by the packaging: one adapter of
+:mod:`.adapters` (and a law, for the controllers) over the family of the FMI version. The
+script is what pythonfmu / pythonfmu3 build from and what the export layer loads."""
+
+SLAVES = {
+    "FwmavPlant": ("PlantAdapter",),
+    "FwmavController": ("ScheduledLaw", "ControllerAdapter"),
+    "TrimController": ("TrimLaw", "ControllerAdapter"),
+    "FixedGainController": ("FixedGainLaw", "ControllerAdapter"),
+    "FwmavSampledLQR": ("SampledLaw", "ControllerAdapter"),
+    "SpeedReference": ("ReferenceAdapter",),
+    "GustWind": ("GustAdapter",),
+}
+"""model name -> the mixins of its slave class, before the family (the MRO's order)."""
+
+FAMILIES = {2: ("fwmav_fmu.slaves.base", "ThinSlave"),
+            3: ("fwmav_fmu.slaves.fmi3_base", "ThinSlave3")}
+"""FMI major version -> (module, class) of the family a slave is mixed with."""
+
+_TEMPLATE = '''"""{name}: the FMI {version}.0 Co-Simulation slave of this FMU, {bases_doc}
+(written by fwmav_fmu/slaves/scripts.py; the physics is in fwmav_fmu)."""
+from pathlib import Path
+
+import fwmav_boot
+
+fwmav_boot.activate(Path(__file__).parent)
+
+from fwmav_fmu.slaves.adapters import {mixins}  # noqa: E402
+from {family_module} import {family}  # noqa: E402
+
+
+class {name}({bases}{builder_note}):
+    description = {first}.description
+'''
+
+_PYTHONFMU3_NOTE = (",\n        # a pythonfmu3 Fmi3Slave: its builder finds the slave class by that word"
+                    "\n        ")
+"""pythonfmu3's builder finds the slave class with a regular expression that wants the word
+Fmi3Slave among the bases (builder.get_class_name); the family's name is ThinSlave3."""
+
+
+def slave_script(name, fmi_version=2):
+    """The source of model ``name``'s slave script for FMI ``fmi_version`` (2 or 3)."""
+    if name not in SLAVES:
+        raise KeyError(f"{name!r}: not one of the project's slaves ({', '.join(SLAVES)})")
+    if fmi_version not in FAMILIES:
+        raise ValueError(f"fmi_version = {fmi_version!r}: must be 2 or 3")
+    mixins = SLAVES[name]
+    family_module, family = FAMILIES[fmi_version]
+    bases = ", ".join((*mixins, family))
+    return _TEMPLATE.format(name=name, version=fmi_version, mixins=", ".join(mixins),
+                            family_module=family_module, family=family, bases=bases,
+                            bases_doc=" over ".join(mixins + (family,)), first=mixins[0],
+                            builder_note=_PYTHONFMU3_NOTE if fmi_version == 3 else "")
