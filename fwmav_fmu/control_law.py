@@ -117,15 +117,23 @@ class HalfWingbeatClock:
     passes a multiple of pi, from the first full wingbeat mean on. ``psi_start``,
     ``last_half``, ``last_time`` and ``updates`` are part of the controller's state."""
 
+    HALF_TOLERANCE = 1e-11
+    """A psi this close below k pi (in units of pi: 3e-11 rad, within the plant's grid
+    tolerance of 1e-9 grid steps) has passed it: a host that stops the plant at its crossing
+    (FMI 3.0 early return) hands over psi = k pi, and psi / pi may round below k."""
+
+    def _half(self, psi):
+        return math.floor(psi / math.pi + self.HALF_TOLERANCE)
+
     def _start_clock(self, time, psi):
         self.psi_start = psi
-        self.last_half = math.floor(psi / math.pi)
+        self.last_half = self._half(psi)
         self.last_time = time
         self.updates = 0
 
     def _due(self, time, psi):
         """The time since the last crossing if the controller acts at ``time``, else None."""
-        half = math.floor(psi / math.pi)
+        half = self._half(psi)
         if half <= self.last_half:
             return None
         dt = time - self.last_time

@@ -124,8 +124,11 @@ class Plant:
         self._rebase((f, phi0, alpha0, wind_x, wind_z))
         omega = 2.0 * math.pi * f
         psi, time = float(self.y[6]), self.time
-        tolerance = GRID_TOLERANCE * 2.0 / self.steps_per_beat     # a grid tolerance, in pi
-        target = (math.floor(psi / math.pi + tolerance) + 1) * math.pi
+        # the next multiple of pi as the grid point dynamics.advance lands on (k pi is grid
+        # point k steps_per_beat / 2, computed as the integrator computes it)
+        h_grid = 2.0 * math.pi / self.steps_per_beat
+        half = self.steps_per_beat // 2
+        target = ((math.floor(psi / h_grid + GRID_TOLERANCE) // half) + 1) * half * h_grid
         t_cross = time + (target - psi) / omega
         for _ in range(8):                  # the first double at which advance reaches k pi
             if psi + omega * (t_cross - time) >= target:

@@ -34,7 +34,8 @@ _FMU_DIR_HELP = ("look every FMU up by the file name of its path in DIR first; r
 
 OPTION_NAMES = {"algorithm": "--algorithm", "step": "--step", "stop_time": "--stop-time",
                 "stepping": "--stepping", "event_margin": "--event-margin",
-                "event_slack": "--event-slack", "record_step": "--record-step"}
+                "event_slack": "--event-slack", "record_step": "--record-step",
+                "fmi_version": "--fmi-version"}
 """How scenario overrides are named in messages: they are checked by the scenario's own
 checker (:func:`orchestrator.scenario.with_overrides`), so ``--stop-time nan`` reads
 ``--stop-time = nan: must be finite``."""
@@ -155,6 +156,11 @@ def _add_run(sub):
                           "under their wingbeat means, as the paper's Fig. 6; the controller "
                           "still acts at its half-wingbeat events, and the metrics are "
                           "computed on those events only (the same as without)")
+    run.add_argument("--fmi-version", type=int, choices=(2, 3), default=None,
+                     help="fly the FMI 2.0 or the FMI 3.0 builds of the FMUs (fmus/ and "
+                          "fmus/fmi3/; scenario default 2). With 3 and --stepping events the "
+                          "plant returns early from fmi3DoStep at each crossing and the "
+                          "controller acts there in Event Mode (nothing is predicted)")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     run.add_argument("--quiet", action="store_true",
                      help="no progress bar and no warnings; only the results path")
@@ -332,7 +338,7 @@ def _cmd_run(args):
     scenario = _overrides(scenario, algorithm=args.algorithm, step=args.step,
                           stop_time=args.stop_time, stepping=args.stepping,
                           event_margin=args.event_margin, event_slack=args.event_slack,
-                          record_step=args.record_step)
+                          record_step=args.record_step, fmi_version=args.fmi_version)
     prepared = prepare(scenario)
     if not args.quiet:
         for w in prepared[2]:

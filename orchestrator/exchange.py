@@ -1,7 +1,7 @@
 """Moving values between the FMUs of a run, and reading what is recorded: one path, used for
 initialisation and stepping alike.
 
-Per instance, one ``fmi2GetReal`` reads its connected Real outputs and its recorded Real
+Per instance, one ``fmi2GetReal`` (FMI 3.0: ``fmi3GetFloat64``) reads its connected Real outputs and its recorded Real
 outputs (:meth:`Exchange.fetch`); per connected (source, destination) pair of instances, one
 ``fmi2SetReal`` writes the destination's inputs (:meth:`Exchange.push`). Both go through
 raw ctypes calls into buffers prepared once (:class:`RealPort`). Recorded inputs are read
@@ -35,11 +35,16 @@ class RealPort:
     def __call__(self):
         if self.n:
             slave = self.inst.slave
-            call = slave.dll.fmi2SetReal if self.write else slave.dll.fmi2GetReal
-            status = call(slave.component, self.vrs, self.n, self.buffer)
+            if self.inst.fmi3:          # FMI 3.0: Float64, with nValues
+                call = slave.dll.fmi3SetFloat64 if self.write else slave.dll.fmi3GetFloat64
+                status = call(slave.component, self.vrs, self.n, self.buffer, self.n)
+            else:
+                call = slave.dll.fmi2SetReal if self.write else slave.dll.fmi2GetReal
+                status = call(slave.component, self.vrs, self.n, self.buffer)
             if status > 1:
                 self.inst.failed = True
-                what = "fmi2SetReal" if self.write else "fmi2GetReal"
+                what = ("fmi3SetFloat64" if self.write else "fmi3GetFloat64") if self.inst.fmi3 \
+                    else ("fmi2SetReal" if self.write else "fmi2GetReal")
                 raise FmuCallError(self.inst, f"{what}({', '.join(self.names)}) returned status "
                                               f"{status} ({status_label(status)})")
         return self.values

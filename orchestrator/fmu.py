@@ -1,4 +1,6 @@
-"""One FMU instance for the master: extraction, instantiation, FMI calls, log, teardown.
+"""One FMU instance for the master: extraction, instantiation, FMI calls, log, teardown, for
+FMI 2.0 and FMI 3.0 Co-Simulation FMUs alike (:func:`read_description` gives both the type
+names of FMI 2.0, Real and Integer, so the rest of the orchestrator knows one set).
 
 - Each FMU file is extracted once per process and the folder reused by every later run
   (keyed by path, size and modification time); the folders are removed at exit. While a
@@ -11,6 +13,10 @@
 - Every FMI call of the master goes through an instance (:meth:`FmuInstance.call`, the hot
   path's :meth:`FmuInstance.do_step` and :class:`exchange.RealPort`): a failure raises
   :class:`FmuCallError`, which names the instance. That is how a run knows which FMU failed.
+- FMI 3.0: an instance logs through a callback of its own (FMI 3.0's logger has no varargs
+  and no instance name); ``events`` instantiates it with ``eventModeUsed`` and
+  ``earlyReturnAllowed`` (the plant then returns at its half-wingbeat crossings,
+  :meth:`FmuInstance.do_step_events`).
 """
 
 import atexit
@@ -29,7 +35,7 @@ from .errors import FmuStepError
 from .scenario import effective_start
 
 __all__ = ["FmuInstance", "FmuCallError", "status_label", "variable_unit", "extracted",
-           "release_process_resources"]
+           "release_process_resources", "read_description", "fmi_major"]
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
@@ -55,6 +61,29 @@ def variable_unit(variables, role, name):
     if not unit and var is not None and getattr(var, "declaredType", None) is not None:
         unit = getattr(var.declaredType, "unit", None)
     return unit or contract_unit(role, name) or ""
+
+
+_FMI3_TYPES = {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer",
+               "Int8": "Integer", "Int16": "Integer", "UInt8": "Integer", "UInt16": "Integer",
+               "UInt32": "Integer", "UInt64": "Integer"}
+"""FMI 3.0 type -> the FMI 2.0 name the orchestrator uses."""
+
+
+def fmi_major(model_description):
+    """2 or 3: the FMI version of an fmpy model description."""
+    return int(str(model_description.fmiVersion).split(".")[0])
+
+
+def read_description(path):
+    """fmpy's model description of the FMU at ``path``; an FMI 3.0 one with its variables'
+    types named as in FMI 2.0 (Float64 -> Real, Int32 -> Integer; the FMI calls of an FMI
+    3.0 instance use the FMI 3.0 names again)."""
+    from fmpy import read_model_description
+    md = read_model_description(str(path))
+    if fmi_major(md) == 3:
+        for var in md.modelVariables:
+            var.type = _FMI3_TYPES.get(var.type, var.type)
+    return md
 
 
 # ---- extraction, kept for the process ------------------------------------------------------
@@ -126,11 +155,13 @@ class FmuInstance:
     model_description : fmpy ModelDescription
     """
 
-    def __init__(self, spec, model_description):
+    def __init__(self, spec, model_description, events=False):
         self.role = spec.role
         self.path = spec.path
         self.spec = spec
         self.md = model_description
+        self.fmi3 = fmi_major(model_description) == 3
+        self.events = events and self.fmi3  # eventModeUsed and earlyReturnAllowed
         self.vars = {v.name: v for v in model_description.modelVariables}
         self.log = deque(maxlen=200)
         self.slave = None
@@ -165,11 +196,23 @@ class FmuInstance:
             self.call("reset")
         else:
             self._instantiate()
-        self.call("setupExperiment", startTime=start_time, stopTime=stop_time)
+        self._experiment = (start_time, stop_time)
+        if not self.fmi3:               # FMI 3.0: with fmi3EnterInitializationMode
+            self.call("setupExperiment", startTime=start_time, stopTime=stop_time)
         for name, value in effective_start(self.spec, self.md).items():
             self.set(name, value)
 
+    def enter_initialization(self):
+        """``enterInitializationMode`` (FMI 3.0: with the experiment's start and stop)."""
+        if self.fmi3:
+            start, stop = self._experiment
+            self.call("enterInitializationMode", startTime=start, stopTime=stop)
+        else:
+            self.call("enterInitializationMode")
+
     def _instantiate(self):
+        if self.fmi3:
+            return self._instantiate3()
         md = self.md
         try:
             self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extracted(self.path),
@@ -191,11 +234,45 @@ class FmuInstance:
         self._callbacks = callbacks  # keep the ctypes callbacks alive
         self.call("instantiate", callbacks=callbacks, loggingOn=True)
 
+    def exit_initialization(self):
+        """``exitInitializationMode``; an FMI 3.0 instance with Event Mode then settles its
+        discrete states and enters Step Mode (FMI 3.0 section 4.2.1)."""
+        self.call("exitInitializationMode")
+        if self.events:
+            for _ in range(100):
+                if not self.call("updateDiscreteStates")[0]:
+                    break
+            self.call("enterStepMode")
+
+    def _instantiate3(self):
+        from fmpy.fmi3 import FMU3Slave
+        md = self.md
+        try:
+            self.slave = FMU3Slave(guid=md.guid, unzipDirectory=extracted(self.path),
+                                   modelIdentifier=md.coSimulation.modelIdentifier,
+                                   instanceName=self.role)
+        except Exception as exc:
+            self.failed = True
+            raise FmuCallError(self, f"cannot load the FMU's binary: {exc}") from exc
+        log = self.log
+
+        def log_message(env, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            log.append((status, f"[{status_label(status).upper()}] {text}"))
+        self.call("instantiate", loggingOn=True, eventModeUsed=self.events,
+                  earlyReturnAllowed=self.events, logMessage=log_message)
+
     def set(self, name, value):
         """Set one variable of any type (start values, non-Real connections)."""
         var = self.vars[name]
         vr = [var.valueReference]
-        if var.type == "Real":
+        if self.fmi3:
+            setter = {"Real": "setFloat64", "Integer": "setInt32", "Enumeration": "setInt64",
+                      "Boolean": "setBoolean"}.get(var.type, "setString")
+            convert = {"setFloat64": float, "setInt32": int, "setInt64": int,
+                       "setBoolean": bool}.get(setter, str)
+            self.call(setter, vr, [convert(value)])
+        elif var.type == "Real":
             self.call("setReal", vr, [float(value)])
         elif var.type in ("Integer", "Enumeration"):
             self.call("setInteger", vr, [int(value)])
@@ -208,17 +285,64 @@ class FmuInstance:
         """One variable of any non-String type, as a float."""
         var = self.vars[name]
         vr = [var.valueReference]
-        getter = {"Real": "getReal", "Integer": "getInteger", "Enumeration": "getInteger",
-                  "Boolean": "getBoolean"}[var.type]
+        if self.fmi3:
+            getter = {"Real": "getFloat64", "Integer": "getInt32", "Enumeration": "getInt64",
+                      "Boolean": "getBoolean"}[var.type]
+        else:
+            getter = {"Real": "getReal", "Integer": "getInteger", "Enumeration": "getInteger",
+                      "Boolean": "getBoolean"}[var.type]
         return float(self.call(getter, vr)[0])
 
     def do_step(self, t, h):
-        """``fmi2DoStep(t, h)`` through the raw binding (the hot path)."""
+        """``fmi2DoStep(t, h)`` through the raw binding (the hot path); an FMI 3.0 FMU steps
+        with :meth:`do_step_events`, which must reach ``t + h``."""
+        if self.fmi3:
+            _, reached = self.do_step_events(t, h)
+            if reached != t + h:
+                self.failed = True
+                raise FmuCallError(self, f"fmi3DoStep(t = {t:.9g}, h = {h:.6g}) returned early "
+                                         f"at {reached:.9g} s, though it steps to its end here")
+            return
         status = self.slave.dll.fmi2DoStep(self.slave.component, t, h, 1)
         if status > 1:
             self.failed = True
             raise FmuCallError(self, f"fmi2DoStep(t = {t:.9g}, h = {h:.6g}) returned status "
                                      f"{status} ({status_label(status)})")
+
+    def do_step_events(self, t, h):
+        """``fmi3DoStep(t, h)``: (eventHandlingNeeded, the time reached: lastSuccessfulTime
+        if the FMU returned early, else t + h)."""
+        flags = self._step_flags
+        status = self.slave.dll.fmi3DoStep(self.slave.component, t, h, True, *flags[1])
+        if status > 1:
+            self.failed = True
+            raise FmuCallError(self, f"fmi3DoStep(t = {t:.9g}, h = {h:.6g}) returned status "
+                                     f"{status} ({status_label(status)})")
+        event, _, early, last = flags[0]
+        if flags[2].value:              # terminateSimulation
+            self.failed = True
+            raise FmuCallError(self, f"fmi3DoStep(t = {t:.9g}) asked to terminate the simulation")
+        return bool(event.value), (last.value if early.value else t + h)
+
+    @property
+    def _step_flags(self):
+        flags = getattr(self, "_flags", None)
+        if flags is None:
+            from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+            values = (fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64())
+            flags = self._flags = (values, [byref(v) for v in values], values[1])
+        return flags
+
+    def handle_event(self):
+        """FMI 3.0 Event Mode at an event: enter it, update the discrete states until they
+        settle, back to Step Mode (an FMU without Event Mode is left as it is)."""
+        if not self.events:
+            return
+        self.call("enterEventMode")
+        for _ in range(100):
+            if not self.call("updateDiscreteStates")[0]:
+                break
+        self.call("enterStepMode")
 
     def step_error(self, t, exc):
         """The :class:`FmuStepError` for a failure ``exc`` of this instance at ``t``."""
@@ -231,7 +355,8 @@ class FmuInstance:
     def close(self, keep=False):
         """Terminate (unless the instance failed), free it and unload its binary.
 
-        FMI 2.0 allows ``fmi2FreeInstance`` in any state, after ``fmi2Error`` too; an FMU
+        FMI 2.0 allows ``fmi2FreeInstance`` in any state, after ``fmi2Error`` too (FMI 3.0
+        likewise ``fmi3FreeInstance``); an FMU
         whose terminate or free raises is left behind, reported by nothing more.
         ``keep``: a healthy instance is only terminated, for :meth:`open` to reset it;
         returns whether it was kept. An instance still in initialisation mode (another FMU

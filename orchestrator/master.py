@@ -26,12 +26,11 @@ import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
-from fmpy import read_model_description
-
 from .contract import CONTRACT, check_fmu
 from .errors import FmuStepError, ScenarioError
 from .exchange import Exchange
-from .fmu import FmuCallError, FmuInstance, release_process_resources, variable_unit
+from .fmu import (FmuCallError, FmuInstance, fmi_major, read_description,
+                  release_process_resources, variable_unit)
 from .metrics import chi_reference
 from .scenario import require_event_plant, validate_against_fmus
 from .stepping import StepPolicy, event_step, gauss_seidel_order
@@ -141,7 +140,7 @@ def prepare(scenario):
     mds, warnings = {}, list(scenario.command_line.get("notes", []))
     for role, spec in scenario.fmus.items():
         try:
-            md = read_model_description(str(spec.path))
+            md = read_description(spec.path)
         except Exception as exc:
             raise ScenarioError(f"{scenario.label}: fmus.{role}.path: cannot read "
                                 f"{spec.path}: {exc}") from exc
@@ -151,6 +150,7 @@ def prepare(scenario):
         if role in CONTRACT:
             warnings += [f"{role} ({spec.path.name}): {p}" for p in check_fmu(spec.path, role, md)]
         mds[role] = md
+    require_fmi_version(scenario, mds)
     recorded = validate_against_fmus(scenario, mds)
     available = {f"{r}.{v.name}" for r, md in mds.items() for v in md.modelVariables
                  if v.type != "String"}
@@ -192,17 +192,36 @@ class _BoundsCheck:
         return None
 
 
+def require_fmi_version(scenario, mds):
+    """Every FMU of a run is of the scenario's FMI version (``fmi_version``), and with FMI
+    3.0 and event stepping each has Event Mode (the controllers act there)."""
+    for role, md in mds.items():
+        version = fmi_major(md)
+        if version != scenario.fmi_version:
+            raise ScenarioError(
+                f"{scenario.label}: fmus.{role}: {scenario.fmus[role].path.name} is an FMI "
+                f"{version}.0 FMU, but the run is FMI {scenario.fmi_version}.0 (fmi_version = "
+                f"{scenario.fmi_version}; every FMU of a run has the run's version: "
+                f"{'--fmi-version 3 finds the FMI 3.0 builds in fmus/fmi3/' if version == 2 else 'give fmi_version = 3 or --fmi-version 3'})")
+        if version == 3 and scenario.stepping == "events" and \
+                not getattr(md.coSimulation, "hasEventMode", False):
+            raise ScenarioError(
+                f"{scenario.label}: fmus.{role}: {scenario.fmus[role].path.name} has no Event "
+                "Mode (hasEventMode is false): FMI 3.0 event stepping updates the FMUs in Event "
+                "Mode at the plant's half-wingbeat crossings; fly it with stepping = 'fixed'")
+
+
 def _initialise(scenario, order, exchange):
     """Instantiate and initialise every FMU, and propagate the connections."""
     for inst in order:
         inst.open(scenario.start_time, scenario.stop_time)
     for inst in order:
-        inst.call("enterInitializationMode")
+        inst.enter_initialization()
     for _ in range(len(order)):
         for inst in order:
             exchange.transfer(inst.role)
     for inst in order:
-        inst.call("exitInitializationMode")
+        inst.exit_initialization()
     for inst in order:
         exchange.transfer(inst.role)
 
@@ -216,8 +235,11 @@ def _instances(scenario, mds, kept):
         if inst is not None and (inst.path != spec.path or inst.md.guid != mds[role].guid):
             inst.close()
             inst = None
+        if inst is not None and inst.events != (scenario.stepping == "events" and inst.fmi3):
+            inst.close()                # instantiated for the other stepping (FMI 3.0)
+            inst = None
         if inst is None:
-            inst = FmuInstance(spec, mds[role])
+            inst = FmuInstance(spec, mds[role], events=scenario.stepping == "events")
         inst.spec = spec
         instances[role] = inst
     for inst in (kept or {}).values():
@@ -276,8 +298,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
         bar = _progress_bar(scenario, progress)
         reason = bounds(t, rows[-1])
         while reason is None and t < scenario.stop_time:
-            t_next = policy.next_time(t, n_steps, exchange)
-            policy.advance(order, exchange, t, t_next - t)
+            t_next = policy.step(order, exchange, t, n_steps)
             n_steps, t = n_steps + 1, t_next
             rows.append(exchange.row())
             times.append(t)

@@ -83,10 +83,14 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 """pathlib.Path: where the shipped scenarios live."""
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
+FMI_VERSIONS = (2, 3)
+FMI3_FOLDER = "fmi3"
+"""Where the FMI 3.0 build of an FMU lies, beside its FMI 2.0 build (``fwmav-cosim build``)."""
 STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
-             "event_margin", "event_slack", "record_step", "default_connections", "fmus", "outputs",
+             "event_margin", "event_slack", "record_step", "fmi_version", "default_connections",
+             "fmus", "outputs",
              "connections", "bounds", "disturbance", "montecarlo"}
 _FMU_KEYS = {"path", "role", "start", "perturb"}
 EXTRA_ROLE = "extra"
@@ -191,7 +195,10 @@ class Scenario:
     record_step : float or None
         With event stepping: also record (and communicate) on the grid start_time + k
         record_step, s, so the figures show the instantaneous signals within each wingbeat
-        (the controller still acts at its half-wingbeat events); None: at the events only.    command_line : dict
+        (the controller still acts at its half-wingbeat events); None: at the events only.    fmi_version : int
+        2 or 3: the FMI version of every FMU of the run (3: the builds in ``fmus/fmi3/``;
+        with event stepping the plant returns early at its crossings, see ``stepping.py``).
+    command_line : dict
         What the command line changed: ``{"fmu": {role: path}, "set": {"role.var": value}}``
         (``--fmu``, ``--set``; empty if nothing); messages name the option, summary.json
         shows it.
@@ -214,6 +221,7 @@ class Scenario:
     disturbance: dict | None = None
     montecarlo: dict | None = None
     record_step: float | None = None
+    fmi_version: int = 2
     command_line: dict = field(default_factory=dict)
 
     @property
@@ -541,12 +549,18 @@ def _read_settings(check, doc):
     stepping = check.choice(doc, "stepping", STEPPINGS, "fixed")
     record_step = check.number(doc, "record_step", default=None, unit="seconds", positive=True)
     require_record_step_events(check, record_step, stepping, start_time, stop_time)
+    algorithm = check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel")
+    fmi_version = check.choice(doc, "fmi_version", FMI_VERSIONS, 2)
+    if fmi_version == 3 and stepping == "events" and algorithm != "gauss-seidel":
+        check.fail(f"{check.name('algorithm')} = {algorithm!r} with {check.name('fmi_version')} "
+                   "= 3 and stepping = 'events': FMI 3.0 event stepping is Gauss-Seidel (the "
+                   "plant returns at its crossing and the controller acts there in Event Mode)")
     return dict(start_time=start_time, stop_time=stop_time, step=step,
                 event_margin=event_margin,
                 event_slack=check.number(doc, "event_slack", default=1e-3, minimum=0,
                                          below=0.1),
-                algorithm=check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel"),
-                stepping=stepping, record_step=record_step)
+                algorithm=algorithm, stepping=stepping, record_step=record_step,
+                fmi_version=fmi_version)
 
 
 def _read_name(check, doc, default):
@@ -875,6 +889,7 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
     fmu_paths = _fmu_paths(check, fmu)
     used = {}
     fmus = _read_fmus(check, doc, path.parent, fmu_dir, fmu_paths, used)
+    fmus = fmus_of_version(check, fmus, settings["fmi_version"], fmu_paths)
     command_line = {}
     if fmu_paths:
         command_line["fmu"] = {r: str(fmus[r].path) for r in fmu_paths}
@@ -901,6 +916,40 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
                     command_line=command_line, **settings)
 
 
+def fmu_fmi_version(path):
+    """2 or 3: the FMI version an FMU file's modelDescription.xml declares (None: unreadable)."""
+    import zipfile
+    try:
+        with zipfile.ZipFile(path) as z:
+            head = z.read("modelDescription.xml")[:2000].decode("utf-8", "replace")
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None
+    found = re.search(r'fmiVersion\s*=\s*"(\d)', head)
+    return int(found.group(1)) if found else None
+
+
+def fmus_of_version(check, fmus, version, given=()):
+    """The FMU files of FMI ``version``: a shipped FMU's other build lies beside it
+    (``fmus/X.fmu`` is FMI 2.0, ``fmus/fmi3/X.fmu`` FMI 3.0); a file named with ``--fmu``
+    (``given``) is taken as it is (the master says if its version is not the run's)."""
+    out = {}
+    for role, spec in fmus.items():
+        found = fmu_fmi_version(spec.path)
+        if role in given or found in (None, version):
+            out[role] = spec
+            continue
+        other = (spec.path.parent / FMI3_FOLDER / spec.path.name if version == 3
+                 else spec.path.parent.parent / spec.path.name
+                 if spec.path.parent.name == FMI3_FOLDER else None)
+        if other is None or fmu_fmi_version(other) != version:
+            check.fail(f"fmus.{role}: {spec.path} is an FMI {found}.0 FMU and "
+                       f"{check.name('fmi_version')} = {version}, but there is no FMI "
+                       f"{version}.0 build of it{f' at {other}' if other else ''}; "
+                       f"{BUILD_HINT} (it builds both versions)")
+        out[role] = dataclasses.replace(spec, path=other.resolve())
+    return out
+
+
 def _fmu_paths(check, fmu):
     """``--fmu`` as a dict role -> path (from a dict or a list of "ROLE=PATH")."""
     if fmu is None:
@@ -911,12 +960,13 @@ def _fmu_paths(check, fmu):
 
 
 OVERRIDABLE = ("algorithm", "stepping", "step", "stop_time", "event_margin", "event_slack",
-               "record_step")
+               "record_step", "fmi_version")
 """tuple of str: the settings :func:`with_overrides` can change."""
 
 
 def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping=None,
-                   event_margin=None, event_slack=None, record_step=None, names=None):
+                   event_margin=None, event_slack=None, record_step=None, fmi_version=None,
+                   names=None):
     """A copy of a scenario with (command-line) overrides applied and checked.
 
     Each override goes through the same checks as the scenario file's value (type, nan,
@@ -928,6 +978,8 @@ def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping
     scenario : Scenario
     algorithm, stepping : str, optional
         None keeps the scenario's value.
+    fmi_version : int, optional
+        2 or 3; the FMUs become their builds of that version (:func:`fmus_of_version`).
     step, stop_time, event_margin, event_slack, record_step : float, optional
         None keeps the scenario's value.
     names : dict of str to str, optional
@@ -945,7 +997,8 @@ def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping
     """
     given = {k: v for k, v in dict(algorithm=algorithm, step=step, stop_time=stop_time,
                                    stepping=stepping, event_margin=event_margin,
-                                   event_slack=event_slack, record_step=record_step).items()
+                                   event_slack=event_slack, record_step=record_step,
+                                   fmi_version=fmi_version).items()
              if v is not None}
     check = Checker(f"{scenario.label} (with overrides)",
                     {k: v for k, v in (names or {}).items() if k in given})
@@ -953,7 +1006,9 @@ def with_overrides(scenario, algorithm=None, step=None, stop_time=None, stepping
            if getattr(scenario, key) is not None} | given
     settings = _read_settings(check, doc)
     require_event_plant(check, settings["stepping"], scenario.fmus)
-    return dataclasses.replace(scenario, **settings)
+    fmus = fmus_of_version(check, scenario.fmus, settings["fmi_version"],
+                           scenario.command_line.get("fmu", {}))
+    return dataclasses.replace(scenario, fmus=fmus, **settings)
 
 
 _PY_TYPES = {

@@ -30,6 +30,17 @@ rate: f changes only at the controller's updates).
 
 The same crossing formula is ``fwmav_fmu.plant.Plant.time_to_next_crossing`` on the physics
 side (the orchestrator imports nothing from ``fwmav_fmu``); a test checks they agree.
+
+FMI 3.0 event stepping (``fmi_version = 3``, :meth:`StepPolicy.step`) predicts nothing: the
+plant returns early from ``fmi3DoStep`` at its crossing (``lastSuccessfulTime``, where
+psi = k pi) and asks for event handling. Each step steps the plant first, over at most
+``step`` (and to the next ``record_step`` point), then the other FMUs to the time it
+reached, then exchanges; at the start of the next step every FMU enters Event Mode, the
+controller acts on the values of the crossing instant (``fmi3UpdateDiscreteStates``), its
+command is exchanged and all return to Step Mode. The row recorded at the crossing is taken
+before that update (the values just before the event, as with FMI 2.0, whose rows show the
+command held over the step that ends there). One communication point a half wingbeat, and
+the controller acts at the crossing itself, not ``slack`` after it.
 """
 
 import math
@@ -99,6 +110,9 @@ class StepPolicy:
         self.also_read = EVENT_READS if self.events else {}
         self.record_step = scenario.record_step if self.events else None
         self._settle = False
+        self.early_return = scenario.stepping == "events" and \
+            getattr(scenario, "fmi_version", 2) == 3
+        self._pending_event = False
         self._target, self._crossing, self._target_settle = None, None, False
         self.last_was_record_point = False
         """bool: the last :meth:`next_time` was a ``record_step`` grid point cut into an
@@ -149,6 +163,44 @@ class StepPolicy:
             h = event_step(psi, f, sc.step, sc.event_margin, sc.event_slack)
         crossing = t + event_step(psi, f, math.inf, 0.0) if f > 0 else t + h
         return t + h, min(crossing, t + h), settle
+
+    def step(self, order, exchange, t, n_steps):
+        """Take the communication step that starts at ``t`` (``n_steps`` taken so far):
+        step every instance of ``order`` and exchange; returns the time reached."""
+        if self.early_return:
+            return self._early_return_step(order, exchange, t)
+        t_next = self.next_time(t, n_steps, exchange)
+        self.advance(order, exchange, t, t_next - t)
+        return t_next
+
+    def _early_return_step(self, order, exchange, t):
+        """FMI 3.0: the event the last step ended at, then a step the plant may end early."""
+        sc = self.scenario
+        if self._pending_event:
+            for inst in order:
+                inst.handle_event()
+            for inst in order:
+                exchange.transfer(inst.role)
+            self._pending_event = False
+        end = min(t + sc.step, sc.stop_time)
+        grid = None
+        if self.record_step:
+            grid = sc.start_time + (math.floor((t - sc.start_time) / self.record_step + 1e-9) + 1) \
+                * self.record_step
+            end = min(end, grid)
+        if sc.stop_time - end < sc.event_margin:
+            end = sc.stop_time
+        plant = next(inst for inst in order if inst.role == "plant")
+        event, reached = plant.do_step_events(t, end - t)
+        for inst in order:
+            if inst is not plant:
+                inst.do_step(t, reached - t)
+        for inst in order:
+            exchange.transfer(inst.role)
+        self._pending_event = event
+        self.last_was_record_point = not event and grid is not None and reached == grid \
+            and reached < sc.stop_time
+        return reached
 
     def advance(self, order, exchange, t, h):
         """Step every instance of ``order`` over [t, t + h] and exchange, per the algorithm."""
