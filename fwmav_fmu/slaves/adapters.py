@@ -20,12 +20,14 @@ class PlantAdapter:
     description = "Hawkmoth-like flapping-wing MAV, longitudinal 3-DOF, quasi-steady blade elements"
 
     def __init__(self, **kwargs):
-        from fwmav_fmu.plant import SIMULATION_STEPS_PER_BEAT
+        self.plant = None
         super().__init__(PLANT, **kwargs)
+
+    def register_extra_ports(self):
+        from fwmav_fmu.plant import SIMULATION_STEPS_PER_BEAT
         self.register_integer_parameter(PLANT_STEPS_PER_BEAT,
                                         self.config.get("start", {}).get("steps_per_beat",
                                                                          SIMULATION_STEPS_PER_BEAT))
-        self.plant = None
 
     def initialize(self):
         from fwmav_fmu.errors import FwmavError
@@ -97,8 +99,8 @@ class ControllerAdapter:
     crossing event, with the inputs of that instant."""
 
     def __init__(self, **kwargs):
-        super().__init__(CONTROLLER, **kwargs)
         self.controller = None
+        super().__init__(CONTROLLER, **kwargs)
 
     def make_controller(self, schedule):
         raise NotImplementedError
@@ -199,9 +201,11 @@ class ReferenceAdapter:
     description = "Piecewise-linear reference forward speed"
 
     def __init__(self, **kwargs):
-        super().__init__(REFERENCE, **kwargs)
-        self.register_string_parameter(REFERENCE_PROFILE, self.config.get("profile", "0:0"))
         self.profile_points = None
+        super().__init__(REFERENCE, **kwargs)
+
+    def register_extra_ports(self):
+        self.register_string_parameter(REFERENCE_PROFILE, self.config.get("profile", "0:0"))
 
     def initialize(self):
         from fwmav_fmu.reference import ProfileError, parse_profile
@@ -230,10 +234,12 @@ class GustAdapter:
     description = "Discrete gust (step or 1-cosine): air velocity in the global frame, Z down"
 
     def __init__(self, **kwargs):
-        super().__init__(WIND, **kwargs)
-        self.register_string_parameter(WIND_SHAPE, self.config.get("shape", "none"))
         self.gust = None
         self.experiment_start = 0.0
+        super().__init__(WIND, **kwargs)
+
+    def register_extra_ports(self):
+        self.register_string_parameter(WIND_SHAPE, self.config.get("shape", "none"))
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         super().setup_experiment(start_time)

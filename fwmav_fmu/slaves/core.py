@@ -48,6 +48,11 @@ class SlaveCore:
             self.register_variable(self.FAMILY.real(name, causality, description, start))
         self.started = False
         self._outputs = tuple(name for name, causality, *_ in table if causality == "output")
+        self.register_extra_ports()
+
+    def register_extra_ports(self):
+        """The adapter's ports beyond its table (an Integer or String parameter), registered
+        right after the table's: the value references are the same in every family."""
 
     def register_integer_parameter(self, spec, start):
         name, _, _, description = spec

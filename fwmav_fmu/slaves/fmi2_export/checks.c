@@ -54,7 +54,7 @@ int fw_bad_references(Instance *inst, const char *fname, const unsigned vr[],
         const Variable *v = &model->vars[vr[i]];
         if (v->type != type) {
             int v3 = model->fmi_version == 3;
-            fw_log(inst, ERROR_STATUS, "%s: value reference %u is %s, a %s variable, not %s", fname,
+            fw_log(inst, ERROR_STATUS, "%s: value reference %u is %s, of type %s, not %s", fname,
                    vr[i], v->name, TYPE_NAMES[v3][v->type], TYPE_NAMES[v3][type]);
             return 1;
         }
