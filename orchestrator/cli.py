@@ -292,6 +292,9 @@ def _add_export(sub):
                      help="the fixed communication step written to the SSP, s (default: the "
                           "scenario's step; 1e-3 if the scenario uses event stepping, whose "
                           "step is only a cap)")
+    ssp.add_argument("--fmi-version", type=int, choices=(2, 3), default=None,
+                     help="put the FMI 2.0 or the FMI 3.0 builds of the FMUs into the SSP "
+                          "(fmus/ and fmus/fmi3/; scenario default 2)")
     ssp.set_defaults(func=_cmd_export)
 
 
@@ -467,9 +470,9 @@ def _cmd_montecarlo(args):
 
 
 def _cmd_check(args):
-    from fmpy import read_model_description
+    from .description import read_description
     try:
-        md = read_model_description(str(args.fmu))
+        md = read_description(args.fmu)
     except Exception as exc:
         print(f"error: cannot read {args.fmu}: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -525,6 +528,8 @@ def _cmd_export(args):
     if step is not None:
         names = {"step": "--step"} if args.step is not None else None   # not the 1e-3 default
         scenario = with_overrides(scenario, step=step, stepping="fixed", names=names)
+    if args.fmi_version is not None:
+        scenario = _overrides(scenario, fmi_version=args.fmi_version)
     prepare(scenario)
     path = export_ssp(scenario, args.out)
     print(f"SSP written to {path} (fixed step {scenario.step:g} s)")

@@ -9,8 +9,8 @@ import difflib
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmpy import read_model_description
 
+from .description import read_description
 from .errors import ContractError
 
 __all__ = [
@@ -255,7 +255,7 @@ def check_fmu(path, role, model_description=None):
     path = Path(path)
     if model_description is None:
         try:
-            model_description = read_model_description(str(path))
+            model_description = read_description(path)
         except Exception as exc:  # fmpy raises plain exceptions for unreadable files
             raise ContractError(f"{path}: cannot read modelDescription.xml: {exc}") from exc
     problems = contract_problems(model_description, role)

@@ -31,6 +31,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from .contract import contract_unit
+from .description import fmi_major, read_description  # noqa: F401 - re-exported
 from .errors import FmuStepError
 from .scenario import effective_start
 
@@ -61,29 +62,6 @@ def variable_unit(variables, role, name):
     if not unit and var is not None and getattr(var, "declaredType", None) is not None:
         unit = getattr(var.declaredType, "unit", None)
     return unit or contract_unit(role, name) or ""
-
-
-_FMI3_TYPES = {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer",
-               "Int8": "Integer", "Int16": "Integer", "UInt8": "Integer", "UInt16": "Integer",
-               "UInt32": "Integer", "UInt64": "Integer"}
-"""FMI 3.0 type -> the FMI 2.0 name the orchestrator uses."""
-
-
-def fmi_major(model_description):
-    """2 or 3: the FMI version of an fmpy model description."""
-    return int(str(model_description.fmiVersion).split(".")[0])
-
-
-def read_description(path):
-    """fmpy's model description of the FMU at ``path``; an FMI 3.0 one with its variables'
-    types named as in FMI 2.0 (Float64 -> Real, Int32 -> Integer; the FMI calls of an FMI
-    3.0 instance use the FMI 3.0 names again)."""
-    from fmpy import read_model_description
-    md = read_model_description(str(path))
-    if fmi_major(md) == 3:
-        for var in md.modelVariables:
-            var.type = _FMI3_TYPES.get(var.type, var.type)
-    return md
 
 
 # ---- extraction, kept for the process ------------------------------------------------------

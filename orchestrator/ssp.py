@@ -21,9 +21,8 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from fmpy import read_model_description
-
 from .errors import SspError
+from .description import read_description
 from .scenario import effective_start
 
 __all__ = ["SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "system_structure", "export_ssp"]
@@ -116,7 +115,7 @@ def system_structure(scenario, model_descriptions=None):
     ET.register_namespace("osp", OSP_NS)
     d, c, v = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}", f"{{{SSV_NS}}}"
     if model_descriptions is None:
-        model_descriptions = {r: read_model_description(str(s.path))
+        model_descriptions = {r: read_description(s.path)
                               for r, s in scenario.fmus.items()}
     root = ET.Element(d + "SystemStructureDescription",
                       dict(version="1.0", name=scenario.name))

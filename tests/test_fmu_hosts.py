@@ -213,12 +213,18 @@ OUTPUT;FwmavController.fmu;chi_ref;;chi_ref
 """
 
 
-def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path):
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path, fmi_version):
+    """The FMI 2.0 FMUs, and the FMI 3.0 ones (fmus/fmi3/) inside the same FMI 2.0
+    container: any FMI 2.0 host then flies the FMI 3.0 builds (at the container's step)."""
     fmucontainer = shutil.which("fmucontainer", path=str(BIN)) or shutil.which("fmucontainer")
     if not fmucontainer:
         pytest.skip("fmucontainer (pip: fmu_manipulation_toolbox) is not installed")
+    source = FMU_DIR / "fmi3" if fmi_version == 3 else FMU_DIR
     for name in ("FwmavPlant", "FwmavController", "SpeedReference"):
-        shutil.copy(FMU_DIR / f"{name}.fmu", tmp_path)
+        if not (source / f"{name}.fmu").is_file():
+            pytest.skip(f"{source / name}.fmu not built")
+        shutil.copy(source / f"{name}.fmu", tmp_path)
     plant_links = "\n".join(f"LINK;FwmavPlant.fmu;{v};FwmavController.fmu;{v}" for v in
                             ("u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean", "psi"))
     (tmp_path / "closed_loop.csv").write_text(CONTAINER_LINKS.format(plant_links=plant_links))
@@ -233,12 +239,16 @@ def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path):
     assert out["time"][-1] == pytest.approx(18.0)
     # SpeedReference's default profile is speed_profile's: 0 -> 1 m/s -> 0 over 18 s
     assert out["vx_ref"].max() == pytest.approx(1.0)
-    # the container exchanges as Jacobi does (every FMU steps from the step's start values):
-    # its flight is the orchestrator's Jacobi run of speed_profile at the same 1 ms step
+    # the container exchanges FMI 2.0 FMUs as Jacobi does (every FMU steps from the step's
+    # start values): its flight is the orchestrator's Jacobi run of speed_profile at the same
+    # 1 ms step. fmu_manipulation_toolbox 2.0 passes FMI 3.0 FMUs their inputs as each one
+    # steps, in the listed order (controller, plant, reference): the Gauss-Seidel run (measured:
+    # equal to 1e-9 to it, 3.2e-4 m/s from the Jacobi one)
     from orchestrator.master import run_scenario
     from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
     scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
-                              algorithm="jacobi", step=1e-3, stepping="fixed")
+                              algorithm="jacobi" if fmi_version == 2 else "gauss-seidel",
+                              step=1e-3, stepping="fixed", fmi_version=fmi_version)
     reference = run_scenario(scenario)
     index = np.searchsorted(reference.time, out["time"] - 1e-9)
     np.testing.assert_allclose(reference.time[index], out["time"], atol=1e-9)

@@ -110,14 +110,19 @@ def _read_ecos_csv(path):
     return {name.split("[")[0]: data[:, i] for i, name in enumerate(rows[0])}
 
 
-def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_does(ecos,
-                                                                                     tmp_path):
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_does(
+        ecos, tmp_path, fmi_version):
+    """Both builds: ecos loads FMI 3.0 FMUs too (fmus/fmi3/, at the fixed step: it neither
+    allows early return nor uses Event Mode, so the plant steps as the FMI 2.0 one)."""
     from orchestrator.cli import main
     from orchestrator.master import run_scenario
     from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    if fmi_version == 3 and not all((FMU_DIR / "fmi3" / f"{n}.fmu").is_file() for n in NAMES):
+        pytest.skip(f"FMI 3.0 FMUs not built in {FMU_DIR / 'fmi3'}")
     ssp = tmp_path / "speed_profile.ssp"
     assert main(["export-ssp", "speed_profile", str(ssp), "--fmu-dir", str(FMU_DIR),
-                 "--step", str(STEP)]) == 0
+                 "--step", str(STEP), "--fmi-version", str(fmi_version)]) == 0
     config = tmp_path / "csv.xml"
     config.write_text(CSV_CONFIG.format(plant="\n".join(
         f'      <ecos:variable name="{v}"/>' for v in PLANT_RECORDED)))
@@ -149,7 +154,8 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
     # (3.2e-4 m/s in vx_mean, 1.2e-3 rad in chi_mean).
     scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"),
                                             fmu_dir=FMU_DIR),
-                              algorithm="jacobi", step=STEP, stepping="fixed")
+                              algorithm="jacobi", step=STEP, stepping="fixed",
+                              fmi_version=fmi_version)
     reference = run_scenario(scenario)
     assert reference.status == "completed" and len(reference.time) == steps + 1
     np.testing.assert_allclose(out["time"], reference.time, rtol=0, atol=1e-9)

@@ -1,0 +1,28 @@
+"""Reading an FMU's model description, FMI 2.0 or 3.0, for the whole orchestrator: an FMI
+3.0 one gets its variables' types named as in FMI 2.0 (Float64 -> Real, Int32 -> Integer),
+so that the contract, the scenario checks, the exchange and the SSP export know one set of
+names; the FMI calls of an FMI 3.0 instance (``fmu.py``) use the FMI 3.0 names again."""
+
+__all__ = ["fmi_major", "read_description"]
+
+_FMI3_TYPES = {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer",
+               "Int8": "Integer", "Int16": "Integer", "UInt8": "Integer", "UInt16": "Integer",
+               "UInt32": "Integer", "UInt64": "Integer"}
+"""FMI 3.0 type -> the FMI 2.0 name the orchestrator uses."""
+
+
+def fmi_major(model_description):
+    """2 or 3: the FMI version of an fmpy model description."""
+    return int(str(model_description.fmiVersion).split(".")[0])
+
+
+def read_description(path):
+    """fmpy's model description of the FMU at ``path``; an FMI 3.0 one with its variables'
+    types named as in FMI 2.0 (Float64 -> Real, Int32 -> Integer; the FMI calls of an FMI
+    3.0 instance use the FMI 3.0 names again)."""
+    from fmpy import read_model_description
+    md = read_model_description(str(path))
+    if fmi_major(md) == 3:
+        for var in md.modelVariables:
+            var.type = _FMI3_TYPES.get(var.type, var.type)
+    return md
