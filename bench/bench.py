@@ -355,6 +355,14 @@ def bench_fmu(repeat):
     sc_fixed = _fmu_scenario(stepping="fixed", step=1e-3)
     m, _ = timed(lambda: run_scenario(sc_fixed), max(1, repeat // 3))
     row("fmu", "speed_profile via FMUs, FIXED 1 ms communication step", m, "s", f"RTF {STOP / m:.1f}")
+    if (ROOT / "fmus" / "fmi3" / "FwmavPlant.fmu").exists():
+        from orchestrator.scenario import with_overrides
+        sc3 = with_overrides(_fmu_scenario(), fmi_version=3)
+        run_scenario(sc3)
+        m3, _ = timed(lambda: result.__setitem__("r3", run_scenario(sc3)), repeat)
+        row("fmu", "speed_profile via FMI 3.0 FMUs (early return + Event Mode), warm", m3, "s",
+            f"{m3 / median:.2f}x the FMI 2.0 event run; {result['r3'].n_steps} vs "
+            f"{result['r'].n_steps} communication steps")
 
 
 def bench_profile(repeat):
