@@ -15,7 +15,7 @@ def write_wiring(scenario, folder, recorded, mode=None):
     folder : Path
         Where the FMUs are unzipped (one sub-folder per role) and the file is written.
     recorded : iterable of str
-        Plant variables recorded as columns ``plant.<name>``.
+        Recorded columns, ``role.variable`` (a bare name is the plant's).
     mode : str, optional
         fmi3_host.c only: "events" (early return, Event Mode) or "fixed"; the FMI 3.0 lines
         (mode, plant) are written only when it is given.
@@ -42,9 +42,10 @@ def write_wiring(scenario, folder, recorded, mode=None):
     for c in scenario.connections:
         lines.append(f"conn {roles.index(c.src_role)} {variables[c.src_role][c.src_var].valueReference}"
                      f" {roles.index(c.dst_role)} {variables[c.dst_role][c.dst_var].valueReference}")
-    for name in recorded:
-        lines.append(f"record {roles.index('plant')} {variables['plant'][name].valueReference} "
-                     f"plant.{name}")
+    for column in recorded:
+        role, name = column.split(".", 1) if "." in column else ("plant", column)
+        lines.append(f"record {roles.index(role)} {variables[role][name].valueReference} "
+                     f"{role}.{name}")
     if mode:
         lines += [f"mode {mode}", f"plant {roles.index('plant')}"]
     lines.append(f"run {scenario.start_time!r} {scenario.stop_time!r} {scenario.step!r}")
