@@ -26,9 +26,10 @@ Sections
             outputs and fmi2SetReal of its inputs from the thread that started Python and
             from another thread (median ns a call), memory per unload/reload cycle (VmRSS,
             cycles 100 to 200); then
-            speed_profile at a fixed 1 ms step in libcosim, ecos and our master
-            (bench/hosts.py). With --baseline DIR, the same for the FMUs in DIR (another
-            build), side by side in the same run
+            speed_profile at a fixed 1 ms step in libcosim, ecos, our master and the FMI 2.0
+            C host, and in the FMI 3.0 C host with early return at 50 ms (bench/hosts.py).
+            With --baseline DIR, the same for the FMUs in DIR (another build), side by side
+            in the same run
 Timings are wall-clock on a shared machine: read medians and ratios, not single numbers.
 """
 from __future__ import annotations
@@ -533,7 +534,8 @@ def bench_native(repeat):
                                 str(folder), "--repeat", str(max(3, min(repeat, 5)))],
                                capture_output=True, text=True)
         for line in table.stdout.splitlines():
-            if line.startswith("| ") and not line.startswith("| host") and not line.startswith("|---"):
+            if line.startswith("ratio ") or (line.startswith("| ") and not
+                                             line.startswith("| host")):
                 print("            " + line, flush=True)
 
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env python
 """speed_profile at a fixed 1 ms step (18 000 steps) in outside hosts and in our orchestrator,
-side by side in one run, each as a whole process, medians of --repeat runs.
+and with FMI 3.0 early return in our C host, side by side in one run, each as a whole
+process, medians of --repeat runs.
 
     python bench/hosts.py                          # the FMUs in fmus/
     python bench/hosts.py --fmu-dir /tmp/fmus_old --repeat 5
@@ -18,6 +19,12 @@ Hosts (every one runs the same exported SSP or the same scenario; every run must
   ours            python -m orchestrator run speed_profile --stepping fixed --step 1e-3
                   --algorithm jacobi (figures included, as the README's command; --out a
                   temporary folder); "ours, --no-plots" is printed for information
+  fmi2 C host     tests/native_host/cosim_host.c (FMI 2.0, Jacobi, fixed 1 ms) from a bare
+                  environment, recording plant.vx_mean and plant.psi at every point
+  fmi3 C host     tests/native_host/fmi3_host.c (FMI 3.0 FMUs of FMU_DIR/fmi3, early return
+                  at the plant's half-wingbeat crossings and Event Mode, step 50 ms: one
+                  communication point a half wingbeat), the same environment and columns;
+                  the ratio fmi3 C host / fmi2 C host is printed after the table
 The rounds are interleaved (one run of every host per round) so that a change of machine
 load hits every host alike; each run also prints its own CPU time and how many cores other
 processes kept busy meanwhile (ecos's parallel mode hands every step to TBB worker threads
@@ -113,8 +120,9 @@ def _busy_jiffies() -> int | None:
 
 
 def run_timed(cmd, env=None, cwd=None, timeout=900):
-    """Wall time of one run, and the CPU the rest of the machine used meanwhile (in cores:
-    all busy CPU time from /proc/stat minus this run's own, over the wall time)."""
+    """Wall time of one run, its CPU time, the CPU the rest of the machine used meanwhile
+    (in cores: all busy CPU time from /proc/stat minus this run's own, over the wall time)
+    and its stdout."""
     j0, c0 = _busy_jiffies(), resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     run = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
@@ -127,7 +135,42 @@ def run_timed(cmd, env=None, cwd=None, timeout=900):
     others = None
     if j0 is not None and j1 is not None:
         others = max(0.0, ((j1 - j0) / os.sysconf("SC_CLK_TCK") - own) / elapsed)
-    return elapsed, own, others
+    return elapsed, own, others, run.stdout
+
+
+C_HOST_COLUMNS = ("plant.vx_mean", "plant.psi")
+
+
+def c_host_commands(fmu_dir: Path, work: Path) -> dict:
+    """The C hosts' commands {host: (cmd, env)}: cosim_host.c on the FMI 2.0 FMUs (fixed
+    1 ms, speed_profile's FMUs, start values and connections) and, if FMU_DIR/fmi3 holds
+    the FMI 3.0 builds, fmi3_host.c with early return at speed_profile's 50 ms step."""
+    import fmpy
+    sys.path.insert(0, str(ROOT))
+    sys.path.insert(0, str(ROOT / "tests" / "native_host"))
+    from orchestrator.scenario import load_scenario, with_overrides
+    from wiring import write_wiring
+    cc = os.environ.get("CC", "cc")
+    hosts = {}
+    include = f"-I{Path(fmpy.__file__).parent / 'c-code'}"
+    base = load_scenario("speed_profile", fmu_dir=fmu_dir)
+    runs = {"fmi2 C host": ("cosim_host", with_overrides(base, algorithm="jacobi", step=STEP,
+                                                         stepping="fixed"), None)}
+    if all((fmu_dir / "fmi3" / f"{n}.fmu").is_file()
+           for n in ("FwmavPlant", "FwmavController", "SpeedReference")):
+        runs["fmi3 C host"] = ("fmi3_host", with_overrides(base, fmi_version=3), "events")
+    else:
+        print(f"{fmu_dir / 'fmi3'} lacks the FMI 3.0 FMUs: the fmi3 C host row skipped")
+    for host, (source, scenario, mode) in runs.items():
+        exe = work / source
+        subprocess.run([cc, "-O2", "-std=c11", include, "-o", str(exe),
+                        str(ROOT / "tests" / "native_host" / f"{source}.c"), "-ldl"],
+                       check=True, capture_output=True)
+        folder = work / source.replace("_host", "_wiring")
+        folder.mkdir()
+        wiring = write_wiring(scenario, folder, C_HOST_COLUMNS, mode=mode)
+        hosts[host] = ([str(exe), str(wiring)], BARE_ENV)
+    return hosts
 
 
 def main(argv=None):
@@ -139,7 +182,8 @@ def main(argv=None):
                     help="run every host under `taskset -c CPUS` (e.g. 0: one core, which "
                     "takes cross-core thread hand-offs out of the comparison)")
     ap.add_argument("--only", help="comma-separated subset of: libcosim,ecos-parallel,"
-                    "ecos-serial,ours,ours-no-plots,libcosim-do-nothing-FMUs")
+                    "ecos-serial,ours,ours-no-plots,libcosim-do-nothing-FMUs,fmi2-C-host,"
+                    "fmi3-C-host")
     args = ap.parse_args(argv)
     fmu_dir = Path(args.fmu_dir).resolve()
     for name in ("FwmavPlant", "FwmavController", "SpeedReference"):
@@ -202,6 +246,7 @@ def run_all(args, fmu_dir: Path, work: Path):
             "--out", str(work / "results"), "--quiet"]
     hosts["ours"] = (ours, None)
     hosts["ours, --no-plots"] = (ours + ["--no-plots"], None)
+    hosts.update(c_host_commands(fmu_dir, work))
     if args.only:
         keep = {k.strip() for k in args.only.split(",")}
         hosts = {h: v for h, v in hosts.items()
@@ -227,10 +272,13 @@ def run_all(args, fmu_dir: Path, work: Path):
           + f"; {os.cpu_count()} CPUs; load average before: {os.getloadavg()}", flush=True)
 
     times = {h: [] for h in hosts}
+    points = {}         # communication points of the C hosts (their CSV rows)
     for r in range(args.repeat):
         for host, (cmd, env) in hosts.items():
             before = leaked_ecos_dirs()
-            elapsed, own, others = run_timed(cmd, env=env, cwd=work)
+            elapsed, own, others, stdout = run_timed(cmd, env=env, cwd=work)
+            if "C host" in host:
+                points[host] = stdout.count("\n") - 1
             remove_our_leftovers(before, ssp)
             times[host].append(elapsed)
             load = f"{others:.2f}" if others is not None else "?"
@@ -239,11 +287,17 @@ def run_all(args, fmu_dir: Path, work: Path):
 
     ref = statistics.median(times["ours"]) if times.get("ours") else None
     print(f"\nload average after: {os.getloadavg()}")
-    print(f"\n| host | median (s) | runs (s) | host / ours |\n|---|---|---|---|")
+    print(f"\n| host | median (s) | runs (s) | host / ours | communication points |\n"
+          f"|---|---|---|---|---|")
     for host, ts in times.items():
         med = statistics.median(ts)
         ratio = f"{med / ref:.2f}" if ref else "-"
-        print(f"| {host} | {med:.2f} | {', '.join(f'{t:.2f}' for t in ts)} | {ratio} |")
+        print(f"| {host} | {med:.2f} | {', '.join(f'{t:.2f}' for t in ts)} | {ratio} | "
+              f"{points.get(host, '-')} |")
+    if times.get("fmi2 C host") and times.get("fmi3 C host"):
+        fmi2, fmi3 = (statistics.median(times[h]) for h in ("fmi2 C host", "fmi3 C host"))
+        print(f"ratio fmi3 C host (early return, 50 ms, {points['fmi3 C host']} points) / "
+              f"fmi2 C host (fixed 1 ms, {points['fmi2 C host']} points): {fmi3 / fmi2:.3f}")
 
 
 if __name__ == "__main__":
