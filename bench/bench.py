@@ -529,13 +529,13 @@ def bench_native(repeat):
         note = f"baseline: {figures['baseline'][1].get(mode, float('nan')):.1f} kB" if "baseline" in figures else ""
         row("native", f"memory per instantiate/free cycle, {mode}", kb, "kB", note)
     for key, folder in variants.items():
-        print(f"  native    fixed 1 ms speed_profile in other hosts, {key} ({folder}):", flush=True)
+        print(f"  native    speed_profile in other hosts (fixed 1 ms; fmi3 C host: early return at "
+              f"50 ms), {key} ({folder}):", flush=True)
         table = subprocess.run([sys.executable, str(ROOT / "bench" / "hosts.py"), "--fmu-dir",
                                 str(folder), "--repeat", str(max(3, min(repeat, 5)))],
                                capture_output=True, text=True)
-        for line in table.stdout.splitlines():
-            if line.startswith("ratio ") or (line.startswith("| ") and not
-                                             line.startswith("| host")):
+        for line in table.stdout.splitlines():     # the table's rows, the C hosts' notes
+            if line.startswith(("| ", "ratio ", "fmi3 C host:")) and not line.startswith("| host"):
                 print("            " + line, flush=True)
 
 

@@ -122,7 +122,7 @@ def _busy_jiffies() -> int | None:
 def run_timed(cmd, env=None, cwd=None, timeout=900):
     """Wall time of one run, its CPU time, the CPU the rest of the machine used meanwhile
     (in cores: all busy CPU time from /proc/stat minus this run's own, over the wall time)
-    and its stdout."""
+    and the finished process (its stdout and stderr)."""
     j0, c0 = _busy_jiffies(), resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     run = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
@@ -135,7 +135,7 @@ def run_timed(cmd, env=None, cwd=None, timeout=900):
     others = None
     if j0 is not None and j1 is not None:
         others = max(0.0, ((j1 - j0) / os.sysconf("SC_CLK_TCK") - own) / elapsed)
-    return elapsed, own, others, run.stdout
+    return elapsed, own, others, run
 
 
 C_HOST_COLUMNS = ("plant.vx_mean", "plant.psi")
@@ -273,12 +273,16 @@ def run_all(args, fmu_dir: Path, work: Path):
 
     times = {h: [] for h in hosts}
     points = {}         # communication points of the C hosts (their CSV rows)
+    loops = {}          # the stepping loop's own wall time, where the host reports it
     for r in range(args.repeat):
         for host, (cmd, env) in hosts.items():
             before = leaked_ecos_dirs()
-            elapsed, own, others, stdout = run_timed(cmd, env=env, cwd=work)
+            elapsed, own, others, run = run_timed(cmd, env=env, cwd=work)
             if "C host" in host:
-                points[host] = stdout.count("\n") - 1
+                points[host] = run.stdout.count("\n") - 1
+            loop = re.search(r"loop_wall_s=([0-9.]+)", run.stderr)
+            if loop:        # fmi3_host.c times its stepping loop
+                loops.setdefault(host, []).append(float(loop.group(1)))
             remove_our_leftovers(before, ssp)
             times[host].append(elapsed)
             load = f"{others:.2f}" if others is not None else "?"
@@ -298,6 +302,9 @@ def run_all(args, fmu_dir: Path, work: Path):
         fmi2, fmi3 = (statistics.median(times[h]) for h in ("fmi2 C host", "fmi3 C host"))
         print(f"ratio fmi3 C host (early return, 50 ms, {points['fmi3 C host']} points) / "
               f"fmi2 C host (fixed 1 ms, {points['fmi2 C host']} points): {fmi3 / fmi2:.3f}")
+    for host, ts in loops.items():
+        print(f"{host}: stepping loop {statistics.median(ts):.2f} s (median; runs "
+              f"{', '.join(f'{t:.2f}' for t in ts)}), the rest is start-up and teardown")
 
 
 if __name__ == "__main__":
