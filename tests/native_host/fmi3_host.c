@@ -309,7 +309,9 @@ int main(int argc, char **argv)
             if (!(reached > t)) fail("%s made no progress in fmi3DoStep", plant->name, 6);
             for (int i = 0; i < n_fmus; i++) {
                 fmi3Boolean ignored;
-                if (&fmus[i] != plant) do_step(&fmus[i], t, reached - t, &ignored);
+                /* only the plant's events set the communication points */
+                if (&fmus[i] != plant && do_step(&fmus[i], t, reached - t, &ignored) < reached)
+                    fail("%s returned early: only the plant line's FMU may", fmus[i].name, 6);
             }
             transfer_all();
             t = reached;
