@@ -24,6 +24,10 @@
  *
  * mode fixed: neither Event Mode nor early return; per fixed step every FMU steps and then
  * transfers, in order (the orchestrator's Gauss-Seidel fixed stepping).
+ *
+ * Exit codes: 0 done; 2 usage or wiring file; 3 a binary or symbol missing; 4 an FMI call
+ * returned fmi3Error or worse; 5 fmi3InstantiateCoSimulation returned NULL; 6 the FMU asked
+ * to terminate, made no progress or returned early where it may not.
  */
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
