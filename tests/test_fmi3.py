@@ -107,6 +107,9 @@ def test_fmi3_fmu_has_the_fmi2_fmus_variables_units_and_ranges(name):
         assert (w.unit, w.min, w.max) == (v.unit, v.min, v.max), v.name
         assert str(w.start) == str(v.start), v.name
     assert md3.coSimulation.hasEventMode
+    assert (md3.description, md3.author) == (md2.description, md2.author)
+    # only the plant returns early (at its crossings), and it says so
+    assert md3.coSimulation.mightReturnEarlyFromDoStep == (name == "FwmavPlant")
 
 
 # ---- early return and Event Mode --------------------------------------------------------

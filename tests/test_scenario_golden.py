@@ -35,13 +35,14 @@ CHANGED = {
 
 # Fields added after the refactor, with the value that means "as before": left out of the
 # comparison when they have it.
-NEW_FIELDS = {"record_step": None, "command_line": {}}
+NEW_FIELDS = {"record_step": None, "command_line": {}, "fmi_version": 2}
 
 
 def _without_new_fields(answer):
     if isinstance(answer, dict) and "error" in answer:     # the allowed keys list them too
         return {"error": answer["error"].replace(
-            "outputs, record_step, start_time", "outputs, start_time")}
+            "outputs, record_step, start_time", "outputs, start_time").replace(
+            "event_slack, fmi_version, fmus", "event_slack, fmus")}
     fields = answer.get("scenario") if isinstance(answer, dict) else None
     if not isinstance(fields, dict):
         return answer

@@ -53,6 +53,9 @@ class ThinSlave3(SlaveCore, Fmi3Slave):
 
     def __init__(self, table, **kwargs):
         super().__init__(table, **kwargs)
+        # pythonfmu3 sets these on the instance (None), hiding the classes' own
+        for name in ("description", "author", "license"):
+            setattr(self, name, getattr(type(self), name, None))
         self.register_variable(Float64("time", causality=Fmi3Causality.independent,
                                        variability=Fmi3Variability.continuous,
                                        description="simulation time"))

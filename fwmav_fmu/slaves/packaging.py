@@ -307,7 +307,8 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
     _write_zip(fmu, entries)
 
 
-FMI3_TYPES = ("Float64", "Int32", "Boolean", "String")
+RETURNS_EARLY = ("FwmavPlant",)
+"""The FMI 3.0 models whose fmi3DoStep returns early (at the half-wingbeat crossings)."""
 
 
 def _set_range3(element):
@@ -339,6 +340,8 @@ def complete_model_description3(fmu: Path, structure, stop_time: float, step: fl
     cosim = root.find("CoSimulation")
     cosim.set("hasEventMode", "true")
     cosim.set("canHandleVariableCommunicationStepSize", "true")
+    if root.get("modelName") in RETURNS_EARLY:
+        cosim.set("mightReturnEarlyFromDoStep", "true")
     model_variables = root.find("ModelVariables")
     used_units, indexed = [], []
     for element in model_variables:
