@@ -1,5 +1,5 @@
 """Command line: ``python -m orchestrator`` (or ``fwmav-cosim``)
-``{run,montecarlo,check-fmu,package-controller,export-ssp,list,plot,build}``.
+``{run,montecarlo,check-fmu,package-controller,export-ssp,cross-check,list,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
@@ -63,6 +63,13 @@ def _positive_int(text):
     return value
 
 
+def _nonnegative_number(text):
+    value = _number(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 0")
+    return value
+
+
 def _positive_number(text):
     value = _number(text)
     if not value > 0:
@@ -95,8 +102,8 @@ def build_parser():
         epilog=f"Run '{_prog()} <command> --help' for a command's options. Docs: "
                "docs/orchestrator.md, docs/interface.md (the contract).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
-    for add in (_add_run, _add_montecarlo, _add_check, _add_package, _add_export, _add_list,
-                _add_plot, _add_build):
+    for add in (_add_run, _add_montecarlo, _add_check, _add_package, _add_export,
+                _add_cross_check, _add_list, _add_plot, _add_build):
         add(sub)
     return parser
 
@@ -293,6 +300,56 @@ def _add_export(sub):
                           "scenario's step; 1e-3 if the scenario uses event stepping, whose "
                           "step is only a cap)")
     ssp.set_defaults(func=_cmd_export)
+
+
+def _add_cross_check(sub):
+    from .cross_check import PLATFORMS, TOOL_NAME, package_version
+    plant = f"fmus/cross-check/2.0/cs/{PLATFORMS[2]}/{TOOL_NAME}/{package_version()}/FwmavPlant"
+    xc = sub.add_parser(
+        "cross-check", help="write reference results in the FMI cross-check layout, or "
+                            "compare a tool's result with one",
+        description="Without --compare: write DEST/<fmi version>/cs/<platform>/fwmav-cosim/"
+                    "<version>/<Model>/ (platform linux64 for FMI 2.0, x86_64-linux for 3.0) "
+                    "for the plant, the controllers and the reference found in --fmu-dir "
+                    "(FMI 2.0) and its fmi3/ (FMI 3.0): <Model>.fmu, <Model>_in.csv (the "
+                    "inputs, piecewise constant: a step in f and in wind_x for the plant, a "
+                    "closed-loop trajectory recorded by our master for the controllers), "
+                    "<Model>_ref.csv (the outputs, from our master stepping the FMU alone at "
+                    "the fixed StepSize), <Model>_ref.opt and a ReadMe.md. With --compare: "
+                    "compare a result CSV (first column time, then columns named as the "
+                    "FMU's outputs; quotes and a trailing ' [unit]' are ignored, and "
+                    "'plant.vx' matches 'vx') with the folder's _ref.csv, column by column. "
+                    "Exit code 0 if the layout was written / every column is within "
+                    "tolerance, 1 if some column is not (the worst is named, with its time), "
+                    "2 for a missing column or file, or an FMU that is missing or fails.",
+        epilog=f"Examples: python -m orchestrator cross-check;  fmpy simulate "
+               f"{plant}/FwmavPlant.fmu --stop-time 1 --output-interval 0.001 --input-file "
+               f"{plant}/FwmavPlant_in.csv --output-file out.csv;  python -m orchestrator "
+               f"cross-check --compare out.csv --model-dir {plant}")
+    xc.add_argument("--dest", type=Path, default=Path("fmus/cross-check"),
+                    help="root of the layout to write (default: %(default)s); each model "
+                         "folder written replaces an earlier one")
+    xc.add_argument("--fmu-dir", type=Path, default=Path("fmus"), metavar="DIR",
+                    help="the FMUs: FMI 2.0 in DIR, FMI 3.0 in DIR/fmi3, as 'build' writes "
+                         "them (default: %(default)s)")
+    xc.add_argument("--fmi-version", type=int, choices=(2, 3), action="append", default=None,
+                    help="write only this FMI version (repeatable; default: 2 and 3)")
+    xc.add_argument("--model", action="append", default=None, metavar="NAME",
+                    help="write only this model, e.g. FwmavPlant (repeatable; default: every "
+                         "model whose FMU is found)")
+    xc.add_argument("--compare", type=Path, default=None, metavar="RESULT.csv",
+                    help="compare this result with --model-dir's reference instead of writing")
+    xc.add_argument("--model-dir", type=Path, default=None, metavar="DIR",
+                    help="with --compare: a model folder of the layout (.../<Model>/)")
+    xc.add_argument("--rtol", type=_nonnegative_number, default=1e-5,
+                    help="with --compare: a column passes if its largest error is at most "
+                         "ATOL + RTOL x its largest |reference| (default: %(default)g)")
+    xc.add_argument("--atol", type=_nonnegative_number, default=1e-8,
+                    help="with --compare: see --rtol (default: %(default)g)")
+    xc.add_argument("--column", action="append", default=None, metavar="NAME",
+                    help="with --compare: compare only this column (repeatable; default: "
+                         "every column of the reference)")
+    xc.set_defaults(func=_cmd_cross_check)
 
 
 def _add_list(sub):
@@ -529,6 +586,27 @@ def _cmd_export(args):
     path = export_ssp(scenario, args.out)
     print(f"SSP written to {path} (fixed step {scenario.step:g} s)")
     return EXIT_OK
+
+
+def _cmd_cross_check(args):
+    from . import cross_check
+    if args.compare is None:
+        if args.model_dir is not None:
+            raise OrchestratorError("--model-dir goes with --compare RESULT.csv")
+        versions = tuple(sorted(set(args.fmi_version))) if args.fmi_version else (2, 3)
+        folders = cross_check.write_cross_check(
+            args.dest, args.fmu_dir, fmi_versions=versions, models=args.model,
+            progress=lambda folder: print(f"wrote {folder}"))
+        print(f"{len(folders)} model folder(s) written under {args.dest}")
+        return EXIT_OK
+    if args.model_dir is None:
+        raise OrchestratorError("--compare needs --model-dir DIR, the model folder of the "
+                                "layout whose _ref.csv to compare with")
+    comparison = cross_check.compare_result(args.compare, args.model_dir, rtol=args.rtol,
+                                            atol=args.atol, columns=args.column)
+    for line in cross_check.comparison_report(comparison, args.compare, args.model_dir):
+        print(line)
+    return EXIT_OK if comparison.ok else EXIT_FAILED
 
 
 def _cmd_list(args):

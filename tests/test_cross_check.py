@@ -1,0 +1,159 @@
+"""Reference results in the FMI cross-check layout (orchestrator/cross_check.py, the
+``cross-check`` subcommand), on the project's FMUs (skipped if they are not built).
+
+The tolerance of the fmpy comparison is zero: fmpy and our master step the same
+deterministic FMU with the same inputs at the same communication points (t_k = start +
+k * StepSize, computed the same way), and the ``_in.csv`` gives each input exactly at every
+point (a row there, so fmpy's linear interpolation has weight 1 on it; at a step the
+repeated stamp, after which fmpy takes the second value), and both CSVs are written with
+every digit. Any difference would mean the two hosts drive the FMU differently.
+"""
+
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
+from fmpy.util import read_csv, read_ref_opt_file
+
+from orchestrator import cross_check
+from orchestrator.cli import main
+from orchestrator.master import run_scenario
+from orchestrator.scenario import load_scenario, with_overrides
+
+FMU_DIR = Path(__file__).resolve().parent.parent / "fmus"
+MODELS = ["FwmavPlant", "FwmavController", "SpeedReference"]
+VERSIONS = (2, 3)
+
+missing = [str(cross_check.fmu_file(FMU_DIR, v, m)) for v in VERSIONS for m in MODELS
+           if not cross_check.fmu_file(FMU_DIR, v, m).is_file()]
+pytestmark = pytest.mark.skipif(bool(missing), reason=f"FMUs not built: {', '.join(missing)}; "
+                                                      "run python build.py")
+
+
+@pytest.fixture(scope="module")
+def layout(tmp_path_factory):
+    """The layout of MODELS for both FMI versions, written once by the CLI."""
+    dest = tmp_path_factory.mktemp("cross-check")
+    argv = ["cross-check", "--dest", str(dest), "--fmu-dir", str(FMU_DIR)]
+    for model in MODELS:
+        argv += ["--model", model]
+    assert main(argv) == 0
+    return dest
+
+
+def _folder(layout, version, model):
+    return cross_check.model_folder(layout, version, model)
+
+
+CASES = [(v, m) for v in VERSIONS for m in MODELS]
+
+
+def test_layout_paths(layout):
+    version = cross_check.package_version()
+    assert (layout / "2.0/cs/linux64/fwmav-cosim" / version / "FwmavPlant/FwmavPlant.fmu").is_file()
+    assert (layout / "3.0/cs/x86_64-linux/fwmav-cosim" / version / "FwmavController"
+            / "FwmavController_in.csv").is_file()
+    files = {p.name for p in _folder(layout, 2, "SpeedReference").iterdir()}
+    assert files == {"SpeedReference.fmu", "SpeedReference_ref.csv", "SpeedReference_ref.opt",
+                     "ReadMe.md"}                       # no inputs: no _in.csv
+
+
+@pytest.mark.parametrize("version,model", CASES)
+def test_validate_test_fmu_finds_no_problem(layout, version, model):
+    assert validate_test_fmu(str(_folder(layout, version, model))) == []
+
+
+@pytest.mark.parametrize("version,model", CASES)
+def test_fmpy_reproduces_the_reference_exactly(layout, version, model):
+    folder = _folder(layout, version, model)
+    opt = read_ref_opt_file(str(folder / f"{model}_ref.opt"))
+    inputs = folder / f"{model}_in.csv"
+    result = fmpy.simulate_fmu(str(folder / f"{model}.fmu"), start_time=opt["StartTime"],
+                               stop_time=opt["StopTime"], output_interval=opt["StepSize"],
+                               input=read_csv(str(inputs)) if inputs.is_file() else None)
+    ref = read_csv(str(folder / f"{model}_ref.csv"))
+    assert len(result) == len(ref)
+    for name in ref.dtype.names:
+        np.testing.assert_array_equal(result[name], ref[name], err_msg=f"{model}: {name}")
+
+
+def test_inputs_step_where_they_should(layout):
+    """The plant's f and wind_x step once each, at a communication point (a repeated time
+    stamp); the other inputs are constant."""
+    names, table = cross_check.read_table(_folder(layout, 2, "FwmavPlant") / "FwmavPlant_in.csv")
+    t = table[:, 0]
+    repeated = t[1:][np.diff(t) == 0]
+    assert list(repeated) == [at for at, _ in cross_check.PLANT_STEPS.values()]
+    for name, (at, size) in cross_check.PLANT_STEPS.items():
+        column = table[:, names.index(name)]
+        assert column[-1] - column[0] == pytest.approx(size)
+        assert np.count_nonzero(np.diff(column)) == 1
+    for name in ("phi0", "alpha0", "wind_z"):
+        assert np.ptp(table[:, names.index(name)]) == 0
+
+
+def test_controller_reference_is_the_closed_loop_run(layout):
+    """Our single-FMU driver, fed the recorded trajectory, gives the controller outputs of
+    the closed-loop run it was recorded from, bit for bit."""
+    scenario = load_scenario(cross_check.CONTROLLER_SCENARIO, fmu_dir=[FMU_DIR],
+                             set_values=[f"reference.profile={cross_check.CONTROLLER_PROFILE}"])
+    run = run_scenario(with_overrides(scenario, stepping="fixed", step=1e-3, stop_time=1.0))
+    names, ref = cross_check.read_table(_folder(layout, 2, "FwmavController")
+                                        / "FwmavController_ref.csv")
+    for name in ("f", "phi0", "alpha0", "chi_ref"):
+        np.testing.assert_array_equal(ref[:, names.index(name)], run.column(f"controller.{name}"))
+    assert np.ptp(ref[:, names.index("f")]) > 0.01           # the controller acted
+
+
+def _compare(result, folder, *extra):
+    return main(["cross-check", "--compare", str(result), "--model-dir", str(folder), *extra])
+
+
+def test_compare_passes_on_the_reference(layout, capsys):
+    folder = _folder(layout, 3, "FwmavPlant")
+    assert _compare(folder / "FwmavPlant_ref.csv", folder) == 0
+    assert "PASS" in capsys.readouterr().out
+
+
+def _perturbed(folder, model, tmp_path, column, row, delta):
+    """A copy of the reference with fmpy's quoted header and one value changed."""
+    names, data = cross_check.read_table(folder / f"{model}_ref.csv")
+    data[row, names.index(column)] += delta
+    path = tmp_path / "result.csv"
+    np.savetxt(path, data, delimiter=",", header=",".join(f'"{n}"' for n in names),
+               comments="", fmt="%.17g")
+    return path, data[row, 0]
+
+
+def test_compare_fails_on_a_perturbed_copy_naming_column_and_time(layout, tmp_path, capsys):
+    folder = _folder(layout, 2, "FwmavPlant")
+    path, t = _perturbed(folder, "FwmavPlant", tmp_path, "vx", 700, 1e-3)
+    assert _compare(path, folder) == 1
+    verdict = capsys.readouterr().out.strip().splitlines()[-1]
+    assert verdict.startswith("FAIL") and "column 'vx'" in verdict and f"t = {t:.6g} s" in verdict
+    assert _compare(path, folder, "--atol", "2e-3") == 0       # within a looser tolerance
+
+
+def test_compare_with_a_missing_column_is_a_usage_error(layout, tmp_path, capsys):
+    folder = _folder(layout, 2, "FwmavController")
+    names, data = cross_check.read_table(folder / "FwmavController_ref.csv")
+    keep = [i for i, n in enumerate(names) if n != "phi0"]
+    path = tmp_path / "result.csv"
+    np.savetxt(path, data[:, keep], delimiter=",", header=",".join(names[i] for i in keep),
+               comments="", fmt="%.17g")
+    assert _compare(path, folder) == 2
+    assert "no column 'phi0'" in capsys.readouterr().err
+
+
+def test_compare_accepts_our_master_results_csv(layout, tmp_path):
+    """results.csv of 'run' names its columns ``plant.vx [m/s]`` (time ``time [s]``): the
+    comparison finds them by name."""
+    folder = _folder(layout, 2, "FwmavPlant")
+    names, data = cross_check.read_table(folder / "FwmavPlant_ref.csv")
+    path = tmp_path / "results.csv"
+    np.savetxt(path, data, delimiter=",", comments="", fmt="%.17g",
+               header=",".join(["time [s]"] + [f"plant.{n} [1]" for n in names[1:]]))
+    comparison = cross_check.compare_result(path, folder)
+    assert comparison.ok and not comparison.interpolated
