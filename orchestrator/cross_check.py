@@ -36,12 +36,13 @@ import csv
 import importlib.metadata
 import math
 import shutil
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT
+from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT, contract_unit
 from .errors import OrchestratorError
 from .fmu import FmuCallError, FmuInstance, read_description
 from .scenario import FMI3_FOLDER, FmuSpec, load_scenario, with_overrides
@@ -367,67 +368,106 @@ def _write_opt(path, experiment):
 def _experiment_text(case, inputs):
     e = case.experiment
     if case.role == "plant":
-        steps = "; ".join(f"`{n}` steps by {size:+g} at t = {at:g} s" for n, (at, size)
-                          in PLANT_STEPS.items())
+        steps = "; ".join(f"`{n}` steps by {size:+g} {contract_unit('plant', n)} at "
+                          f"t = {at:g} s" for n, (at, size) in PLANT_STEPS.items())
         return (f"Open loop from the FMU's default start state (the hover trim orbit), every "
                 f"input at its start value (the hover trim controls, no wind), then: {steps} "
-                "(held after).")
+                "(held after). The plant is open-loop unstable (its pitch oscillation grows), "
+                "so small differences grow too: its outputs depend on the communication step "
+                "at about 1e-5 relative (0.5 ms instead of 1 ms fails the default tolerance "
+                "in vz), so step at StepSize.")
     if case.role == "controller":
         return (f"The controller alone, fed its contract inputs ({', '.join(inputs.names)}) as "
                 f"our master gave them to FwmavController in a closed-loop run: scenario "
                 f"`{CONTROLLER_SCENARIO}` (plant started 0.05 m/s off its trim orbit in u), "
-                f"reference profile `{CONTROLLER_PROFILE}` (s:m/s), fixed step "
-                f"{e.step:g} s, Gauss-Seidel, from {e.start_time:g} s to {e.stop_time:g} s.")
+                f"reference profile `{CONTROLLER_PROFILE}` (s:m/s), fixed step {e.step:g} s, "
+                f"Gauss-Seidel, from {e.start_time:g} s to {e.stop_time:g} s. It acts once "
+                "every half wingbeat, when psi passes a multiple of pi.")
     return "No inputs: the FMU's default parameters (its default profile)."
+
+
+def _inputs_text(case, inputs):
+    m, e = case.model, case.experiment
+    if inputs is None:
+        return "The FMU has no inputs."
+    return (f"`{m}_in.csv` holds the inputs, piecewise constant: each value is held over a "
+            f"communication step [t_k, t_k + {e.step:g} s), with a row at every communication "
+            "point and a repeated time stamp where a value changes (the value before, then the "
+            "value after). Sample it at your communication points, taking the value after a "
+            "repeated stamp, as fmpy does (between the rows fmpy interpolates linearly, which "
+            "at a row gives that row's value exactly).")
+
+
+def _fmi3_text(case):
+    """What the FMI 3.0 ReadMe says about Event Mode and early return."""
+    text = ("FMI 3.0: the reference steps without Event Mode or early return. A host that "
+            "uses them (fmpy: `use_event_mode=True, early_return_allowed=True`) records two "
+            "rows at each event, before and after Event Mode; the comparison below takes the "
+            "first (the values before the event, as our master records them) and interpolates "
+            "at the reference's times")
+    if case.role == "plant":
+        return text + (". The plant then returns early at each half-wingbeat crossing, which "
+                       "splits its steps there: its outputs agree to about 1e-6 relative, "
+                       "within the default tolerance.")
+    if case.role == "controller":
+        return text + (". The controller then acts in Event Mode at each input step, with "
+                       "the same result, exactly.")
+    return text + "."
+
+
+def _paragraphs(*texts):
+    return "\n\n".join(textwrap.fill(t, width=90, break_on_hyphens=False) for t in texts if t)
 
 
 def readme_text(case, fmi_version, inputs, outputs):
     """The ``ReadMe.md`` of a model folder: the experiment, the data note, how to compare."""
     e, m = case.experiment, case.model
-    input_note = (
-        f"`{m}_in.csv` holds the inputs, piecewise constant: each value is held over a "
-        f"communication step [t_k, t_k + {e.step:g} s), with a row at every communication "
-        "point and a repeated time stamp where a value changes (the value before, then the "
-        "value after). Sample it at your communication points, taking the value after a "
-        "repeated stamp (fmpy does). " if inputs is not None else "The FMU has no inputs. ")
     run = (f"fmpy simulate {m}.fmu --start-time {e.start_time:g} --stop-time {e.stop_time:g} "
            f"--output-interval {e.step:g}" + (f" --input-file {m}_in.csv" if inputs is not None
                                                else "") + " --output-file my_result.csv")
+    setup = _paragraphs(
+        _experiment_text(case, inputs),
+        f"Fixed communication step {e.step:g} s (`StepSize` in `{m}_ref.opt`) from "
+        f"{e.start_time:g} s to {e.stop_time:g} s: the points are t_k = StartTime + k StepSize. "
+        "`RelTol` is written because the rules ask for it; the FMU does not use it.",
+        _inputs_text(case, inputs),
+        f"`{m}_ref.csv` holds every output ({', '.join(outputs)}) at every communication point "
+        "with every digit, so a host that drives the FMU this way reproduces it exactly "
+        "(fmpy 0.3.32's `simulate_fmu` does, bit for bit).",
+        _fmi3_text(case) if fmi_version == 3 else "")
+    check = _paragraphs(
+        f"Simulate `{m}.fmu` with the settings above and write a CSV: first column time, one "
+        "column per output, named as in the modelDescription (quotes and a trailing ` [unit]` "
+        "are ignored; `plant.vx` matches `vx`). Then, in the fwmav-cosim project:")
+    verdict = _paragraphs(
+        "It prints each column's largest absolute error, its relative error (to the column's "
+        "largest magnitude) and where it is. Exit 0 if every column is within `--atol` "
+        "(default 1e-8) + `--rtol` (default 1e-5) x its largest magnitude, 1 if not (naming "
+        "the worst column and the time), 2 if a column is missing or a file unreadable. A "
+        "result on other times is interpolated at the reference's. With fmpy, for example:")
     return f"""# {m} (FMI {fmi_version}.0 Co-Simulation, {PLATFORMS[fmi_version]})
 
-Exported by {TOOL_NAME} {package_version()}; reference results produced by its own master
-(`orchestrator/cross_check.py`, one FMU stepped at a fixed step).
+Exported by {TOOL_NAME} {package_version()}; the reference results are produced by its own
+master (`orchestrator/cross_check.py`: the FMU stepped alone at a fixed step).
 
 ## Experiment
 
-{_experiment_text(case, inputs)}
-
-Fixed communication step {e.step:g} s (`StepSize`) from {e.start_time:g} s to {e.stop_time:g} s;
-the points are t_k = StartTime + k StepSize. {input_note}
-FMI 3.0: plain stepping (no Event Mode, no early return). `RelTol` is not used by the FMU.
-`{m}_ref.csv` holds every output ({', '.join(outputs)}) at every communication point, with
-every digit, so a host that drives the FMU this way reproduces it exactly (fmpy 0.3.32 does,
-bit for bit).
+{setup}
 
 ## Data
 
-{STAND_IN_NOTE}
+{textwrap.fill(STAND_IN_NOTE, width=90)}
 
 ## Check your tool
 
-Simulate `{m}.fmu` with the settings above, write a CSV (first column time, one column per
-output, named as in the modelDescription), then, in the fwmav-cosim project:
+{check}
 
     python -m orchestrator cross-check --compare my_result.csv --model-dir <this folder>
 
-It prints each column's largest absolute and relative error (relative to the column's
-largest magnitude) and where the worst one is; exit 0 if every column is within
-`--rtol` (default 1e-5) x the column's largest magnitude + `--atol` (default 1e-8), 1 if
-not, 2 if a column is missing or a file unreadable. With fmpy, e.g.:
+{verdict}
 
     {run}
 """
-
 
 # ---- comparing a result with a reference -------------------------------------------------------
 
@@ -512,11 +552,13 @@ def _find_column(name, names, path):
 
 def _on_reference_times(t_ref, t, values):
     """``values`` (on times ``t``) at ``t_ref``: as they are if the times are the same, else
-    interpolated linearly (at a repeated time stamp: the last row, the value after)."""
+    interpolated linearly. At a repeated time stamp (an event: fmpy records the values
+    before and after Event Mode) the first row counts, the values before the event, as our
+    master records them (the command computed at an event shows at the next point)."""
     if len(t) == len(t_ref) and np.allclose(t, t_ref, rtol=0, atol=1e-9 * max(1.0, abs(t_ref[-1]))):
         return values, False
-    last = np.r_[np.diff(t) > 0, True]
-    return np.column_stack([np.interp(t_ref, t[last], v[last]) for v in values.T]), True
+    first = np.r_[True, np.diff(t) > 0]
+    return np.column_stack([np.interp(t_ref, t[first], v[first]) for v in values.T]), True
 
 
 def compare_result(result_csv, model_dir, rtol=1e-5, atol=1e-8, columns=None):

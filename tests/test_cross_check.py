@@ -12,6 +12,7 @@ every digit. Any difference would mean the two hosts drive the FMU differently.
 from pathlib import Path
 
 import fmpy
+import fmpy.util
 import numpy as np
 import pytest
 from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
@@ -77,6 +78,26 @@ def test_fmpy_reproduces_the_reference_exactly(layout, version, model):
     assert len(result) == len(ref)
     for name in ref.dtype.names:
         np.testing.assert_array_equal(result[name], ref[name], err_msg=f"{model}: {name}")
+
+
+@pytest.mark.parametrize("model,exact", [("FwmavController", True), ("FwmavPlant", False)])
+def test_fmi3_event_mode_result_compares(layout, tmp_path, model, exact):
+    """fmpy with Event Mode and early return records two rows at each event; the comparison
+    takes the first (before the event, as our master records). The controller acts in Event
+    Mode with the same outcome, exactly; the plant's steps are split at its crossings, which
+    moves its outputs by about 1e-6 relative, within the default tolerance."""
+    folder = _folder(layout, 3, model)
+    opt = read_ref_opt_file(str(folder / f"{model}_ref.opt"))
+    result = fmpy.simulate_fmu(str(folder / f"{model}.fmu"), stop_time=opt["StopTime"],
+                               output_interval=opt["StepSize"], use_event_mode=True,
+                               early_return_allowed=True,
+                               input=read_csv(str(folder / f"{model}_in.csv")))
+    path = tmp_path / "result.csv"
+    fmpy.util.write_csv(str(path), result)
+    comparison = cross_check.compare_result(path, folder)
+    assert comparison.interpolated and comparison.ok
+    worst = comparison.worst()
+    assert (worst.max_abs == 0) if exact else (0 < worst.rel < 1e-5)
 
 
 def test_inputs_step_where_they_should(layout):
