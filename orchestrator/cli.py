@@ -103,7 +103,7 @@ def build_parser():
                "docs/orchestrator.md, docs/interface.md (the contract).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     for add in (_add_run, _add_montecarlo, _add_check, _add_package, _add_export,
-                _add_cross_check, _add_list, _add_plot, _add_build):
+                _add_cross, _add_list, _add_plot, _add_build):
         add(sub)
     return parser
 
@@ -302,7 +302,7 @@ def _add_export(sub):
     ssp.set_defaults(func=_cmd_export)
 
 
-def _add_cross_check(sub):
+def _add_cross(sub):
     from .cross_check import PLATFORMS, TOOL_NAME, package_version
     plant = f"fmus/cross-check/2.0/cs/{PLATFORMS[2]}/{TOOL_NAME}/{package_version()}/FwmavPlant"
     xc = sub.add_parser(
