@@ -45,13 +45,14 @@ import numpy as np
 from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT, contract_unit
 from .errors import OrchestratorError
 from .fmu import FmuCallError, FmuInstance, read_description
+from .master import run_scenario
 from .scenario import FMI3_FOLDER, FmuSpec, load_scenario, with_overrides
 
 __all__ = ["Experiment", "InputTable", "ModelCase", "MODEL_CASES", "CrossCheckError",
            "CompareUsageError", "ColumnError", "Comparison", "write_cross_check",
            "write_model_folder", "simulate_single", "record_controller_inputs",
-           "compare_result", "read_table", "model_folder", "package_version", "PLATFORMS",
-           "TOOL_NAME"]
+           "compare_result", "comparison_report", "read_table", "model_folder",
+           "package_version", "PLATFORMS", "TOOL_NAME"]
 
 TOOL_NAME = "fwmav-cosim"
 PLATFORMS = {2: "linux64", 3: "x86_64-linux"}
@@ -218,8 +219,8 @@ def simulate_single(fmu_path, role, experiment, inputs=None):
             inst.do_step(points[k], points[k + 1] - points[k])
             rows.append([inst.get(n) for n in names])
     except FmuCallError as exc:
-        raise CrossCheckError(f"{Path(fmu_path).name}: {inst.step_error(points[len(rows) - 1], exc)}") \
-            from exc
+        failed_at = points[max(len(rows) - 1, 0)]
+        raise CrossCheckError(str(inst.step_error(failed_at, exc))) from exc
     finally:
         inst.close()
     return names, points, np.array(rows)
@@ -251,7 +252,6 @@ def record_controller_inputs(fmu_dir, fmi_version, experiment):
     """The controller's contract inputs as our master gave them in the closed-loop run of
     :data:`CONTROLLER_SCENARIO` (FMUs of ``fmi_version`` from ``fmu_dir``, fixed step,
     Gauss-Seidel): the values of row k are those the controller stepped with from t_k."""
-    from .master import run_scenario
     scenario = load_scenario(CONTROLLER_SCENARIO, fmu_dir=[Path(fmu_dir)],
                              set_values=[f"reference.profile={CONTROLLER_PROFILE}"])
     scenario = with_overrides(scenario, stepping="fixed", step=experiment.step,

@@ -178,3 +178,14 @@ def test_compare_accepts_our_master_results_csv(layout, tmp_path):
                header=",".join(["time [s]"] + [f"plant.{n} [1]" for n in names[1:]]))
     comparison = cross_check.compare_result(path, folder)
     assert comparison.ok and not comparison.interpolated
+
+
+def test_missing_fmus_and_options_are_usage_errors(tmp_path, capsys):
+    assert main(["cross-check", "--dest", str(tmp_path / "out"), "--fmu-dir",
+                 str(tmp_path)]) == 2
+    assert "no FMI 2.0 build of FwmavPlant" in capsys.readouterr().err
+    assert main(["cross-check", "--compare", str(tmp_path / "r.csv")]) == 2
+    assert "--compare needs --model-dir" in capsys.readouterr().err
+    assert main(["cross-check", "--compare", str(tmp_path / "r.csv"), "--model-dir",
+                 str(tmp_path)]) == 2
+    assert "not a model folder" in capsys.readouterr().err
