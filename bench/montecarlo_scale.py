@@ -148,7 +148,7 @@ def bench_per_run(repeat, n=20):
     read and FMUs instantiated per run) and as now (prepared once, instances kept and reset
     with fmi2Reset)."""
     from orchestrator.master import prepare
-    from orchestrator.montecarlo import parse_montecarlo, run_one, sample
+    from orchestrator.campaign import parse_montecarlo, run_one, sample
     sc = scenario()
     prepared = prepare(sc)
     plan = parse_montecarlo(sc, prepared[0])
@@ -188,8 +188,8 @@ def timed_campaign(client, runs):
         process), ``client_ms`` (CPU of this process per run) and ``free_core_rate``
         (workers / worker CPU per run: the rate if each worker had a core of its own).
     """
-    from orchestrator.montecarlo import run_montecarlo
-    from orchestrator.montecarlo_cluster import cluster_threads
+    from orchestrator.campaign import run_montecarlo
+    from orchestrator.campaign.cluster import cluster_threads
     sc = scenario()
     threads = cluster_threads(client)[1]
     run_montecarlo(sc, runs=2 * threads, client=client, progress=False, batch_size=1)
@@ -223,7 +223,7 @@ def _report(label, results, repeat):
 
 
 def bench_local(repeat, runs):
-    from orchestrator.montecarlo_cluster import open_client
+    from orchestrator.campaign.cluster import open_client
     rates = {}
     for workers in (1, 2):
         client, cluster = open_client(workers)

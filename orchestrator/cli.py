@@ -1,10 +1,10 @@
 """Command line: ``python -m orchestrator`` (or ``fwmav-cosim``)
-``{run,montecarlo,check-fmu,package-controller,export-ssp,list,plot,build}``.
+``{run,montecarlo,sensitivity,check-fmu,package-controller,export-ssp,list,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
 still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130 a
-Monte Carlo campaign interrupted (Ctrl-C; what finished is on disk, ``--resume`` continues).
+Monte Carlo or sensitivity campaign interrupted (Ctrl-C; what finished is on disk, ``--resume`` continues).
 ``package-controller`` and ``build`` are build tools: they use the project's packaging
 (``fwmav_fmu.slaves.packaging``, ``fwmav_fmu.builder``); the master itself knows only the
 contract.
@@ -19,6 +19,8 @@ from . import results as _results
 from .contract import ROLES, check_fmu, contract_problems, unit_fix
 from .errors import ContractError, OrchestratorError
 from .master import prepare, run_scenario
+from .campaign.plans import PLANS
+from .campaign.sensitivity import METHODS
 from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, last_build_record,
                        list_scenarios, load_scenario, with_overrides)
 
@@ -94,14 +96,15 @@ def build_parser():
         epilog=f"Run '{_prog()} <command> --help' for a command's options. Docs: "
                "docs/orchestrator.md, docs/interface.md (the contract).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
-    for add in (_add_run, _add_montecarlo, _add_check, _add_package, _add_export, _add_list,
+    for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package, _add_export, _add_list,
                 _add_plot, _add_build):
         add(sub)
     return parser
 
 
 def _add_fmu_options(parser, overrides=True):
-    """--fmu-dir (every subcommand that reads a scenario); --fmu and --set (run, montecarlo)."""
+    """--fmu-dir (every subcommand that reads a scenario); --fmu and --set (run, montecarlo,
+    sensitivity)."""
     parser.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
                         help=_FMU_DIR_HELP)
     if not overrides:
@@ -189,22 +192,71 @@ def _add_montecarlo(sub):
                     help="number of runs (default: [montecarlo] runs; on --resume the "
                          "stored campaign's)")
     mc.add_argument("--seed", type=_nonnegative_int, default=None,
-                    help="seed of the PCG64 generator (default: [montecarlo] seed, else 0; "
+                    help="seed of the sampling plan (default: [montecarlo] seed, else 0; "
                          "on --resume the stored campaign's)")
-    _add_cluster_options(mc)
-    mc.add_argument("--resume", action="store_true",
-                    help="continue the campaign in OUT/<name>_montecarlo: run only the runs "
-                         "not on disk yet (same scenario, FMUs, runs, seed and stop time)")
-    mc.add_argument("--batch-size", type=_positive_int, default=None, metavar="N",
-                    help="runs per dask task (default: up to 8, fewer for small campaigns)")
-    mc.add_argument("--out", default="results", type=Path,
-                    help="parent directory of the results (default: %(default)s)")
-    _add_fmu_options(mc)
-    mc.add_argument("--stop-time", type=_number, default=None,
-                    help="override the stop time of every run, s")
-    mc.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
-    mc.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
+    mc.add_argument("--plan", choices=PLANS, default=None,
+                    help="sampling plan: random (PCG64, the default), lhs (Latin hypercube) "
+                         "or sobol (scrambled Sobol' sequence), scipy.stats.qmc (default: "
+                         "[montecarlo] plan; on --resume the stored campaign's)")
+    _add_campaign_options(mc, "montecarlo")
     mc.set_defaults(func=_cmd_montecarlo)
+
+
+def _add_campaign_options(parser, kind):
+    """The options Monte Carlo and sensitivity share: cluster, resume, output, overrides."""
+    _add_cluster_options(parser)
+    parser.add_argument("--resume", action="store_true",
+                        help=f"continue the campaign in OUT/<name>_{kind}: run only the runs "
+                             "not on disk yet (same scenario, FMUs, runs, seed and stop time)")
+    parser.add_argument("--batch-size", type=_positive_int, default=None, metavar="N",
+                        help="runs per dask task (default: up to 8, fewer for small campaigns)")
+    parser.add_argument("--out", default="results", type=Path,
+                        help="parent directory of the results (default: %(default)s)")
+    _add_fmu_options(parser)
+    parser.add_argument("--stop-time", type=_number, default=None,
+                        help="override the stop time of every run, s")
+    parser.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
+
+
+def _add_sensitivity(sub):
+    sens = sub.add_parser(
+        "sensitivity", help="global sensitivity analysis of a scenario (Sobol', Morris) on "
+                            "dask.distributed",
+        description="Which uncertain parameter drives each metric: run the SALib design of "
+                    "the scenario's [sensitivity] table (parameters as in [montecarlo]: "
+                    "docs/sensitivity.md) on a local cluster or an existing one, as "
+                    "Monte Carlo does (the runs written as they finish to "
+                    "OUT/<scenario name>_sensitivity/parts/; after Ctrl-C --resume runs "
+                    "only the missing runs), then estimate for every metric (tracking, "
+                    "disturbance, the table's outputs) either the variance-based Sobol' "
+                    "indices, first order S1 and total ST with bootstrap confidence intervals "
+                    "(method sobol: N (d + 2) runs for d parameters), or the Morris "
+                    "elementary effects mu* and sigma (method morris, cheap screening of many "
+                    "parameters: r (d + 1) runs). Writes runs.parquet, runs.csv, "
+                    "summary.json, sensitivity.json (indices, intervals, sample size, method, "
+                    "seed, units) and a figure per metric. Exit codes as montecarlo's: 0, 1 "
+                    "(a run failed or was lost: the indices need every run), 2 (a bad "
+                    "scenario, [sensitivity] table, option, folder or cluster), 130 "
+                    "(interrupted).",
+        epilog="Examples: python -m orchestrator sensitivity sensitivity_hover_gust;  "
+               "python -m orchestrator sensitivity sensitivity_hover_gust --method morris "
+               "--samples 20;  python -m orchestrator sensitivity my.toml --scheduler "
+               "tcp://10.0.0.1:8786 --out /data/gsa (and the same with --resume)")
+    sens.add_argument("scenario", help="scenario file or shipped scenario name, with a "
+                                       "[sensitivity] table")
+    sens.add_argument("--method", choices=METHODS, default=None,
+                      help="sobol (first-order and total indices) or morris (mu*, sigma) "
+                           "(default: [sensitivity] method, else sobol)")
+    sens.add_argument("--samples", type=_positive_int, default=None, metavar="N",
+                      help="Sobol': base samples N, a power of 2 (N (d + 2) runs); Morris: "
+                           "trajectories (r (d + 1) runs) (default: [sensitivity] samples, "
+                           "else 256 / 20; on --resume the stored campaign's)")
+    sens.add_argument("--seed", type=_nonnegative_int, default=None,
+                      help="seed of the design and of the bootstrap (default: [sensitivity] "
+                           "seed, else 0; on --resume the stored campaign's)")
+    _add_campaign_options(sens, "sensitivity")
+    sens.set_defaults(func=_cmd_sensitivity)
 
 
 def _add_cluster_options(mc):
@@ -377,7 +429,7 @@ def _cmd_run(args):
 
 def _resume_command(args):
     import shlex
-    words = ["python", "-m", "orchestrator", "montecarlo", str(args.scenario),
+    words = ["python", "-m", "orchestrator", args.command, str(args.scenario),
              "--out", str(args.out)]
     for option, values in (("--fmu-dir", args.fmu_dir), ("--fmu", args.fmu),
                            ("--set", args.set_values)):
@@ -394,57 +446,58 @@ def _resume_command(args):
     return shlex.join(words + ["--resume"])
 
 
-def _cmd_montecarlo(args):
-    import signal
-
-    from .montecarlo import CampaignInterrupted, run_montecarlo, summarize, write_montecarlo
+def _campaign_scenario(args, table, hint):
+    """The scenario of a campaign command, with --stop-time, refused without its table;
+    its contract warnings printed."""
     scenario = _load(args)
     if args.stop_time is not None:
         scenario = _overrides(scenario, stop_time=args.stop_time)
-    if scenario.montecarlo is None:
+    if getattr(scenario, table) is None:
         raise OrchestratorError(
-            f"{scenario.label}: no [montecarlo] table, so every run would fly the same "
-            "flight; declare the uncertain parameters in [montecarlo.parameters] "
-            "(docs/montecarlo.md; e.g. the shipped montecarlo_hover)")
+            f"{scenario.label}: no [{table}] table, so every run would fly the same "
+            f"flight; declare the uncertain parameters in [{table}.parameters] ({hint})")
     prepared = prepare(scenario)
     if not args.quiet:
         for w in prepared[2]:
             print(f"warning: {w}", file=sys.stderr)
-    resume = _resume_command(args)
-    tls = dict(tls_ca_file=args.tls_ca_file, tls_cert=args.tls_cert, tls_key=args.tls_key)
+    return scenario, prepared
+
+
+def _campaign_options(args, prepared):
+    """The keyword arguments of ``run_montecarlo`` / ``run_sensitivity`` from the options."""
+    return dict(workers=args.workers, scheduler=args.scheduler,
+                progress=False if args.quiet else None, prepared=prepared, out_dir=args.out,
+                resume=args.resume, resume_command=_resume_command(args),
+                batch_size=args.batch_size, connect_timeout=args.scheduler_timeout,
+                tls=dict(tls_ca_file=args.tls_ca_file, tls_cert=args.tls_cert,
+                         tls_key=args.tls_key))
+
+
+def _interruptible(run, resume):
+    """``run()`` with SIGTERM stopping it like Ctrl-C; None if it was interrupted (the
+    message with the command that resumes is printed)."""
+    import signal
+    import threading
+
+    from .campaign.execute import CampaignInterrupted
 
     def terminate(signum, frame):       # a polite kill stops like Ctrl-C
         raise KeyboardInterrupt
 
-    import threading
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, terminate) if main_thread else None
     try:
-        mc = run_montecarlo(scenario, runs=args.runs, seed=args.seed, workers=args.workers,
-                            scheduler=args.scheduler, progress=False if args.quiet else None,
-                            prepared=prepared, out_dir=args.out, resume=args.resume,
-                            resume_command=resume, batch_size=args.batch_size, tls=tls,
-                            connect_timeout=args.scheduler_timeout)
+        return run()
     except CampaignInterrupted as exc:
         print(f"{exc}; resume with:\n  {resume}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return None
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
-    target = write_montecarlo(mc, args.out, plots=not args.no_plots)
-    s = summarize(mc)
-    if not args.quiet:
-        ran = sum(x["runs"] for x in mc.sessions[-1:])
-        done_before = f", {mc.resumed} found done on disk" if mc.resumed else ""
-        print(f"{scenario.name}: {s['runs']} runs ({ran} of them run now on {mc.workers} "
-              f"worker(s) in "
-              f"{mc.wall_time:.3g} s{done_before}), seed {mc.seed}; success rate "
-              f"{s['success_rate']:.3g} ({s['status_counts']})")
-        for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz", "max_abs_chi_error_deg"):
-            st = s["statistics"][key]
-            if st["n"]:
-                print(f"  {key}: mean {st['mean']:.3g}, std {st['std']:.3g}, p5 {st['p5']:.3g}, "
-                      f"p50 {st['p50']:.3g}, p95 {st['p95']:.3g}")
+
+
+def _campaign_exit(mc, args, target):
+    """Warnings on single-sample metrics and lost runs; the results path; the exit code."""
     single = [r["index"] for r in mc.rows if "single wingbeat-mean sample" in
               (r.get("message") or "")]
     if single and not args.quiet:
@@ -454,10 +507,82 @@ def _cmd_montecarlo(args):
     lost = [r for r in mc.rows if r["status"] == "lost"]
     if lost:
         print(f"{len(lost)} run(s) lost with their workers (not written as done); run them "
-              f"again with:\n  {resume}", file=sys.stderr)
+              f"again with:\n  {_resume_command(args)}", file=sys.stderr)
     print(f"results written to {target}")
     bad = [r for r in mc.rows if r["status"] in ("failed", "error", "lost")]
     return EXIT_FAILED if bad else EXIT_OK
+
+
+def _campaign_line(mc, s):
+    ran = sum(x["runs"] for x in mc.sessions[-1:])
+    done_before = f", {mc.resumed} found done on disk" if mc.resumed else ""
+    return (f"{mc.scenario.name}: {s['runs']} runs ({ran} of them run now on {mc.workers} "
+            f"worker(s) in {mc.wall_time:.3g} s{done_before}), seed {mc.seed}; success rate "
+            f"{s['success_rate']:.3g} ({s['status_counts']})")
+
+
+def _cmd_montecarlo(args):
+    from .campaign.montecarlo import run_montecarlo, write_montecarlo
+    from .campaign.summary import summarize
+    from .master import stand_in_notes
+    scenario, prepared = _campaign_scenario(
+        args, "montecarlo", "docs/montecarlo.md; e.g. the shipped montecarlo_hover")
+    mc = _interruptible(lambda: run_montecarlo(scenario, runs=args.runs, seed=args.seed,
+                                               plan=args.plan,
+                                               **_campaign_options(args, prepared)),
+                        _resume_command(args))
+    if mc is None:
+        return EXIT_INTERRUPTED
+    target = write_montecarlo(mc, args.out, plots=not args.no_plots,
+                              notes=stand_in_notes(scenario, prepared[0]))
+    s = summarize(mc)
+    if not args.quiet:
+        print(_campaign_line(mc, s) + f", plan {s['plan']}")
+        for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz", "max_abs_chi_error_deg"):
+            st = s["statistics"].get(key, {"n": 0})
+            if st["n"]:
+                print(f"  {key}: mean {st['mean']:.3g}, std {st['std']:.3g}, p5 {st['p5']:.3g}, "
+                      f"p50 {st['p50']:.3g}, p95 {st['p95']:.3g}")
+    return _campaign_exit(mc, args, target)
+
+
+def _print_indices(analysis):
+    """Per metric, the parameters ranked by ST (Sobol') or mu* (Morris)."""
+    key = "ST" if analysis["method"] == "sobol" else "mu_star"
+    for metric, entry in analysis["metrics"].items():
+        ix = entry["indices"]
+        if ix is None:
+            print(f"  {metric}: no indices ({entry['note']})")
+            continue
+        ranked = sorted(ix, key=lambda n: -(ix[n][key] or 0.0))
+        if analysis["method"] == "sobol":
+            cells = [f"{n} S1 {ix[n]['S1']:.2f} ST {ix[n]['ST']:.2f}" for n in ranked[:3]]
+        else:
+            cells = [f"{n} mu* {ix[n]['mu_star']:.3g} sigma {ix[n]['sigma']:.3g}"
+                     for n in ranked[:3]]
+        unit = f" [{entry['unit']}]" if entry["unit"] else ""
+        print(f"  {metric}{unit}: " + "; ".join(cells))
+
+
+def _cmd_sensitivity(args):
+    from .campaign.sensitivity_campaign import run_sensitivity, write_sensitivity
+    from .campaign.summary import summarize
+    from .master import stand_in_notes
+    scenario, prepared = _campaign_scenario(
+        args, "sensitivity", "docs/sensitivity.md; e.g. the shipped sensitivity_hover_gust")
+    done = _interruptible(lambda: run_sensitivity(
+        scenario, method=args.method, samples=args.samples, seed=args.seed,
+        **_campaign_options(args, prepared)), _resume_command(args))
+    if done is None:
+        return EXIT_INTERRUPTED
+    plan, mc = done
+    target, analysis = write_sensitivity(plan, mc, args.out, plots=not args.no_plots,
+                                         notes=stand_in_notes(scenario, prepared[0]))
+    if not args.quiet:
+        print(_campaign_line(mc, summarize(mc)) + f"; {plan.method}, "
+              f"{'N' if plan.method == 'sobol' else 'r'} = {plan.samples}")
+        _print_indices(analysis)
+    return _campaign_exit(mc, args, target)
 
 
 def _cmd_check(args):

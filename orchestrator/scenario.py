@@ -87,7 +87,7 @@ STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
              "event_margin", "event_slack", "record_step", "default_connections", "fmus", "outputs",
-             "connections", "bounds", "disturbance", "montecarlo"}
+             "connections", "bounds", "disturbance", "montecarlo", "sensitivity"}
 _FMU_KEYS = {"path", "role", "start", "perturb"}
 EXTRA_ROLE = "extra"
 """str: the ``role`` value that declares an FMU outside the contract (not checked)."""
@@ -186,8 +186,11 @@ class Scenario:
         The ``[disturbance]`` table (keys ``wind_role``, ``start_time``, ``end_time``,
         ``vx_tolerance``; see ``orchestrator/metrics.py``), None if absent.
     montecarlo : dict or None
-        The raw ``[montecarlo]`` table, validated by ``orchestrator/montecarlo.py``; None if
-        absent. A plain ``run`` ignores it.
+        The raw ``[montecarlo]`` table, validated by ``orchestrator/campaign/plans.py``; None
+        if absent. A plain ``run`` ignores it.
+    sensitivity : dict or None
+        The raw ``[sensitivity]`` table, validated by ``orchestrator/campaign/sensitivity.py``;
+        None if absent. A plain ``run`` ignores it.
     record_step : float or None
         With event stepping: also record (and communicate) on the grid start_time + k
         record_step, s, so the figures show the instantaneous signals within each wingbeat
@@ -213,6 +216,7 @@ class Scenario:
     description: str = ""
     disturbance: dict | None = None
     montecarlo: dict | None = None
+    sensitivity: dict | None = None
     record_step: float | None = None
     command_line: dict = field(default_factory=dict)
 
@@ -823,9 +827,16 @@ def _read_disturbance(check, doc, fmus):
 
 
 def _read_montecarlo(check, doc):
-    """The raw ``[montecarlo]`` table (its contents: :mod:`orchestrator.montecarlo`)."""
+    """The raw ``[montecarlo]`` table (its contents: :mod:`orchestrator.campaign.plans`)."""
     return check.table(doc, "montecarlo", usage="[montecarlo] seed = ..., "
                        "[montecarlo.parameters] 'role.var' = { dist = ... } (docs/montecarlo.md)")
+
+
+def _read_sensitivity(check, doc):
+    """The raw ``[sensitivity]`` table (its contents: :mod:`orchestrator.campaign.sensitivity`)."""
+    return check.table(doc, "sensitivity", usage="[sensitivity] method = 'sobol' | 'morris', "
+                       "[sensitivity.parameters] 'role.var' = { dist = ... } "
+                       "(docs/sensitivity.md)")
 
 
 def _read_toml(path):
@@ -895,9 +906,11 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
     bounds = _read_bounds(check, doc, fmus)
     disturbance = _read_disturbance(check, doc, fmus)
     montecarlo = _read_montecarlo(check, doc)
+    sensitivity = _read_sensitivity(check, doc)
     return Scenario(name=name, source=path, fmus=fmus, connections=connections,
                     outputs=outputs, bounds=bounds, description=description,
                     disturbance=disturbance, montecarlo=montecarlo,
+                    sensitivity=sensitivity,
                     command_line=command_line, **settings)
 
 

@@ -253,7 +253,7 @@ def test_run_figures_carry_the_stand_in_label_and_the_band_legend(toy_fmus, tmp_
 def test_montecarlo_figure_labels_have_units():
     import pyarrow as pa
 
-    from orchestrator.montecarlo import column_label
+    from orchestrator.campaign import column_label
     schema = pa.schema([pa.field("plant.mass", pa.float64(), metadata={"unit": "kg"})])
     mc = type("MC", (), {"schema": schema})()
     assert column_label(mc, "plant.mass") == "plant.mass [kg]"

@@ -8,8 +8,8 @@ import pytest
 
 from orchestrator.errors import ScenarioError
 from orchestrator.master import prepare
-from orchestrator.montecarlo import (parse_montecarlo, run_montecarlo, sample,
-                                     scenario_for_run, write_montecarlo)
+from orchestrator.campaign import (parse_montecarlo, run_montecarlo, sample,
+                                   scenario_for_run, write_montecarlo)
 from orchestrator.scenario import load_scenario
 from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 

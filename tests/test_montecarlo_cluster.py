@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 
 from orchestrator.master import prepare
-from orchestrator.montecarlo import parse_montecarlo, run_montecarlo, run_one, sample
-from orchestrator.montecarlo_cluster import CampaignBundle
-from orchestrator.montecarlo_store import read_parquet_rows
+from orchestrator.campaign import parse_montecarlo, run_montecarlo, run_one, sample
+from orchestrator.campaign.cluster import CampaignBundle
+from orchestrator.campaign.store import read_parquet_rows
 from orchestrator.scenario import load_scenario
 from montecarlo_fixtures import FMU_DIR, REAL, gust_loop_toml, requires_real_fmus
 

@@ -16,8 +16,8 @@ import pytest
 
 from orchestrator.cli import main
 from orchestrator.master import prepare, run_scenario
-from orchestrator.montecarlo import parse_montecarlo, sample, scenario_for_run
-from orchestrator.montecarlo_store import read_parquet_rows
+from orchestrator.campaign import parse_montecarlo, sample, scenario_for_run
+from orchestrator.campaign.store import read_parquet_rows
 from orchestrator.scenario import load_scenario
 from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 

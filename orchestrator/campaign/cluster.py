@@ -1,4 +1,4 @@
-"""Monte Carlo on dask.distributed: the cluster, the FMUs' bytes and the worker's side.
+"""A campaign on dask.distributed: the cluster, the FMUs' bytes and the worker's side.
 
 - :func:`open_client` starts a ``LocalCluster`` or connects to an existing scheduler
   (``tcp://`` or TLS-secured ``tls://``, with dask's own :class:`distributed.Security`).
@@ -23,7 +23,8 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .errors import OrchestratorError
+from ..errors import OrchestratorError
+from .runs import run_one
 
 __all__ = ["CampaignBundle", "BundlePlugin", "open_client", "run_batch", "cluster_threads",
            "check_address"]
@@ -44,6 +45,10 @@ class CampaignBundle:
         its file name (labels only): no path of the client.
     names : list of str
         Sampled parameters, ``role.variable``.
+    outputs : tuple of str
+        FMU outputs recorded as metrics (their end values).
+    table : str
+        The campaign's scenario table (``montecarlo``, ``sensitivity``), for the messages.
     fmu_digests : dict of str to str
         SHA-256 of each role's FMU file.
     blobs : dict of str to bytes
@@ -53,11 +58,13 @@ class CampaignBundle:
     token: str
     scenario: object
     names: list
+    outputs: tuple
+    table: str
     fmu_digests: dict
     blobs: dict
 
     @classmethod
-    def from_scenario(cls, scenario, names, samples_digest):
+    def from_scenario(cls, scenario, names, samples_digest, outputs=(), table="montecarlo"):
         """Read the scenario's FMU files; the token hashes the portable scenario, the FMUs'
         bytes, the parameter names and ``samples_digest``."""
         blobs, digests, fmus = {}, {}, {}
@@ -73,8 +80,10 @@ class CampaignBundle:
         h.update(repr(dataclasses.replace(portable, source=None)).encode())
         h.update(repr(sorted(digests.items())).encode())
         h.update(repr(list(names)).encode())
+        if outputs:
+            h.update(repr(list(outputs)).encode())
         h.update(samples_digest.encode())
-        return cls(h.hexdigest(), portable, list(names), digests, blobs)
+        return cls(h.hexdigest(), portable, list(names), tuple(outputs), table, digests, blobs)
 
     @property
     def plugin_name(self):
@@ -110,7 +119,7 @@ class _WorkerCampaign:
     """A campaign on one worker: the scenario at the worker's FMU copies, prepared once."""
 
     def __init__(self, bundle, local_directory):
-        from .master import prepare
+        from ..master import prepare
         cache = Path(local_directory) / "fwmav-fmus"
         fmus = {}
         for role, spec in bundle.scenario.fmus.items():
@@ -125,6 +134,8 @@ class _WorkerCampaign:
             fmus[role] = dataclasses.replace(spec, path=path)
         self.scenario = dataclasses.replace(bundle.scenario, fmus=fmus)
         self.names = bundle.names
+        self.outputs = bundle.outputs
+        self.table = bundle.table
         self.prepared = prepare(self.scenario)
 
 
@@ -156,18 +167,18 @@ def run_batch(plugin_name, items):
     Returns
     -------
     list of dict
-        :func:`orchestrator.montecarlo.run_one`'s row of each item, in order.
+        :func:`orchestrator.campaign.runs.run_one`'s row of each item, in order.
     """
-    from .montecarlo import run_one
     state = _worker_campaign(plugin_name)
     if not hasattr(_KEPT, "instances"):
         _KEPT.instances = {}
     return [run_one(index, state.scenario, state.names, values, prepared=state.prepared,
-                    instances=_KEPT.instances) for index, values in items]
+                    instances=_KEPT.instances, outputs=state.outputs, table=state.table)
+            for index, values in items]
 
 
 def _probe():
-    import orchestrator.montecarlo  # noqa: F401  (the workers must import the package)
+    import orchestrator.campaign.runs  # noqa: F401  (the workers must import the package)
     return True
 
 
@@ -243,26 +254,43 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
         A bad address or TLS file, the scheduler unreachable, no worker, or workers that
         cannot import this package.
     """
+    if scheduler is None:
+        return _local_client(workers, tls_ca_file, tls_cert, tls_key)
+    address = check_address(scheduler)
+    client = _connect(address, _security(address, tls_ca_file, tls_cert, tls_key),
+                      connect_timeout)
+    try:
+        _check_workers(client, address, workers_timeout)
+    except BaseException:
+        client.close()
+        raise
+    return client, None
+
+
+def _local_client(workers, tls_ca_file, tls_cert, tls_key):
+    """A new LocalCluster of ``workers`` processes, one thread each, that ignore Ctrl-C."""
     import logging
 
     from distributed import Client, LocalCluster
-    if scheduler is None:
-        given = [o for o, v in (("--tls-ca-file", tls_ca_file), ("--tls-cert", tls_cert),
-                                ("--tls-key", tls_key)) if v]
-        if given:
-            raise OrchestratorError(f"{', '.join(given)} need --scheduler tls://HOST:PORT "
-                                    "(a local cluster does not use TLS)")
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
-        # no dashboard; the scheduler's small HTTP server on a free port, not 8787
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR,
-                               scheduler_kwargs={"dashboard_address": ":0"})
-        client = Client(cluster)
-        client.register_plugin(_IgnoreInterrupt(), name="fwmav-ignore-sigint")
-        return client, cluster
-    address = check_address(scheduler)
-    security = _security(address, tls_ca_file, tls_cert, tls_key)
+    given = [o for o, v in (("--tls-ca-file", tls_ca_file), ("--tls-cert", tls_cert),
+                            ("--tls-key", tls_key)) if v]
+    if given:
+        raise OrchestratorError(f"{', '.join(given)} need --scheduler tls://HOST:PORT "
+                                "(a local cluster does not use TLS)")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
+    # no dashboard; the scheduler's small HTTP server on a free port, not 8787
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR,
+                           scheduler_kwargs={"dashboard_address": ":0"})
+    client = Client(cluster)
+    client.register_plugin(_IgnoreInterrupt(), name="fwmav-ignore-sigint")
+    return client, cluster
+
+
+def _connect(address, security, connect_timeout):
+    """A client of the scheduler at ``address``, or OrchestratorError saying why not."""
+    from distributed import Client
     option = "--scheduler-timeout"
     if connect_timeout is None:
         option = "dask's distributed.comm.timeouts.connect; change it with --scheduler-timeout"
@@ -271,29 +299,28 @@ def open_client(workers=2, scheduler=None, tls_ca_file=None, tls_cert=None, tls_
         connect_timeout = parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"),
                                           default="seconds")
     try:
-        client = Client(address, security=security, timeout=connect_timeout)
+        return Client(address, security=security, timeout=connect_timeout)
     except Exception as exc:
         tls = " (tls://: give --tls-ca-file, --tls-cert and --tls-key, or dask's " \
               "distributed.comm.tls configuration)" if address.startswith("tls://") else ""
         raise OrchestratorError(f"cannot connect to the dask scheduler at {address} within "
                                 f"{connect_timeout:g} s ({option}){tls}: "
                                 f"{type(exc).__name__}: {exc}") from None
+
+
+def _check_workers(client, address, workers_timeout):
+    """A worker is there within ``workers_timeout`` s and can import this package."""
     try:
-        try:
-            client.wait_for_workers(1, timeout=workers_timeout)
-        except Exception:
-            raise OrchestratorError(
-                f"no dask worker joined the scheduler at {address} within "
-                f"{workers_timeout:g} s: start workers with 'dask worker {address} "
-                "--nthreads 1' (docs/montecarlo.md)") from None
-        try:
-            client.run(_probe)
-        except Exception as exc:
-            raise OrchestratorError(
-                f"the workers of {address} cannot run this package's code ({type(exc).__name__}: "
-                f"{exc}); install fwmav-cosim (pip install) in every worker's Python "
-                "environment (docs/montecarlo.md)") from None
-    except BaseException:
-        client.close()
-        raise
-    return client, None
+        client.wait_for_workers(1, timeout=workers_timeout)
+    except Exception:
+        raise OrchestratorError(
+            f"no dask worker joined the scheduler at {address} within "
+            f"{workers_timeout:g} s: start workers with 'dask worker {address} "
+            "--nthreads 1' (docs/montecarlo.md)") from None
+    try:
+        client.run(_probe)
+    except Exception as exc:
+        raise OrchestratorError(
+            f"the workers of {address} cannot run this package's code ({type(exc).__name__}: "
+            f"{exc}); install fwmav-cosim (pip install) in every worker's Python "
+            "environment (docs/montecarlo.md)") from None

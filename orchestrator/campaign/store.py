@@ -1,6 +1,6 @@
-"""A Monte Carlo campaign's results on disk, written as the runs finish.
+"""A campaign's results on disk, written as the runs finish.
 
-``<out>/<name>_montecarlo/``:
+``<out>/<name>_<kind>/`` (kind ``montecarlo`` or ``sensitivity``):
 
 - ``campaign.json``: what the campaign is (scenario, ``fingerprint`` of the scenario, FMUs
   and samples, runs, seed, parameters, columns), whether it is ``complete``, and one entry
@@ -27,24 +27,31 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import OrchestratorError
+from ..errors import OrchestratorError
 
-__all__ = ["FORMAT", "METRIC_UNITS", "RunStore", "table_schema", "write_table_files",
-           "read_parquet_rows"]
+__all__ = ["FORMAT", "RunStore", "table_schema", "write_table_files", "read_parquet_rows",
+           "stored_campaign", "campaign_folder"]
 
 FORMAT = 1
 """Version of the campaign folder's layout (``campaign.json`` ``format``)."""
 
-METRIC_UNITS = {
-    "max_abs_vx_error": "m/s", "rms_vx_error": "m/s", "max_abs_vz": "m/s", "rms_vz": "m/s",
-    "max_abs_chi_error_deg": "deg", "rms_chi_error_deg": "deg",
-    "peak_vx_error": "m/s", "peak_vz": "m/s", "peak_chi_error_deg": "deg",
-    "recovery_time_after_start": "s", "recovery_time_after_end": "s",
-}
-"""Units of the metric columns (:data:`orchestrator.montecarlo.METRIC_KEYS`,
-:data:`orchestrator.montecarlo.DISTURBANCE_KEYS`)."""
-
 _STRING_COLUMNS = ("status", "message", "failed_fmu")
+_IDENTITY_KEYS = ("scenario", "runs", "seed", "parameters", "columns", "fingerprint")
+
+
+def campaign_folder(out_dir, name, kind):
+    """``<out_dir>/<name>_<kind>``: a campaign's folder (kind ``montecarlo`` or
+    ``sensitivity``)."""
+    return Path(out_dir) / f"{name}_{kind}"
+
+
+def stored_campaign(target):
+    """The ``campaign.json`` of the campaign folder ``target`` as a dict, None if there is
+    none (or it cannot be read)."""
+    try:
+        return json.loads((Path(target) / "campaign.json").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def table_schema(columns, units, metadata=None):
@@ -96,7 +103,7 @@ class RunStore:
     Parameters
     ----------
     target : pathlib.Path
-        ``<out>/<name>_montecarlo``.
+        ``<out>/<name>_<kind>`` (:func:`campaign_folder`).
     identity : dict
         What the campaign is (JSON-able): ``scenario``, ``fingerprint``, ``runs``, ``seed``,
         ``parameters``, ``columns``. Resuming needs the same ``fingerprint``.
@@ -146,14 +153,17 @@ class RunStore:
             if old is None:
                 raise OrchestratorError(f"--resume: {self.target} holds no campaign to resume "
                                         "(no campaign.json); run without --resume to start it")
-            for key in ("scenario", "runs", "seed", "parameters", "columns", "fingerprint"):
+            for key in self.identity:
+                if key not in _IDENTITY_KEYS and key not in old:
+                    continue                # a key older campaign folders did not record
                 if old.get(key) != self.identity.get(key):
                     what = "the scenario, its FMU files or the sampled values differ" \
                         if key == "fingerprint" else \
                         f"{key} is {old.get(key)!r} there, {self.identity.get(key)!r} now"
                     raise OrchestratorError(
                         f"--resume: {self.target} holds another campaign: {what}. Resume "
-                        "with the same scenario, FMUs, --runs, --seed and --stop-time, or "
+                        "with the same scenario, FMUs, options (--runs, --samples, --seed, "
+                        "--plan, --method, --stop-time), or "
                         "choose another --out")
             self.sessions = list(old.get("sessions", []))
             for index in self._stored_indices():
@@ -214,7 +224,7 @@ class RunStore:
     def _remove_old(self):
         for path in self._part_files():
             path.unlink()
-        for name in ("runs.parquet", "runs.csv", "summary.json"):
+        for name in ("runs.parquet", "runs.csv", "summary.json", "sensitivity.json"):
             (self.target / name).unlink(missing_ok=True)
 
     def add(self, row):
