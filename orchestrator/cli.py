@@ -549,8 +549,13 @@ def _cmd_montecarlo(args):
 def _print_indices(analysis):
     """Per metric, the parameters ranked by ST (Sobol') or mu* (Morris)."""
     key = "ST" if analysis["method"] == "sobol" else "mu_star"
+    absent = [m for m, e in analysis["metrics"].items() if e["note"].startswith("no run has")]
+    if absent:
+        print(f"  not given by this scenario: {', '.join(absent)}")
     for metric, entry in analysis["metrics"].items():
         ix = entry["indices"]
+        if metric in absent:
+            continue
         if ix is None:
             print(f"  {metric}: no indices ({entry['note']})")
             continue

@@ -35,12 +35,13 @@ CHANGED = {
 
 # Fields added after the refactor, with the value that means "as before": left out of the
 # comparison when they have it.
-NEW_FIELDS = {"record_step": None, "command_line": {}}
+NEW_FIELDS = {"record_step": None, "command_line": {}, "sensitivity": None}
 
 
 def _without_new_fields(answer):
     if isinstance(answer, dict) and "error" in answer:     # the allowed keys list them too
         return {"error": answer["error"].replace(
+            "outputs, record_step, sensitivity, start_time", "outputs, start_time").replace(
             "outputs, record_step, start_time", "outputs, start_time")}
     fields = answer.get("scenario") if isinstance(answer, dict) else None
     if not isinstance(fields, dict):

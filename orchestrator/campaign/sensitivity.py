@@ -205,6 +205,9 @@ def _metric_entry(plan, unit, rows, metric, units):
     values = [r.get(metric) for r in rows]
     entry = dict(unit=units, runs=len(rows), indices=None, note="")
     missing = sum(1 for v in values if v is None or not math.isfinite(v))
+    if missing == len(rows):
+        entry["note"] = "no run has a value (the scenario does not give this metric)"
+        return entry
     if missing:
         entry["note"] = (f"{missing} of {len(rows)} runs have no value (failed, diverged "
                          "early or lost): the estimators need every run of the design")
