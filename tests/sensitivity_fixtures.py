@@ -63,3 +63,32 @@ def ishigami_parameters(table="sensitivity"):
 def linear_parameters():
     return "".join(f'"{n}" = {{ dist = "uniform", low = {lo!r}, high = {hi!r} }}\n'
                    for n, (lo, hi) in LINEAR_RANGES.items())
+
+
+def interrupt_after_first_part(command, parts, cwd, env, timeout=120):
+    """Start ``python -m orchestrator COMMAND...`` in its own process group, send SIGINT
+    (Ctrl-C in a terminal) once a part is on disk; returns (exit code, stderr, indices of the
+    runs on disk)."""
+    import os
+    import signal
+    import time
+
+    import pyarrow.parquet as pq
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", *command], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + timeout
+        while not (parts.is_dir() and any(parts.glob("part-*.parquet"))):
+            assert proc.poll() is None, proc.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, f"no run finished within {timeout} s"
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    done = [i for p in sorted(parts.glob("part-*.parquet"))
+            for i in pq.read_table(p).column("index").to_pylist()]
+    return proc.returncode, stderr, done

@@ -191,3 +191,30 @@ samples = 256
     assert abs(design.samples[:, 0].std() - 0.5) < 0.05
     unit = unit_design(plan)
     np.testing.assert_allclose(design.samples[:, 1], -1.0 + 2.0 * unit[:, 1])
+
+
+def test_interrupted_and_resumed_campaign_gives_the_same_indices(sobol_run, tmp_path,
+                                                                  closed_form_fmu):  # noqa: F811
+    import os
+
+    from sensitivity_fixtures import interrupt_after_first_part
+    _, _, reference = sobol_run
+    path = tmp_path / "gsa.toml"
+    path.write_text(closed_form_toml(closed_form_fmu, SOBOL + ishigami_parameters()))
+    out = tmp_path / "out"
+    command = ["sensitivity", str(path), "--out", str(out), "--workers", "2", "--quiet",
+               "--batch-size", "1"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    target = out / "closed_form_sensitivity"
+    code, stderr, done = interrupt_after_first_part(command, target / "parts", tmp_path, env)
+    assert code == 130, stderr[-3000:]
+    assert "resume with:" in stderr and "sensitivity" in stderr and "--resume" in stderr
+    assert "Traceback" not in stderr
+    assert 0 < len(done) < 512 * 6 and len(set(done)) == len(done)
+    assert not (target / "sensitivity.json").exists()
+    assert main(command + ["--resume"]) == 0
+    resumed = json.loads((target / "sensitivity.json").read_text())
+    assert resumed["metrics"] == reference["metrics"]               # bit for bit
+    campaign = json.loads((target / "campaign.json").read_text())
+    assert len(campaign["sessions"]) == 2 and campaign["sessions"][0]["interrupted"]
+    assert campaign["sessions"][1]["runs"] == 512 * 6 - len(done)
