@@ -33,6 +33,9 @@ CHANGED = {
 }
 
 
+# Scenarios shipped after the refactor (nothing to compare them with)
+SHIPPED_SINCE = {"sensitivity_hover_gust"}
+
 # Fields added after the refactor, with the value that means "as before": left out of the
 # comparison when they have it.
 NEW_FIELDS = {"record_step": None, "command_line": {}, "sensitivity": None}
@@ -74,7 +77,9 @@ def ours(tmp_path_factory):
 
 @pytest.mark.parametrize("section", ["shipped", "cases", "overrides"])
 def test_same_answers_as_before_the_refactor(golden, ours, section):
-    assert set(ours[section]) == set(golden[section])
+    added = SHIPPED_SINCE if section == "shipped" else set()
+    assert set(ours[section]) - added == set(golden[section])
+    assert added <= set(ours[section])
     if section == "shipped":
         assert len(ours[section]) >= 9 and all("scenario" in a for a in ours[section].values())
     differ = []

@@ -20,8 +20,13 @@ def _pyplot():
 
 
 def figure_note(notes):
-    """The stand-in label of the figures (``notes``: FMUs on stand-in data), or ""."""
-    return "stand-in data: " + "; ".join(notes) if notes else ""
+    """The stand-in label of the figures, or "" (``notes``: ``"<FMU file>: <description>"``
+    of the FMUs on stand-in data, :func:`orchestrator.master.stand_in_notes`)."""
+    if not notes:
+        return ""
+    files = ", ".join(n.split(":")[0] for n in notes)
+    return (f"stand-in data ({files}): hawkmoth-like stand-ins, not the paper's values "
+            "(docs/model.md section 4)")
 
 
 def _finish(fig, note, path):
@@ -120,7 +125,7 @@ def _sobol_bars(result, analysis, metric, entry, path, note):
     ax.set_xticks(x, [column_label(result, n) for n in names], rotation=20, ha="right",
                   fontsize=8)
     ax.set_ylabel("Sobol' index [-] (share of the variance)")
-    ax.set_title(f"{column_label(result, metric)}: Sobol' indices, {entry['runs']} runs "
+    ax.set_title(f"{result.scenario.name}, {column_label(result, metric)}: Sobol' indices, {entry['runs']} runs "
                  f"(N = {analysis['samples']}), {analysis['confidence']:.0%} intervals",
                  fontsize=9)
     ax.legend(fontsize=8)
@@ -143,7 +148,7 @@ def _morris_plane(result, analysis, metric, entry, path, note):
     ax.set_ylabel(f"sigma [{unit}]" if unit else "sigma")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
-    ax.set_title(f"{column_label(result, metric)}: Morris, {analysis['samples']} "
+    ax.set_title(f"{result.scenario.name}, {column_label(result, metric)}: Morris, {analysis['samples']} "
                  f"trajectories, {entry['runs']} runs", fontsize=9)
     ax.legend(fontsize=7)
     _finish(fig, note, path)

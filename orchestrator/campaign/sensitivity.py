@@ -209,8 +209,9 @@ def _metric_entry(plan, unit, rows, metric, units):
         entry["note"] = "no run has a value (the scenario does not give this metric)"
         return entry
     if missing:
-        entry["note"] = (f"{missing} of {len(rows)} runs have no value (failed, diverged "
-                         "early or lost): the estimators need every run of the design")
+        entry["note"] = (f"{missing} of {len(rows)} runs have no value (the metric is not "
+                         "defined for them, e.g. no recovery before the end, or the run "
+                         "failed): the estimators need every run of the design")
         return entry
     y = np.asarray(values, float)
     if np.ptp(y) == 0.0:
