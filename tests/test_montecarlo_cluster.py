@@ -343,3 +343,36 @@ def test_bad_scheduler_addresses_are_usage_errors(tmp_path):
             env={**_clean_env(), "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "2s"})
         assert proc.returncode == 2, proc.stderr[-2000:]
         assert message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_shipped_sensitivity_example_interrupted_and_resumed_on_the_cluster(cluster, tmp_path):
+    """``sensitivity sensitivity_hover_gust`` (a small design, short flights) through the
+    separate-process cluster, interrupted with SIGINT after the first part and resumed,
+    gives the indices of the same design on a LocalCluster, bit for bit."""
+    from orchestrator.cli import main
+    from sensitivity_fixtures import interrupt_after_first_part
+    options = ["--samples", "8", "--stop-time", "2", "--fmu-dir", str(FMU_DIR), "--quiet",
+               "--no-plots", "--batch-size", "1"]
+    local = tmp_path / "local"
+    assert main(["sensitivity", "sensitivity_hover_gust", "--out", str(local), "--workers", "2",
+                 *options]) == 0
+    name = "sensitivity_hover_gust_sensitivity"
+    reference = json.loads((local / name / "sensitivity.json").read_text())
+    assert reference["runs"] == 8 * (7 + 2)
+    assert reference["metrics"]["rms_vx_error"]["indices"] is not None
+    out = tmp_path / "remote"
+    command = ["sensitivity", "sensitivity_hover_gust", "--out", str(out), "--scheduler",
+               cluster.address, *options]
+    code, stderr, done = interrupt_after_first_part(command, out / name / "parts", tmp_path,
+                                                    _clean_env())
+    assert code == 130, stderr[-3000:]
+    assert "--resume" in stderr and "Traceback" not in stderr
+    assert 0 < len(done) < 72
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", *command, "--resume"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env=_clean_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    resumed = json.loads((out / name / "sensitivity.json").read_text())
+    assert resumed["metrics"] == reference["metrics"]
+    state = json.loads((out / name / "campaign.json").read_text())
+    assert [s["interrupted"] for s in state["sessions"]] == [True, False]
