@@ -19,6 +19,9 @@ Sections
   montecarlo Monte Carlo scale figures (bench/montecarlo_scale.py): runs/s on 1 and 2
             LocalCluster workers and a separate-process cluster, client memory, time to the
             first finished run
+  sensitivity sensitivity campaign figures (bench/sensitivity_scale.py): runs/s against
+            Monte Carlo's on the same 2-worker LocalCluster, cost of the SALib estimators for
+            about 10 000 runs
   export    our FMU export layer against pythonfmu 0.7's native library (same FMUs, same
             slaves, only binaries/linux64/*.so swapped): warm speed_profile run and the cost
             of one fmi2GetReal / fmi2SetReal, each in its own process, alternated
@@ -376,6 +379,12 @@ def bench_profile(repeat):
         print(f"  profile   {tt / total * 100:5.1f}% own  {Path(file).name}:{fn} ({nc} calls)")
 
 
+def bench_sensitivity(repeat):
+    """Sensitivity figures: bench/sensitivity_scale.py, which prints its own table."""
+    import sensitivity_scale
+    sensitivity_scale.main(["--repeat", str(min(repeat, 3))])
+
+
 def bench_montecarlo(repeat):
     """Monte Carlo scale figures: bench/montecarlo_scale.py, which prints its own table."""
     import montecarlo_scale
@@ -539,7 +548,8 @@ def bench_native(repeat):
 
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
-            "profile": bench_profile, "montecarlo": bench_montecarlo, "export": bench_export,
+            "profile": bench_profile, "montecarlo": bench_montecarlo,
+            "sensitivity": bench_sensitivity, "export": bench_export,
             "native": bench_native}
 
 
