@@ -218,3 +218,15 @@ def test_interrupted_and_resumed_campaign_gives_the_same_indices(sobol_run, tmp_
     campaign = json.loads((target / "campaign.json").read_text())
     assert len(campaign["sessions"]) == 2 and campaign["sessions"][0]["interrupted"]
     assert campaign["sessions"][1]["runs"] == 512 * 6 - len(done)
+
+
+def test_method_option_takes_its_own_default_samples(tmp_path, closed_form_fmu):  # noqa: F811
+    path = tmp_path / "gsa.toml"
+    path.write_text(closed_form_toml(closed_form_fmu, SOBOL + ishigami_parameters()))
+    scenario = load_scenario(path)
+    mds = prepare(scenario)[0]
+    assert parse_sensitivity(scenario, mds).samples == 512
+    plan = parse_sensitivity(scenario, mds, method="morris")
+    assert (plan.method, plan.samples, plan.runs()) == ("morris", 20, 20 * 5)
+    assert parse_sensitivity(scenario, mds, method="morris", samples=7).samples == 7
+    assert parse_sensitivity(scenario, mds, seed=9).seed == 9

@@ -74,7 +74,9 @@ class SensitivityPlan:
 
 def parse_sensitivity(scenario, model_descriptions, method=None, samples=None, seed=None):
     """Validate a scenario's ``[sensitivity]`` table against its FMUs; ``method``,
-    ``samples``, ``seed`` (command-line options, None: the table's) override it.
+    ``samples``, ``seed`` (command-line options, None: the table's) override it. The
+    table's ``samples`` belong to its ``method``: another ``method`` without ``samples``
+    takes that method's default (Sobol' 256, Morris 20).
 
     Raises
     ------
@@ -84,12 +86,17 @@ def parse_sensitivity(scenario, model_descriptions, method=None, samples=None, s
     check = Checker(scenario.label)
     doc = scenario.sensitivity or {}
     check.unknown_keys(doc, _TOP_KEYS, "sensitivity")
-    method = method or check.choice(doc, "method", METHODS, where="sensitivity",
-                                    default="sobol")
+    table_method = check.choice(doc, "method", METHODS, where="sensitivity", default="sobol")
+    table_samples = check.integer(doc, "samples", "sensitivity", minimum=2)
+    method = method or table_method
     if method not in METHODS:
         check.fail(f"--method = {method!r}: must be one of {', '.join(map(repr, METHODS))}")
-    n = samples if samples is not None else check.integer(
-        doc, "samples", "sensitivity", default=_DEFAULT_SAMPLES[method], minimum=2)
+    if samples is not None:
+        n = samples
+    elif table_samples is not None and method == table_method:
+        n = table_samples
+    else:                           # the table's samples are for its own method
+        n = _DEFAULT_SAMPLES[method]
     seed = check_seed(seed if seed is not None else
                       check.integer(doc, "seed", "sensitivity", default=0, minimum=0))
     levels = check.integer(doc, "levels", "sensitivity", default=4, minimum=2)
