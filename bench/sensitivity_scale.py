@@ -17,7 +17,6 @@ The 1-minute load average is printed with every figure: the machine is shared.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import statistics
 import sys

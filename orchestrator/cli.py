@@ -4,7 +4,8 @@
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
 still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130 a
-Monte Carlo or sensitivity campaign interrupted (Ctrl-C; what finished is on disk, ``--resume`` continues).
+Monte Carlo or sensitivity campaign interrupted (Ctrl-C; what finished is on disk,
+``--resume`` continues).
 ``package-controller`` and ``build`` are build tools: they use the project's packaging
 (``fwmav_fmu.slaves.packaging``, ``fwmav_fmu.builder``); the master itself knows only the
 contract.
@@ -96,8 +97,8 @@ def build_parser():
         epilog=f"Run '{_prog()} <command> --help' for a command's options. Docs: "
                "docs/orchestrator.md, docs/interface.md (the contract).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
-    for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package, _add_export, _add_list,
-                _add_plot, _add_build):
+    for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package,
+                _add_export, _add_list, _add_plot, _add_build):
         add(sub)
     return parser
 

@@ -10,6 +10,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from fwmav_fmu.params import load_model  # noqa: E402
+from sensitivity_fixtures import closed_form_fmu  # noqa: E402,F401  (a session fixture)
 
 
 def load_fixture_builder():

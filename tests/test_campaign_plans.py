@@ -13,7 +13,7 @@ from orchestrator.errors import ScenarioError
 from orchestrator.master import prepare
 from orchestrator.campaign import parse_montecarlo, sample
 from orchestrator.scenario import load_scenario
-from sensitivity_fixtures import closed_form_fmu, closed_form_toml  # noqa: F401
+from sensitivity_fixtures import closed_form_toml
 
 PACKAGE = Path(__file__).resolve().parents[1] / "orchestrator" / "campaign"
 
@@ -36,7 +36,7 @@ def _plan(tmp_path, fmu, plan_line=""):
     return path, parse_montecarlo(scenario, prepare(scenario)[0])
 
 
-def test_latin_hypercube_puts_one_run_in_every_bin(tmp_path, closed_form_fmu):  # noqa: F811
+def test_latin_hypercube_puts_one_run_in_every_bin(tmp_path, closed_form_fmu):
     _, plan = _plan(tmp_path, closed_form_fmu, 'plan = "lhs"')
     assert plan.plan == "lhs"
     x = sample(plan, 64)
@@ -50,7 +50,7 @@ def test_latin_hypercube_puts_one_run_in_every_bin(tmp_path, closed_form_fmu):  
     assert not np.array_equal(sample(plan, 64, seed=6), x)
 
 
-def test_sobol_plan_is_a_seeded_balanced_sequence(tmp_path, closed_form_fmu):  # noqa: F811
+def test_sobol_plan_is_a_seeded_balanced_sequence(tmp_path, closed_form_fmu):
     _, plan = _plan(tmp_path, closed_form_fmu, 'plan = "sobol"')
     x = sample(plan, 64)
     np.testing.assert_array_equal(sample(plan, 128)[:64], x)          # a prefix of one sequence
@@ -62,7 +62,7 @@ def test_sobol_plan_is_a_seeded_balanced_sequence(tmp_path, closed_form_fmu):  #
     assert not np.array_equal(sample(plan, 64, seed=6), x)
 
 
-def test_random_plan_is_unchanged_and_the_default(tmp_path, closed_form_fmu):  # noqa: F811
+def test_random_plan_is_unchanged_and_the_default(tmp_path, closed_form_fmu):
     _, plan = _plan(tmp_path, closed_form_fmu)
     assert plan.plan == "random"
     rng = np.random.Generator(np.random.PCG64(5))
@@ -70,7 +70,7 @@ def test_random_plan_is_unchanged_and_the_default(tmp_path, closed_form_fmu):  #
     np.testing.assert_array_equal(sample(plan, 1)[0], [u[0], -1.0 + 4.0 * u[1], 2.0 + 0.5 * z[2]])
 
 
-def test_bad_plan_names_the_field(tmp_path, closed_form_fmu):  # noqa: F811
+def test_bad_plan_names_the_field(tmp_path, closed_form_fmu):
     path = tmp_path / "mc.toml"
     path.write_text(closed_form_toml(closed_form_fmu, TABLE.format(plan='plan = "halton"')))
     scenario = load_scenario(path)
@@ -79,7 +79,7 @@ def test_bad_plan_names_the_field(tmp_path, closed_form_fmu):  # noqa: F811
         parse_montecarlo(scenario, prepare(scenario)[0])
 
 
-def test_plan_option_is_recorded_and_resume_keeps_it(tmp_path, closed_form_fmu,  # noqa: F811
+def test_plan_option_is_recorded_and_resume_keeps_it(tmp_path, closed_form_fmu,
                                                      capsys):
     path, plan = _plan(tmp_path, closed_form_fmu)
     out = tmp_path / "out"

@@ -15,7 +15,7 @@ from orchestrator.master import prepare
 from orchestrator.campaign.sensitivity import parse_sensitivity
 from orchestrator.scenario import load_scenario
 from sensitivity_fixtures import (ISHIGAMI_S1, ISHIGAMI_ST, LINEAR_COEFFICIENTS,
-                                  LINEAR_RANGES, closed_form_fmu, closed_form_toml,  # noqa: F401
+                                  LINEAR_RANGES, closed_form_toml,
                                   ishigami_parameters, linear_parameters)
 
 SOBOL = """[sensitivity]
@@ -38,7 +38,7 @@ def _run(tmp_path, fmu, table, *options):
 
 
 @pytest.fixture(scope="module")
-def sobol_run(tmp_path_factory, closed_form_fmu):   # noqa: F811
+def sobol_run(tmp_path_factory, closed_form_fmu): 
     return _run(tmp_path_factory.mktemp("sobol"), closed_form_fmu,
                 SOBOL + ishigami_parameters())
 
@@ -96,7 +96,7 @@ def test_sensitivity_outputs_tables_json_and_figures(sobol_run):
     assert campaign["method"] == "sobol" and campaign["samples"] == 512 and campaign["complete"]
 
 
-def test_morris_mu_star_of_a_linear_model_is_exact(tmp_path, closed_form_fmu):  # noqa: F811
+def test_morris_mu_star_of_a_linear_model_is_exact(tmp_path, closed_form_fmu):
     """y = sum a_i x_i, x_i uniform on [low_i, high_i]: every elementary effect (on the unit
     range) is a_i (high_i - low_i), so mu* = |a_i| (high_i - low_i), sigma = 0."""
     table = SOBOL.replace('"sobol"', '"morris"').replace("512", "12") + linear_parameters()
@@ -131,7 +131,7 @@ BAD = [
 
 
 @pytest.mark.parametrize("line,message", BAD)
-def test_bad_sensitivity_tables_name_the_field(tmp_path, closed_form_fmu, line,  # noqa: F811
+def test_bad_sensitivity_tables_name_the_field(tmp_path, closed_form_fmu, line,
                                                message):
     path = tmp_path / "bad.toml"
     path.write_text(closed_form_toml(closed_form_fmu, f"[sensitivity]\n{line}\n"
@@ -142,7 +142,7 @@ def test_bad_sensitivity_tables_name_the_field(tmp_path, closed_form_fmu, line, 
     assert message in str(err.value) and "bad.toml" in str(err.value)
 
 
-def test_morris_refuses_unbounded_and_a_single_parameter(tmp_path, closed_form_fmu):  # noqa: F811
+def test_morris_refuses_unbounded_and_a_single_parameter(tmp_path, closed_form_fmu):
     path = tmp_path / "bad.toml"
     path.write_text(closed_form_toml(closed_form_fmu, """[sensitivity]
 method = "morris"
@@ -162,7 +162,7 @@ method = "morris"
         parse_sensitivity(scenario, prepare(scenario)[0])
 
 
-def test_cli_errors_exit_2_without_traceback(tmp_path, closed_form_fmu, capsys):  # noqa: F811
+def test_cli_errors_exit_2_without_traceback(tmp_path, closed_form_fmu, capsys):
     path = tmp_path / "gsa.toml"
     path.write_text(closed_form_toml(closed_form_fmu, SOBOL + ishigami_parameters()))
     assert main(["sensitivity", str(path), "--samples", "48", "--out", str(tmp_path)]) == 2
@@ -174,7 +174,7 @@ def test_cli_errors_exit_2_without_traceback(tmp_path, closed_form_fmu, capsys):
 
 
 def test_normal_parameters_map_through_the_inverse_distribution(tmp_path,
-                                                                closed_form_fmu):  # noqa: F811
+                                                                closed_form_fmu):
     from orchestrator.campaign.sensitivity import sensitivity_design, unit_design
     path = tmp_path / "n.toml"
     path.write_text(closed_form_toml(closed_form_fmu, """[sensitivity]
@@ -194,7 +194,7 @@ samples = 256
 
 
 def test_interrupted_and_resumed_campaign_gives_the_same_indices(sobol_run, tmp_path,
-                                                                  closed_form_fmu):  # noqa: F811
+                                                                  closed_form_fmu):
     import os
 
     from sensitivity_fixtures import interrupt_after_first_part
@@ -220,7 +220,7 @@ def test_interrupted_and_resumed_campaign_gives_the_same_indices(sobol_run, tmp_
     assert campaign["sessions"][1]["runs"] == 512 * 6 - len(done)
 
 
-def test_method_option_takes_its_own_default_samples(tmp_path, closed_form_fmu):  # noqa: F811
+def test_method_option_takes_its_own_default_samples(tmp_path, closed_form_fmu):
     path = tmp_path / "gsa.toml"
     path.write_text(closed_form_toml(closed_form_fmu, SOBOL + ishigami_parameters()))
     scenario = load_scenario(path)

@@ -114,6 +114,11 @@ def check_cluster_options(workers, scheduler, client, batch_size):
         raise OrchestratorError(f"batch_size = {batch_size!r}: must be an integer >= 1")
 
 
+_TASK_PREFIX = {"montecarlo": "fwmav-mc", "sensitivity": "fwmav-sa"}
+"""How a campaign's dask task keys start (as the dashboard and ``client.processing()`` show
+them)."""
+
+
 class _Dispatcher:
     """Submits the batches, collects the rows into the store, keeps the progress bar."""
 
@@ -123,6 +128,7 @@ class _Dispatcher:
         self.inflight, self.lost, self.counts = {}, {}, {}
         self.task_failures, self.serial = 0, 0
         self.session = f"{bundle.token[:12]}-{_time.time_ns():x}"
+        self.key_prefix = _TASK_PREFIX.get(bundle.table, "fwmav-campaign")
         self.bar = None
         if progress is not False:
             from tqdm import tqdm
@@ -133,7 +139,7 @@ class _Dispatcher:
         self.serial += 1
         items = [(int(i), self.samples[i].tolist()) for i in batch]
         fut = self.client.submit(run_batch, self.bundle.plugin_name, items, pure=False,
-                                 key=f"fwmav-{self.session}-{self.serial}-{batch[0]}")
+                                 key=f"{self.key_prefix}-{self.session}-{self.serial}-{batch[0]}")
         self.inflight[fut] = batch
 
     def _count(self, status):

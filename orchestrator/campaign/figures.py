@@ -125,9 +125,9 @@ def _sobol_bars(result, analysis, metric, entry, path, note):
     ax.set_xticks(x, [column_label(result, n) for n in names], rotation=20, ha="right",
                   fontsize=8)
     ax.set_ylabel("Sobol' index [-] (share of the variance)")
-    ax.set_title(f"{result.scenario.name}, {column_label(result, metric)}: Sobol' indices, {entry['runs']} runs "
-                 f"(N = {analysis['samples']}), {analysis['confidence']:.0%} intervals",
-                 fontsize=9)
+    ax.set_title(f"{result.scenario.name}, {column_label(result, metric)}: Sobol' indices, "
+                 f"{entry['runs']} runs (N = {analysis['samples']}), "
+                 f"{analysis['confidence']:.0%} intervals", fontsize=9)
     ax.legend(fontsize=8)
     _finish(fig, note, path)
 
@@ -148,7 +148,7 @@ def _morris_plane(result, analysis, metric, entry, path, note):
     ax.set_ylabel(f"sigma [{unit}]" if unit else "sigma")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
-    ax.set_title(f"{result.scenario.name}, {column_label(result, metric)}: Morris, {analysis['samples']} "
-                 f"trajectories, {entry['runs']} runs", fontsize=9)
+    ax.set_title(f"{result.scenario.name}, {column_label(result, metric)}: Morris, "
+                 f"{analysis['samples']} trajectories, {entry['runs']} runs", fontsize=9)
     ax.legend(fontsize=7)
     _finish(fig, note, path)

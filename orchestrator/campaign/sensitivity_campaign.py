@@ -52,8 +52,8 @@ def run_sensitivity(scenario, method=None, samples=None, seed=None, workers=2, s
 
 def write_sensitivity(plan, result, out_dir, plots=True, notes=()):
     """Write ``<out_dir>/<name>_sensitivity/``: ``runs.parquet`` and ``runs.csv`` (the runs),
-    ``summary.json`` (as Monte Carlo's), ``sensitivity.json`` (:func:`.sensitivity.analyze`, with the
-    stand-in ``notes``) and, if ``plots``, one figure per metric with indices.
+    ``summary.json`` (as Monte Carlo's), ``sensitivity.json`` (:func:`.sensitivity.analyze`,
+    with the stand-in ``notes``) and, if ``plots``, one figure per metric with indices.
 
     Returns
     -------
