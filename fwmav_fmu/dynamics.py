@@ -117,6 +117,10 @@ def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
         y[I_PSI] = target
         t_now = t_end if last else t + (target - psi_start) / omega
         on_grid = (not last) or abs(psi_end - k * h_grid) <= GRID_TOLERANCE * h_grid
+        if last and on_grid:
+            # an end this close to grid point k is on it: psi is k h_grid exactly, so whoever
+            # reads psi (a controller's half-wingbeat clock) sees the crossing counted here
+            y[I_PSI] = k * h_grid
         if on_grid and k % half == 0 and n_cross < crossings.shape[0]:
             crossings[n_cross, 0] = t_now
             crossings[n_cross, 1] = target

@@ -75,8 +75,9 @@ class Plant:
         a shortened last step from the grid point before it, and that grid point's state is
         kept (``_anchor``). If the next call comes with the same controls and wind, it
         integrates on from the kept grid point, not from ``t_end``: a communication point
-        at which no input changes (a recording point) then leaves the trajectory exactly as
-        it was without it. Only a changed input starts the integration at ``t_end``.
+        at which no input changes (a recording point) then leaves the trajectory as it was
+        without it, to rounding (the kept grid time is a sum of steps: about 1e-13 measured).
+        Only a changed input starts the integration at ``t_end``.
         """
         f, phi0, alpha0 = self.controls.tolist()
         wind_x, wind_z = self.wind.tolist()
@@ -234,10 +235,11 @@ class Plant:
             a.copy() if isinstance(a, np.ndarray) else a for a in self._anchor)
         return (self.y.copy(), self.time, self.start_time, [h.copy() for h in self.history],
                 self.means.copy(), self.controls.copy(), self.wind.copy(), self._loads.copy(),
-                self._loads_valid, anchor)
+                self._loads_valid, anchor, self._crossings_flown)
 
     def set_state(self, state):
-        y, self.time, self.start_time, history, means, controls, wind, loads, valid, anchor = state
+        (y, self.time, self.start_time, history, means, controls, wind, loads, valid, anchor,
+         self._crossings_flown) = state
         self.y, self.history, self.means = y.copy(), [h.copy() for h in history], means.copy()
         self.controls, self.wind = controls.copy(), wind.copy()
         self._loads, self._loads_valid = loads.copy(), valid

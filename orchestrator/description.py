@@ -5,10 +5,10 @@ names; the FMI calls of an FMI 3.0 instance (``fmu.py``) use the FMI 3.0 names a
 
 __all__ = ["fmi_major", "read_description"]
 
-_FMI3_TYPES = {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer",
-               "Int8": "Integer", "Int16": "Integer", "UInt8": "Integer", "UInt16": "Integer",
-               "UInt32": "Integer", "UInt64": "Integer"}
-"""FMI 3.0 type -> the FMI 2.0 name the orchestrator uses."""
+_FMI3_TYPES = {"Float64": "Real", "Int32": "Integer"}
+"""FMI 3.0 type -> the FMI 2.0 name the orchestrator uses: the types of the same width (a
+Float32 or an Int64 keeps its own name, and the orchestrator reads and writes it with its own
+FMI 3.0 call, ``fmu.FmuInstance.get`` / ``set``)."""
 
 
 def fmi_major(model_description):

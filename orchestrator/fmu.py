@@ -246,9 +246,10 @@ class FmuInstance:
         vr = [var.valueReference]
         if self.fmi3:
             setter = {"Real": "setFloat64", "Integer": "setInt32", "Enumeration": "setInt64",
-                      "Boolean": "setBoolean"}.get(var.type, "setString")
-            convert = {"setFloat64": float, "setInt32": int, "setInt64": int,
-                       "setBoolean": bool}.get(setter, str)
+                      }.get(var.type, f"set{var.type}")     # setFloat32, setInt64, setString ...
+            kind = var.type.rstrip("0123456789")                  # Float32 -> Float
+            convert = {"Real": float, "Float": float, "Integer": int, "Int": int, "UInt": int,
+                       "Enumeration": int, "Boolean": bool}.get(kind, str)
             self.call(setter, vr, [convert(value)])
         elif var.type == "Real":
             self.call("setReal", vr, [float(value)])
@@ -265,7 +266,7 @@ class FmuInstance:
         vr = [var.valueReference]
         if self.fmi3:
             getter = {"Real": "getFloat64", "Integer": "getInt32", "Enumeration": "getInt64",
-                      "Boolean": "getBoolean"}[var.type]
+                      }.get(var.type, f"get{var.type}")     # getFloat32, getInt64, getBoolean
         else:
             getter = {"Real": "getReal", "Integer": "getInteger", "Enumeration": "getInteger",
                       "Boolean": "getBoolean"}[var.type]

@@ -23,7 +23,7 @@ next H is computed with the f the plant will fly.
 
 ``record_step`` (event stepping only) adds communication points on a fixed grid
 t0 + k record_step, so the instantaneous outputs are recorded within the wingbeat (the
-paper's Fig. 6). The controller still acts at its half-wingbeat events, at the very instants
+paper's Fig. 6). The controller still acts at its half-wingbeat events, at the instants (to an ulp)
 it would without ``record_step``: an event step's end is computed where the step starts, and
 the grid points cut into it end where it would have (nothing between them changes psi's
 rate: f changes only at the controller's updates).
@@ -192,6 +192,8 @@ class StepPolicy:
             end = sc.stop_time
         plant = next(inst for inst in order if inst.role == "plant")
         event, reached = plant.do_step_events(t, end - t)
+        if reached >= t + (end - t):
+            reached = end               # not t + (end - t), which may miss end by an ulp
         for inst in order:
             if inst is not plant:
                 inst.do_step(t, reached - t)

@@ -386,3 +386,56 @@ def test_orchestrator_fmi3_run_is_the_limit_of_fmi2_event_stepping_as_the_slack_
     chi_far = max(abs(m2[k] - m3[k]) for k in keys if "deg" in k)
     chi_near = max(abs(m2s[k] - m3[k]) for k in keys if "deg" in k)
     assert chi_near < chi_far / 5 and chi_near < 1e-4
+
+
+def _first_crossing_time(path):
+    inst = Fmu3(path, events=True, name="probe0")
+    try:
+        inst.init()
+        inst.raw("fmi3EnterStepMode")
+        status, event, early, last = inst.step(0.0, 0.05)
+        assert (status, event, early) == (OK, True, True)
+        return last
+    finally:
+        inst.close()
+
+
+def test_an_early_return_is_reported_when_the_host_is_a_little_ahead_of_the_fmu():
+    """A host whose communication point is within the tolerance ahead of the FMU's time
+    (here 9e-10 s) with the crossing in between: the step returns early at the crossing, not
+    as a full step whose outputs would be the crossing's."""
+    path = fmu3("FwmavPlant")
+    tc = _first_crossing_time(path)
+    inst = Fmu3(path, events=True)
+    try:
+        inst.init()
+        inst.raw("fmi3EnterStepMode")
+        status, event, early, last = inst.step(0.0, tc - 5e-10)
+        assert (status, event, early) == (OK, False, False)
+        status, event, early, last = inst.step(last + 9e-10, 0.01)
+        assert (status, event, early) == (OK, True, True)
+        assert last == pytest.approx(tc, abs=1e-15)
+        assert inst.get("psi")[0] == pytest.approx(math.pi, rel=1e-12)
+    finally:
+        inst.close()
+
+
+def test_a_step_ending_within_the_grid_tolerance_below_a_crossing_counts_it_for_plant_and_controller():
+    """A step that ends 4e-13 s before psi = pi is on the grid point (the plant's tolerance):
+    the plant counts the crossing and hands over psi on it, and the controllers' clock sees
+    the crossing too (one half wingbeat, not none)."""
+    from fwmav_fmu.control_law import HalfWingbeatClock
+    path = fmu3("FwmavPlant")
+    tc = _first_crossing_time(path)
+    inst = Fmu3(path, events=True)
+    try:
+        inst.init()
+        inst.raw("fmi3EnterStepMode")
+        status, event, early, last = inst.step(0.0, tc - 4e-13)
+        assert (status, event) == (OK, True)
+        psi = inst.get("psi")[0]
+        clock = HalfWingbeatClock()
+        clock._start_clock(0.0, 0.0)
+        assert clock._half(psi) == 1
+    finally:
+        inst.close()

@@ -1,7 +1,7 @@
 """The Python half of the FMUs' export layer (the C half: ``fmi2_functions.c`` over the core
 in ``instance.c``, ``model.c`` and ``python_runtime.c``).
 
-Shipped in every FMU's resources as ``fwmav_fmi2_bridge.py`` and loaded by the C layer under
+Shipped in every FMU's resources as ``fwmav_bridge.py`` and loaded by the C layer under
 a module name of its own binary (never put into ``sys.modules``). One :class:`Instance` per
 ``fmi2Instantiate``: it creates the pythonfmu slave (the deepest ``Fmi2Slave`` subclass of the
 script named in ``resources/slavemodule.txt``), forwards each FMI call to it and turns the

@@ -277,9 +277,11 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                tolerance);
         return fmi3Error;
     }
+    /* the slave steps from where it is (the host's t may differ by the tolerance), so an
+     * early return is measured from there too */
     int event = 0;
     double reached = t + h;
-    int status = fw_do_step3(inst, t, h, &event, &reached);
+    int status = fw_do_step3(inst, now, t + h - now, &event, &reached);
     if (status >= fmi3Error) return (fmi3Status)status;
     *earlyReturn = reached < t + h;
     *lastSuccessfulTime = reached;

@@ -7,9 +7,10 @@
  *   model.c           the FMU's variable table (resources/fwmav_model.txt), read once per
  *                     binary: value references, types, causality, variability, the GUID
  *   instance.c        one instance: its state machine, its log, its value cache, and the
- *                     calls into the Python bridge (fmi2_bridge.py)
+ *                     calls into the Python bridge (bridge.py)
+ *   checks.c          the argument checks both API files make
  *   fmi2_functions.c  the FMI 2.0 Co-Simulation API: argument and state checks, then the core
- * A second FMI version would be a second API file over the same core.
+ *   fmi3_functions.c  the FMI 3.0 Co-Simulation API (early return, Event Mode), the same way
  */
 #ifndef FWMAV_EXPORT_H
 #define FWMAV_EXPORT_H

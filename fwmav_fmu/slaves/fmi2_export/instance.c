@@ -734,7 +734,15 @@ int fw_do_step3(Instance *inst, double t, double h, int *event, double *reached)
         return status;
     }
     /* the slave may stop only inside the step, and only when the host allows it */
-    if (inst->fmi3.early_return_allowed && tail[0] > t && tail[0] < t + h) *reached = tail[0];
+    if (tail[0] != t + h) {
+        if (!inst->fmi3.early_return_allowed || !(tail[0] > t && tail[0] < t + h)) {
+            fw_log(inst, ERROR, "fmi3DoStep: the slave stopped at %.17g s, outside the step "
+                   "(%.17g, %.17g] or without earlyReturnAllowed", tail[0], t, t + h);
+            inst->state = S_ERROR;
+            return ERROR;
+        }
+        *reached = tail[0];
+    }
     *event = tail[1] != 0.0;
     inst->time = *reached;
     return status;
