@@ -309,10 +309,12 @@ def _add_check(sub):
 
 def _add_package(sub):
     pkg = sub.add_parser(
-        "package-controller", help="package a pythonfmu script as an FMU with the contract's "
-                                   "units, and check it",
+        "package-controller", help="package a pythonfmu (or pythonfmu3) script as an FMU with "
+                                   "the contract's units, and check it",
         description="Build an FMI 2.0 Co-Simulation FMU from a pythonfmu slave script (as "
-                    "'pythonfmu build' does), then complete its modelDescription.xml the way "
+                    "'pythonfmu build' does), or an FMI 3.0 one from a pythonfmu3 Fmi3Slave "
+                    "script (Event Mode if it defines update_discrete_states, where it acts at "
+                    "the plant's crossing events), then complete its modelDescription.xml the way "
                     "the project's own FMUs are completed: the contract's units on every "
                     "contract variable (pythonfmu's Real() takes none), unit definitions, "
                     "ModelStructure, a default experiment. Then check it against the role's "

@@ -439,3 +439,112 @@ def test_a_step_ending_within_the_grid_tolerance_below_a_crossing_counts_it_for_
         assert clock._half(psi) == 1
     finally:
         inst.close()
+
+
+# ---- a user's own FMI 3.0 controller ------------------------------------------------------
+
+USER_CONTROLLER3 = '''
+import json
+import math
+from pathlib import Path
+
+from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64
+
+INPUTS = ("vx_ref", "u_mean", "w_mean", "q_mean", "chi_mean", "vx_mean", "vz_mean", "psi")
+OUTPUTS = ("f", "phi0", "alpha0", "chi_ref")
+
+
+class HoldTrim3(Fmi3Slave):
+    """Holds the hover trim; counts its updates (one per half wingbeat, in Event Mode)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        trim = json.loads((Path(self.resources) / "trim.json").read_text())
+        self.time = 0.0
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
+        for name in INPUTS:
+            setattr(self, name, 0.0)
+            self.register_variable(Float64(name, causality=Fmi3Causality.input,
+                                           variability=Fmi3Variability.continuous, start=0.0))
+        self.f, self.phi0, self.alpha0 = trim["f"], trim["phi0"], trim["alpha0"]
+        self.chi_ref = math.radians(70.0)
+        for name in OUTPUTS:
+            self.register_variable(Float64(name, causality=Fmi3Causality.output,
+                                           variability=Fmi3Variability.continuous))
+        self.updates = 0.0
+        self.register_variable(Float64("updates", causality=Fmi3Causality.output,
+                                       variability=Fmi3Variability.discrete))
+        self.last_half = 0
+
+    def do_step(self, current_time, step_size):
+        self.time = current_time + step_size
+        return True
+{update}
+'''
+
+UPDATE = '''
+    def update_discrete_states(self):
+        half = math.floor(self.psi / math.pi + 1e-11)
+        if half > self.last_half:
+            self.last_half = half
+            self.updates += 1
+            self.chi_ref = math.radians(70.0 - 20.0 * self.vx_ref)
+'''
+
+
+def _package_user_controller(tmp_path, with_events):
+    from fwmav_fmu.slaves.packaging import package_script
+    schedule = json.loads((ROOT / "fmus" / "design" / "gain_schedule.json").read_text())
+    hover = min(schedule["points"], key=lambda p: abs(p["speed"]))
+    (tmp_path / "trim.json").write_text(json.dumps(hover["trim"]))
+    script = tmp_path / "HoldTrim3.py"
+    script.write_text(USER_CONTROLLER3.format(update=UPDATE if with_events else ""))
+    return package_script(script, tmp_path / "out", project_files=[tmp_path / "trim.json"])
+
+
+def test_a_users_fmi3_controller_is_packaged_with_our_layer_and_acts_in_event_mode(tmp_path):
+    """package-controller on a pythonfmu3 Fmi3Slave script: an FMI 3.0 FMU with our native
+    layer, the contract's units, Event Mode (it defines update_discrete_states); flown in
+    place of the controller with early return, it acts once a half wingbeat."""
+    from fmpy import read_model_description
+    from orchestrator.contract import check_fmu
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import load_scenario, with_overrides
+    fmu3("FwmavPlant")
+    fmu = _package_user_controller(tmp_path, with_events=True)
+    md = read_model_description(str(fmu))
+    assert md.fmiVersion == "3.0" and md.coSimulation.hasEventMode
+    import zipfile
+    names = zipfile.ZipFile(fmu).namelist()
+    assert "binaries/x86_64-linux/HoldTrim3.so" in names and not any(n.startswith("sources/") for n in names)
+    assert not [p for p in check_fmu(fmu, "controller") if p.severity == "error"]
+    import dataclasses
+    sc = with_overrides(load_scenario("hover_disturbed", fmu={"controller": str(fmu)}),
+                        fmi_version=3, stop_time=1.0)
+    sc = dataclasses.replace(sc, outputs=["plant.psi", "controller.updates"])
+    result = run_scenario(sc)
+    assert result.status in ("completed", "diverged"), result.message
+    half_wingbeats = math.floor(result.column("plant.psi")[-1] / math.pi)
+    assert result.n_steps == half_wingbeats + 1            # one point a half wingbeat, then the stop
+    # the row at crossing k is taken before its Event Mode update: k - 1 updates; at the
+    # stop, every crossing's
+    updates = result.column("controller.updates")
+    assert np.array_equal(updates[1:-1], np.arange(half_wingbeats))
+    assert updates[-1] == half_wingbeats
+
+
+def test_a_users_fmi3_controller_without_event_mode_is_refused_for_event_stepping(tmp_path):
+    from fmpy import read_model_description
+    from orchestrator.errors import ScenarioError
+    from orchestrator.master import prepare, run_scenario
+    from orchestrator.scenario import load_scenario, with_overrides
+    fmu3("FwmavPlant")
+    fmu = _package_user_controller(tmp_path, with_events=False)
+    assert not read_model_description(str(fmu)).coSimulation.hasEventMode
+    sc = with_overrides(load_scenario("hover_disturbed", fmu={"controller": str(fmu)}),
+                        fmi_version=3, stop_time=0.2)
+    with pytest.raises(ScenarioError, match="has no Event Mode"):
+        prepare(sc)
+    fixed = with_overrides(sc, stepping="fixed", step=1e-3)
+    assert run_scenario(fixed).status == "completed"

@@ -325,7 +325,7 @@ def _set_range3(element):
 
 
 def complete_model_description3(fmu: Path, structure, stop_time: float, step: float,
-                                ranges=False, note=None):
+                                ranges=False, note=None, event_mode=True):
     """The FMI 3.0 counterpart of :func:`complete_model_description` (pythonfmu3's
     modelDescription): units on the Float64 variables and their definitions, the
     ModelStructure with dependencies (value references), a DefaultExperiment, Event Mode
@@ -338,7 +338,7 @@ def complete_model_description3(fmu: Path, structure, stop_time: float, step: fl
     if note and note not in root.get("description", ""):
         root.set("description", f"{root.get('description', '')}; {note}".lstrip("; "))
     cosim = root.find("CoSimulation")
-    cosim.set("hasEventMode", "true")
+    cosim.set("hasEventMode", "true" if event_mode else "false")
     cosim.set("canHandleVariableCommunicationStepSize", "true")
     if root.get("modelName") in RETURNS_EARLY:
         cosim.set("mightReturnEarlyFromDoStep", "true")
@@ -407,16 +407,30 @@ ROLE_STRUCTURE = {"plant": _plant_structure, "controller": _no_feedthrough,
 """The ModelStructure each contract role gets (outputs depend on no input)."""
 
 
-def add_contract_units(fmu, role="controller", stop_time=18.0, step=1e-3):
-    """Complete a pythonfmu-built FMU's modelDescription for a contract role, the way the
-    project's own FMUs are completed (:func:`complete_model_description`): the contract's
-    unit on every variable named in :mod:`interface`, unit definitions, ModelStructure, a
-    default experiment. Pure Python on the zip; returns the FMU's path."""
+def add_contract_units(fmu, role="controller", stop_time=18.0, step=1e-3, event_mode=None):
+    """Complete a pythonfmu- or pythonfmu3-built FMU's modelDescription for a contract role,
+    the way the project's own FMUs are completed (:func:`complete_model_description`, FMI 3.0:
+    :func:`complete_model_description3`): the contract's unit on every variable named in
+    :mod:`interface`, unit definitions, ModelStructure, a default experiment. ``event_mode``
+    (FMI 3.0): declare Event Mode (the slave acts in ``update_discrete_states``). Pure
+    Python on the zip; returns the FMU's path."""
     if role not in ROLE_STRUCTURE:
         raise PackagingError(f"role {role!r}: must be one of {', '.join(ROLE_STRUCTURE)}")
     fmu = Path(fmu)
-    complete_model_description(fmu, ROLE_STRUCTURE[role], stop_time, step)
+    with zipfile.ZipFile(fmu) as zin:
+        version = ET.fromstring(zin.read("modelDescription.xml")).get("fmiVersion", "2.0")
+    if version.startswith("3"):
+        complete_model_description3(fmu, ROLE_STRUCTURE[role], stop_time, step,
+                                    event_mode=bool(event_mode))
+    else:
+        complete_model_description(fmu, ROLE_STRUCTURE[role], stop_time, step)
     return fmu
+
+
+def script_fmi_version(text):
+    """3 if a slave script's classes derive from pythonfmu3's ``Fmi3Slave``, else 2."""
+    import re
+    return 3 if re.search(r"\bFmi3Slave\b", text) else 2
 
 
 PROJECT_FILE_HINT = (
@@ -431,7 +445,9 @@ def package_script(script, dest=".", role="controller", project_files=()):
 
     Parameters
     ----------
-    script : path of the ``.py`` file with one ``Fmi2Slave`` subclass
+    script : path of the ``.py`` file with one ``Fmi2Slave`` subclass (an FMI 2.0 FMU) or
+        one pythonfmu3 ``Fmi3Slave`` subclass (an FMI 3.0 FMU; Event Mode if it defines
+        ``update_discrete_states``)
     dest : folder the ``.fmu`` goes to (created if needed)
     role : the contract role: ``controller`` (default), ``plant`` or ``reference``
     project_files : files or folders the script needs at run time (put in ``resources/``)
@@ -440,11 +456,16 @@ def package_script(script, dest=".", role="controller", project_files=()):
     -------
     pathlib.Path of the written FMU
     """
-    from pythonfmu.builder import FmuBuilder
     script = Path(script)
     if not script.is_file() or script.suffix != ".py":
         raise PackagingError(f"{script}: no such Python script (a .py file with one "
-                             "pythonfmu Fmi2Slave subclass)")
+                             "pythonfmu Fmi2Slave or pythonfmu3 Fmi3Slave subclass)")
+    text = script.read_text()
+    version = script_fmi_version(text)
+    if version == 3:
+        from pythonfmu3.builder import FmuBuilder
+    else:
+        from pythonfmu.builder import FmuBuilder
     if role not in ROLE_STRUCTURE:
         raise PackagingError(f"role {role!r}: must be one of {', '.join(ROLE_STRUCTURE)}")
     files = [Path(f) for f in project_files]
@@ -456,9 +477,11 @@ def package_script(script, dest=".", role="controller", project_files=()):
                                         project_files=[f.resolve() for f in files]))
     except Exception as exc:  # pythonfmu raises plain exceptions (and runs the script)
         hint = PROJECT_FILE_HINT if isinstance(exc, FileNotFoundError) else ""
-        raise PackagingError(f"{script}: pythonfmu could not build it: "
-                             f"{type(exc).__name__}: {exc}{hint}") from exc
-    add_contract_units(fmu, role)
+        raise PackagingError(f"{script}: {'pythonfmu3' if version == 3 else 'pythonfmu'} "
+                             f"could not build it: {type(exc).__name__}: {exc}{hint}") from exc
+    # FMI 3.0: Event Mode only where the slave acts in it (else a host that uses it would
+    # see the slave's update one step late)
+    add_contract_units(fmu, role, event_mode="def update_discrete_states" in text)
     try:
         install_export_layer(fmu)       # the project's export layer replaces pythonfmu's
     except fmi2_export.ExportBuildError as exc:

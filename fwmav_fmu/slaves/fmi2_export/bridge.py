@@ -255,8 +255,9 @@ class Instance:
         return reals + _TAIL.pack(t + h if end is None else float(end), 1.0 if event else 0.0)
 
     def update_discrete_states(self):
-        """fmi3UpdateDiscreteStates: the slave's Event Mode."""
-        return self._status("fmi3UpdateDiscreteStates", self.slave.update_discrete_states)
+        """fmi3UpdateDiscreteStates: the slave's Event Mode (nothing if it has none)."""
+        update = getattr(self.slave, "update_discrete_states", None)
+        return OK if update is None else self._status("fmi3UpdateDiscreteStates", update)
 
     # ---- FMI calls (each returns an int status, or bytes / None)
     def set_debug_logging(self, on, categories):
