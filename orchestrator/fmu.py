@@ -314,14 +314,27 @@ class FmuInstance:
 
     def handle_event(self):
         """FMI 3.0 Event Mode at an event: enter it, update the discrete states until they
-        settle, back to Step Mode (an FMU without Event Mode is left as it is)."""
+        settle, back to Step Mode (raw calls: the hot path of event stepping, once a half
+        wingbeat per FMU)."""
         if not self.events:
             return
-        self.call("enterEventMode")
+        dll, c = self.slave.dll, self.slave.component
+        flags = getattr(self, "_update_flags", None)
+        if flags is None:
+            from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+            values = [fmi3Boolean() for _ in range(5)] + [fmi3Float64()]
+            flags = self._update_flags = (values[0], [byref(v) for v in values])
+        self._raw("fmi3EnterEventMode", dll.fmi3EnterEventMode(c))
         for _ in range(100):
-            if not self.call("updateDiscreteStates")[0]:
+            self._raw("fmi3UpdateDiscreteStates", dll.fmi3UpdateDiscreteStates(c, *flags[1]))
+            if not flags[0].value:          # discreteStatesNeedUpdate
                 break
-        self.call("enterStepMode")
+        self._raw("fmi3EnterStepMode", dll.fmi3EnterStepMode(c))
+
+    def _raw(self, what, status):
+        if status > 1:
+            self.failed = True
+            raise FmuCallError(self, f"{what} returned status {status} ({status_label(status)})")
 
     def step_error(self, t, exc):
         """The :class:`FmuStepError` for a failure ``exc`` of this instance at ``t``."""

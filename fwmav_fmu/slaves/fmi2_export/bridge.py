@@ -255,9 +255,12 @@ class Instance:
         return reals + _TAIL.pack(t + h if end is None else float(end), 1.0 if event else 0.0)
 
     def update_discrete_states(self):
-        """fmi3UpdateDiscreteStates: the slave's Event Mode (nothing if it has none)."""
+        """fmi3UpdateDiscreteStates: the slave's Event Mode (nothing if it has none), then all
+        Reals packed as after a step (None if it failed, the reason queued)."""
         update = getattr(self.slave, "update_discrete_states", None)
-        return OK if update is None else self._status("fmi3UpdateDiscreteStates", update)
+        if update is not None and self._status("fmi3UpdateDiscreteStates", update) >= ERROR:
+            return None
+        return self.get_reals()
 
     # ---- FMI calls (each returns an int status, or bytes / None)
     def set_debug_logging(self, on, categories):

@@ -654,7 +654,12 @@ int fw_update_discrete_states(Instance *inst)
     if (inst->no_slave) return refuse_without_slave(inst, "fmi3UpdateDiscreteStates");
     int status = ERROR;
     WITH_GIL(inst, "fmi3UpdateDiscreteStates", {
-        status = call(inst, method.update_discrete_states, NULL, NULL, NULL, "fmi3UpdateDiscreteStates");
+        /* the values set since the last call first; the update answers all Reals */
+        status = flush(inst);
+        if (status < ERROR)
+            status = max_status(status, take_reals(inst, py.PyObject_CallMethodObjArgs(
+                                        inst->bridge, method.update_discrete_states, NULL),
+                                    "fmi3UpdateDiscreteStates"));
     });
     if (status >= ERROR) inst->state = S_ERROR;
     return status;
