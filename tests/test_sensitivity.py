@@ -142,6 +142,16 @@ def test_bad_sensitivity_tables_name_the_field(tmp_path, closed_form_fmu, line,
     assert message in str(err.value) and "bad.toml" in str(err.value)
 
 
+def test_a_bad_samples_option_is_named_as_the_option(tmp_path, closed_form_fmu):
+    path = tmp_path / "good.toml"
+    path.write_text(closed_form_toml(closed_form_fmu, "[sensitivity]\n"
+                                     "[sensitivity.parameters]\n" + ishigami_parameters()))
+    scenario = load_scenario(path)
+    with pytest.raises(ScenarioError, match="--samples = 100: Sobol' base samples must be a "
+                                            "power of 2"):
+        parse_sensitivity(scenario, prepare(scenario)[0], samples=100)
+
+
 def test_morris_refuses_unbounded_and_a_single_parameter(tmp_path, closed_form_fmu):
     path = tmp_path / "bad.toml"
     path.write_text(closed_form_toml(closed_form_fmu, """[sensitivity]

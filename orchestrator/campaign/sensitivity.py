@@ -104,12 +104,15 @@ def parse_sensitivity(scenario, model_descriptions, method=None, samples=None, s
     confidence = check.number(doc, "confidence", "sensitivity", default=0.95)
     parameters = parse_parameters(check, scenario, model_descriptions, doc, "sensitivity")
     outputs = parse_outputs(check, scenario, model_descriptions, doc, "sensitivity")
-    _check_design(check, method, n, levels, confidence, parameters)
+    _check_design(check, method, n, levels, confidence, parameters,
+                  samples_name="--samples" if samples is not None else "sensitivity.samples")
     return SensitivityPlan(method, n, seed, levels, bootstrap, confidence, parameters, outputs)
 
 
-def _check_design(check, method, n, levels, confidence, parameters):
-    """The checks that depend on the method."""
+def _check_design(check, method, n, levels, confidence, parameters,
+                  samples_name="sensitivity.samples"):
+    """The checks that depend on the method (``samples_name``: how the sample size was
+    given, the table's key or the command-line option)."""
     if len(parameters) < 2:
         check.fail(f"sensitivity.parameters: {len(parameters)} parameter(s); a sensitivity "
                    "analysis ranks at least 2 ('role.variable' = { dist = ..., ... })")
@@ -117,7 +120,7 @@ def _check_design(check, method, n, levels, confidence, parameters):
         check.fail(f"sensitivity.confidence = {confidence!r}: must be in (0, 1), e.g. 0.95")
     if method == "sobol" and (n < 2 or n & (n - 1)):
         below = 1 << max(1, n.bit_length() - 1)
-        check.fail(f"sensitivity.samples = {n!r}: Sobol' base samples must be a power of 2 "
+        check.fail(f"{samples_name} = {n!r}: Sobol' base samples must be a power of 2 "
                    f"(the Sobol' sequence's balance), e.g. {below} or {2 * below}")
     if method == "morris":
         if levels % 2:
