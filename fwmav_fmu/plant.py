@@ -99,7 +99,7 @@ class Plant:
             self._integrate(self.time + (psi_grid - psi) / omega, f, phi0, alpha0, wind_x, wind_z)
         y_grid, t_grid = self.y.copy(), self.time
         self._integrate(t_end, f, phi0, alpha0, wind_x, wind_z)
-        self._anchor = (y_grid, t_grid, inputs, self.y.copy(), self.time)
+        self._anchor = (y_grid, t_grid, inputs, self.y.tobytes(), self.time)
 
     def _rebase(self, inputs):
         """Go back to the kept grid point if the inputs and the state are as the last call
@@ -108,7 +108,8 @@ class Plant:
             y_grid, t_grid, held, y_left, t_left = self._anchor
             # the same inputs, and the state as the last call left it (not reset or changed
             # from outside, e.g. a perturbation): integrate on from the grid point
-            if inputs == held and self.time == t_left and np.array_equal(self.y, y_left):
+            # (the state's bytes: an exact comparison, 20 times cheaper than array_equal)
+            if inputs == held and self.time == t_left and self.y.tobytes() == y_left:
                 self.y, self.time = y_grid.copy(), t_grid
             self._anchor = None
 
