@@ -188,17 +188,21 @@ class FmuInstance:
         else:
             self.call("enterInitializationMode")
 
-    def _instantiate(self):
-        if self.fmi3:
-            return self._instantiate3()
+    def _load(self, slave_class):
+        """fmpy's slave of this FMU (its binary loaded), or FmuCallError."""
         md = self.md
         try:
-            self.slave = FMU2Slave(guid=md.guid, unzipDirectory=extracted(self.path),
-                                   modelIdentifier=md.coSimulation.modelIdentifier,
-                                   instanceName=self.role)
+            self.slave = slave_class(guid=md.guid, unzipDirectory=extracted(self.path),
+                                     modelIdentifier=md.coSimulation.modelIdentifier,
+                                     instanceName=self.role)
         except Exception as exc:
             self.failed = True
             raise FmuCallError(self, f"cannot load the FMU's binary: {exc}") from exc
+
+    def _instantiate(self):
+        if self.fmi3:
+            return self._instantiate3()
+        self._load(FMU2Slave)
         callbacks = fmi2CallbackFunctions()
         _LOG_ROUTES[self.role] = self
         callbacks.logger = _LOG_ROUTER
@@ -224,14 +228,7 @@ class FmuInstance:
 
     def _instantiate3(self):
         from fmpy.fmi3 import FMU3Slave
-        md = self.md
-        try:
-            self.slave = FMU3Slave(guid=md.guid, unzipDirectory=extracted(self.path),
-                                   modelIdentifier=md.coSimulation.modelIdentifier,
-                                   instanceName=self.role)
-        except Exception as exc:
-            self.failed = True
-            raise FmuCallError(self, f"cannot load the FMU's binary: {exc}") from exc
+        self._load(FMU3Slave)
         log = self.log
 
         def log_message(env, status, category, message):

@@ -244,6 +244,26 @@ def _set_range(sv):
     element.set("max", fmt(bounds[1]))
 
 
+def _units_and_experiment(root, cosim, model_variables, used_units, stop_time, step):
+    """Replace the modelDescription's UnitDefinitions (``used_units`` with their SI base-unit
+    exponents), DefaultExperiment and ModelStructure (the caller writes the new one), in the
+    schema's order (both versions): CoSimulation, UnitDefinitions, TypeDefinitions,
+    LogCategories, DefaultExperiment, ModelVariables, ModelStructure."""
+    for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + \
+            root.findall("ModelStructure"):
+        root.remove(old)
+    units = ET.Element("UnitDefinitions")
+    for unit in used_units:
+        u = ET.SubElement(units, "Unit", name=unit)
+        exps = interface.UNITS[unit]
+        if exps:
+            ET.SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
+    root.insert(list(root).index(cosim) + 1, units)
+    root.insert(list(root).index(model_variables),
+                ET.Element("DefaultExperiment", startTime="0.0", stopTime=repr(stop_time),
+                           stepSize=repr(step)))
+
+
 def complete_model_description(fmu: Path, structure, stop_time: float, step: float,
                                ranges=False, note=None):
     """Rewrite ``modelDescription.xml`` inside ``fmu`` with units, ModelStructure and a
@@ -271,22 +291,8 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
             sv.set("initial", "calculated") if sv.get("initial") is None else None
         if ranges:
             _set_range(sv)
-    # UnitDefinitions must come before ModelVariables (after CoSimulation / LogCategories)
-    for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + \
-            root.findall("ModelStructure"):
-        root.remove(old)
-    units = ET.Element("UnitDefinitions")
-    for unit in used_units:
-        u = ET.SubElement(units, "Unit", name=unit)
-        exps = interface.UNITS[unit]
-        if exps:
-            ET.SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
-    # schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories,
-    # DefaultExperiment, VendorAnnotations, ModelVariables, ModelStructure
-    root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
-    root.insert(list(root).index(model_variables),
-                ET.Element("DefaultExperiment", startTime="0.0", stopTime=repr(stop_time),
-                           stepSize=repr(step)))
+    _units_and_experiment(root, root.find("CoSimulation"), model_variables, used_units,
+                          stop_time, step)
     spec = structure(indexed)
     ms = ET.SubElement(root, "ModelStructure")
     outputs = ET.SubElement(ms, "Outputs")
@@ -357,21 +363,7 @@ def complete_model_description3(fmu: Path, structure, stop_time: float, step: fl
             element.set("initial", "calculated")
         if ranges:
             _set_range3(element)
-    for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + \
-            root.findall("ModelStructure"):
-        root.remove(old)
-    units = ET.Element("UnitDefinitions")
-    for unit in used_units:
-        u = ET.SubElement(units, "Unit", name=unit)
-        exps = interface.UNITS[unit]
-        if exps:
-            ET.SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
-    # schema order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories,
-    # DefaultExperiment, ModelVariables, ModelStructure
-    root.insert(list(root).index(cosim) + 1, units)
-    root.insert(list(root).index(model_variables),
-                ET.Element("DefaultExperiment", startTime="0.0", stopTime=repr(stop_time),
-                           stepSize=repr(step)))
+    _units_and_experiment(root, cosim, model_variables, used_units, stop_time, step)
     spec = structure(indexed)
     ms = ET.SubElement(root, "ModelStructure")
     outputs = [vr for vr, attrib in indexed if attrib.get("causality") == "output"]
