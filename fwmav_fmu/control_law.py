@@ -27,6 +27,20 @@ from .reference import chi_reference
 __all__ = ["GainSchedule", "ScheduledController"]
 
 
+def read_schedule_points(path, what):
+    """The ``points`` of a schedule file (``what``: its name in messages), or ScheduleError."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScheduleError(f"{path}: {what} not found (run `python build.py`)") from None
+    except json.JSONDecodeError as exc:
+        raise ScheduleError(f"{path}: not valid JSON: {exc}") from None
+    if "points" not in data:
+        raise ScheduleError(f"{path}: missing key 'points'")
+    return data["points"]
+
+
 class GainSchedule:
     """Trim and gain tables vs reference speed, linearly interpolated (clamped at the ends).
 
@@ -68,16 +82,7 @@ class GainSchedule:
 
     @classmethod
     def from_json(cls, path):
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ScheduleError(f"{path}: gain schedule not found (run `python build.py`)") from None
-        except json.JSONDecodeError as exc:
-            raise ScheduleError(f"{path}: not valid JSON: {exc}") from None
-        if "points" not in data:
-            raise ScheduleError(f"{path}: missing key 'points'")
-        return cls(data["points"], source=str(path))
+        return cls(read_schedule_points(path, "gain schedule"), source=str(path))
 
     def restricted_to(self, speed):
         """A schedule holding the gains of the node nearest ``speed`` at every speed (the

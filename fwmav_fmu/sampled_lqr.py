@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .control_law import HalfWingbeatClock
+from .control_law import HalfWingbeatClock, read_schedule_points
 from .errors import ScheduleError
 from .floquet import COMMAND_STEPS, STATE_STEPS, sampled_data_analysis
 from .plant import Plant
@@ -293,16 +293,7 @@ class SampledSchedule:
 
     @classmethod
     def from_json(cls, path):
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ScheduleError(f"{path}: sampled-data schedule not found (run `python build.py`)") from None
-        except json.JSONDecodeError as exc:
-            raise ScheduleError(f"{path}: not valid JSON: {exc}") from None
-        if "points" not in data:
-            raise ScheduleError(f"{path}: missing key 'points'")
-        return cls(data["points"], source=str(path))
+        return cls(read_schedule_points(path, "sampled-data schedule"), source=str(path))
 
     def at(self, speed):
         """A dict of the BLOCKS interpolated linearly at reference speed ``speed`` (m/s)."""

@@ -90,6 +90,64 @@ def parameter_values(spec, model_description):
     return values
 
 
+def _add_component(elements, scenario, role, spec, md, used_units):
+    """The ``ssd:Component`` of one role: a connector for every connected variable and every
+    parameter (its unit added to ``used_units``), and the parameter set of its values."""
+    d, c = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}"
+    variables = {mv.name: mv for mv in md.modelVariables}
+    names = [x.src_var for x in scenario.connections if x.src_role == role]
+    names += [x.dst_var for x in scenario.connections if x.dst_role == role]
+    start = parameter_values(spec, md)
+    names += list(start)
+    comp = ET.SubElement(elements, d + "Component",
+                         dict(name=role, type="application/x-fmu-sharedlibrary",
+                              source=f"resources/{role}.fmu"))
+    connectors = ET.SubElement(comp, d + "Connectors")
+    for name in dict.fromkeys(names):
+        if name not in variables:
+            raise SspError(f"{scenario.label}: '{role}.{name}' is not a variable of "
+                           f"{spec.path.name}")
+        mv = variables[name]
+        kind = mv.causality if mv.causality in ("input", "output", "parameter") else \
+            "calculatedParameter" if mv.causality == "calculatedParameter" else "inout"
+        conn = ET.SubElement(connectors, d + "Connector", dict(name=name, kind=kind))
+        unit = getattr(mv, "unit", None) if mv.type == "Real" else None
+        ET.SubElement(conn, c + _TYPES[mv.type], dict(unit=unit) if unit else {})
+        if unit and unit not in used_units:
+            used_units.append(unit)
+    if start:
+        _add_parameter_set(comp, role, start, variables)
+
+
+def _add_parameter_set(comp, role, start, variables):
+    """Inline ``ssd:ParameterBindings`` with an SSV parameter set of ``start``'s values."""
+    d, v = f"{{{SSD_NS}}}", f"{{{SSV_NS}}}"
+    bindings = ET.SubElement(comp, d + "ParameterBindings")
+    binding = ET.SubElement(bindings, d + "ParameterBinding")
+    values = ET.SubElement(binding, d + "ParameterValues")
+    pset = ET.SubElement(values, v + "ParameterSet",
+                         dict(version="1.0", name=f"{role}_start_values"))
+    params = ET.SubElement(pset, v + "Parameters")
+    for name, value in start.items():
+        mv = variables[name]
+        p = ET.SubElement(params, v + "Parameter", dict(name=name))
+        ET.SubElement(p, v + _TYPES[mv.type], dict(value=_fmt(value, mv.type)))
+
+
+def _add_default_experiment(root, scenario):
+    """Start and stop time, and the step as libcosim's OSP fixed-step annotation."""
+    d, c = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}"
+    experiment = ET.SubElement(root, d + "DefaultExperiment",
+                               dict(startTime=repr(scenario.start_time),
+                                    stopTime=repr(scenario.stop_time)))
+    annotations = ET.SubElement(experiment, d + "Annotations")
+    annotation = ET.SubElement(annotations, c + "Annotation",
+                               dict(type="com.opensimulationplatform"))
+    algorithm = ET.SubElement(annotation, f"{{{OSP_NS}}}Algorithm")
+    ET.SubElement(algorithm, f"{{{OSP_NS}}}FixedStepAlgorithm",
+                  dict(baseStepSize=repr(scenario.step)))
+
+
 def system_structure(scenario, model_descriptions=None):
     """Build the ``SystemStructure.ssd`` document of a scenario.
 
@@ -113,7 +171,7 @@ def system_structure(scenario, model_descriptions=None):
     ET.register_namespace("ssc", SSC_NS)
     ET.register_namespace("ssv", SSV_NS)
     ET.register_namespace("osp", OSP_NS)
-    d, c, v = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}", f"{{{SSV_NS}}}"
+    d = f"{{{SSD_NS}}}"
     if model_descriptions is None:
         model_descriptions = {r: read_description(s.path)
                               for r, s in scenario.fmus.items()}
@@ -125,53 +183,14 @@ def system_structure(scenario, model_descriptions=None):
     elements = ET.SubElement(system, d + "Elements")
     used_units = []
     for role, spec in scenario.fmus.items():
-        variables = {mv.name: mv for mv in model_descriptions[role].modelVariables}
-        names = [x.src_var for x in scenario.connections if x.src_role == role]
-        names += [x.dst_var for x in scenario.connections if x.dst_role == role]
-        start = parameter_values(spec, model_descriptions[role])
-        names += list(start)
-        comp = ET.SubElement(elements, d + "Component",
-                             dict(name=role, type="application/x-fmu-sharedlibrary",
-                                  source=f"resources/{role}.fmu"))
-        connectors = ET.SubElement(comp, d + "Connectors")
-        for name in dict.fromkeys(names):
-            if name not in variables:
-                raise SspError(f"{scenario.label}: '{role}.{name}' is not a variable of "
-                               f"{spec.path.name}")
-            mv = variables[name]
-            kind = mv.causality if mv.causality in ("input", "output", "parameter") else \
-                "calculatedParameter" if mv.causality == "calculatedParameter" else "inout"
-            conn = ET.SubElement(connectors, d + "Connector", dict(name=name, kind=kind))
-            unit = getattr(mv, "unit", None) if mv.type == "Real" else None
-            ET.SubElement(conn, c + _TYPES[mv.type], dict(unit=unit) if unit else {})
-            if unit and unit not in used_units:
-                used_units.append(unit)
-        if start:
-            bindings = ET.SubElement(comp, d + "ParameterBindings")
-            binding = ET.SubElement(bindings, d + "ParameterBinding")
-            values = ET.SubElement(binding, d + "ParameterValues")
-            pset = ET.SubElement(values, v + "ParameterSet",
-                                 dict(version="1.0", name=f"{role}_start_values"))
-            params = ET.SubElement(pset, v + "Parameters")
-            for name, value in start.items():
-                mv = variables[name]
-                p = ET.SubElement(params, v + "Parameter", dict(name=name))
-                ET.SubElement(p, v + _TYPES[mv.type], dict(value=_fmt(value, mv.type)))
+        _add_component(elements, scenario, role, spec, model_descriptions[role], used_units)
     connections = ET.SubElement(system, d + "Connections")
     for x in scenario.connections:
         ET.SubElement(connections, d + "Connection",
                       dict(startElement=x.src_role, startConnector=x.src_var,
                            endElement=x.dst_role, endConnector=x.dst_var))
     _add_units(root, used_units, _unit_definitions(model_descriptions))
-    experiment = ET.SubElement(root, d + "DefaultExperiment",
-                               dict(startTime=repr(scenario.start_time),
-                                    stopTime=repr(scenario.stop_time)))
-    annotations = ET.SubElement(experiment, d + "Annotations")
-    annotation = ET.SubElement(annotations, c + "Annotation",
-                               dict(type="com.opensimulationplatform"))
-    algorithm = ET.SubElement(annotation, f"{{{OSP_NS}}}Algorithm")
-    ET.SubElement(algorithm, f"{{{OSP_NS}}}FixedStepAlgorithm",
-                  dict(baseStepSize=repr(scenario.step)))
+    _add_default_experiment(root, scenario)
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
