@@ -122,9 +122,9 @@ them)."""
 class _Dispatcher:
     """Submits the batches, collects the rows into the store, keeps the progress bar."""
 
-    def __init__(self, client, bundle, samples, store, progress, label, on_first):
+    def __init__(self, client, bundle, samples, store, progress, label, on_first, stop):
         self.client, self.bundle, self.samples, self.store = client, bundle, samples, store
-        self.on_first = on_first
+        self.on_first, self.stop = on_first, stop
         self.inflight, self.lost, self.counts = {}, {}, {}
         self.task_failures, self.serial = 0, 0
         self.session = f"{bundle.token[:12]}-{_time.time_ns():x}"
@@ -172,14 +172,16 @@ class _Dispatcher:
         from dask.distributed import wait
         queue = deque(todo[i:i + batch_size] for i in range(0, len(todo), batch_size))
         slots, slots_at = 0, -math.inf
+        poll = min(flush_seconds, _POLL_SECONDS)
         try:
             while queue or self.inflight:
+                self.stop.check()
                 if _time.monotonic() - slots_at > 5.0:  # workers may join or leave
                     slots, slots_at = 2 * cluster_threads(self.client)[1] + 2, _time.monotonic()
                 while queue and len(self.inflight) < slots:
                     self.submit(queue.popleft())
                 try:
-                    done = wait(list(self.inflight), timeout=flush_seconds,
+                    done = wait(list(self.inflight), timeout=poll,
                                 return_when="FIRST_COMPLETED").done
                 except TimeoutError:
                     done = ()
@@ -199,6 +201,46 @@ class _Dispatcher:
         finally:
             if self.bar is not None:
                 self.bar.close()
+
+
+_POLL_SECONDS = 0.2     # how long Ctrl-C may wait for the dispatcher to see it
+
+
+class _CtrlC:
+    """Ctrl-C (SIGINT) as a flag the dispatcher checks, not an exception wherever it lands.
+
+    A KeyboardInterrupt raised inside distributed's ``sync`` (every blocking client call)
+    before its coroutine started makes the event loop thread log a NameError traceback
+    (distributed 2025.x, ``utils.sync.cancel`` reads the unassigned ``future``). So while a
+    campaign runs, the first Ctrl-C only sets the flag; :meth:`check`, called between the
+    client's calls, raises the KeyboardInterrupt there. A second Ctrl-C raises at once (a
+    way out of a hung cluster). Installed in the main thread only (signals go there)."""
+
+    def __init__(self):
+        self.pressed = False
+        self.previous = None
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.pressed:
+            raise KeyboardInterrupt
+        self.pressed = True
+
+    def check(self):
+        if self.pressed:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        import signal
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+        return False
 
 
 def _hold_interrupts():
@@ -243,11 +285,12 @@ class _Session:
         if self.first is None:
             self.first = _time.perf_counter() - self.options["t_start"]
 
-    def run(self, todo, label):
+    def run(self, todo, label, stop):
         o = self.options
         if todo and self.own:
             self.client, self.cluster = open_client(o["workers"], o["scheduler"], **o["tls"],
                                                     connect_timeout=o["connect_timeout"])
+        stop.check()
         self.store.begin()                  # nothing is written before the cluster is there
         if not todo:
             return
@@ -256,7 +299,7 @@ class _Session:
         try:
             self.t0 = _time.perf_counter()
             dispatcher = _Dispatcher(self.client, self.bundle, self.design.samples, self.store,
-                                     o["progress"], label, self._on_first)
+                                     o["progress"], label, self._on_first, stop)
             try:
                 dispatcher.run(todo, o["batch_size"] or default_batch_size(len(todo), threads),
                                o["flush_seconds"])
@@ -334,12 +377,14 @@ def run_campaign(scenario, design, mds, target, workers=2, scheduler=None, clien
         workers=workers, scheduler=scheduler, tls=tls or {}, connect_timeout=connect_timeout,
         progress=progress, batch_size=batch_size, flush_seconds=flush_seconds, t_start=t_start))
     interrupted = False
-    try:
-        session.run([i for i in range(design.runs) if not store.done[i]], scenario.name)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        wall = session.close(interrupted)
+    with _CtrlC() as stop:
+        try:
+            session.run([i for i in range(design.runs) if not store.done[i]], scenario.name,
+                        stop)
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            wall = session.close(interrupted)
     if interrupted:
         raise CampaignInterrupted(target, store.n_done, design.runs)
     rows = {r["index"]: r for r in store.read_rows()}

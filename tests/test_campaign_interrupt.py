@@ -1,0 +1,63 @@
+"""Ctrl-C during a campaign never lands inside a blocking dask client call.
+
+distributed's ``utils.sync`` logs a NameError traceback from its event-loop thread when a
+KeyboardInterrupt arrives before its coroutine has started (``cancel`` reads an unassigned
+``future``). The campaign turns the first Ctrl-C into a flag checked between client calls
+(:class:`orchestrator.campaign.execute._CtrlC`); these tests press Ctrl-C while the main
+thread blocks in such a call."""
+import os
+import signal
+import threading
+import time
+
+import pytest
+
+from orchestrator.campaign.execute import _CtrlC
+
+
+def _press_ctrl_c_after(seconds):
+    timer = threading.Timer(seconds, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    return timer
+
+
+def test_first_ctrl_c_is_a_flag_the_second_raises():
+    before = signal.getsignal(signal.SIGINT)
+    with _CtrlC() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)                    # the handler runs in the main thread
+        assert stop.pressed
+        with pytest.raises(KeyboardInterrupt):
+            stop.check()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_ctrl_c_inside_a_blocking_client_call_waits_for_the_check():
+    from dask.distributed import Client, LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        future = client.submit(time.sleep, 0.6, pure=False)
+        with _CtrlC() as stop:
+            timer = _press_ctrl_c_after(0.05)
+            try:
+                client.gather(future)       # blocks in distributed's sync() meanwhile
+            finally:
+                timer.join()
+            assert stop.pressed
+            with pytest.raises(KeyboardInterrupt):
+                stop.check()
+
+
+def test_not_installed_outside_the_main_thread():
+    seen = {}
+
+    def body():
+        with _CtrlC() as stop:
+            seen["previous"] = stop.previous
+    thread = threading.Thread(target=body)
+    thread.start()
+    thread.join()
+    assert seen == {"previous": None}
