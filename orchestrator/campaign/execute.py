@@ -211,7 +211,7 @@ class _CtrlC:
 
     A KeyboardInterrupt raised inside distributed's ``sync`` (every blocking client call)
     before its coroutine started makes the event loop thread log a NameError traceback
-    (seen with distributed 2026.11: ``utils.sync.cancel`` reads ``future`` unassigned). So while a
+    (distributed 2026.11: ``utils.sync.cancel`` reads ``future`` unassigned). So while a
     campaign runs, the first Ctrl-C only sets the flag; :meth:`check`, called between the
     client's calls, raises the KeyboardInterrupt there. A second Ctrl-C raises at once (a
     way out of a hung cluster). Installed in the main thread only (signals go there)."""
