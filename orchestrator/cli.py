@@ -550,8 +550,12 @@ def _interruptible(run, resume):
 
     from .campaign.execute import CampaignInterrupted
 
-    def terminate(signum, frame):       # a polite kill stops like Ctrl-C
-        raise KeyboardInterrupt
+    def terminate(signum, frame):       # a polite kill does what Ctrl-C does now
+        ctrl_c = signal.getsignal(signal.SIGINT)
+        if callable(ctrl_c):
+            ctrl_c(signal.SIGINT, frame)
+        else:
+            raise KeyboardInterrupt
 
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, terminate) if main_thread else None

@@ -3,7 +3,7 @@
 distributed's ``utils.sync`` logs a NameError traceback from its event-loop thread when a
 KeyboardInterrupt arrives before its coroutine has started (``cancel`` reads an unassigned
 ``future``). The campaign turns the first Ctrl-C into a flag checked between client calls
-(:class:`orchestrator.campaign.execute._CtrlC`); these tests press Ctrl-C while the main
+(:class:`orchestrator.campaign.execute._CtrlC`), and the CLI's SIGTERM does the same; these tests press Ctrl-C while the main
 thread blocks in such a call."""
 import os
 import signal
@@ -61,3 +61,17 @@ def test_not_installed_outside_the_main_thread():
     thread.start()
     thread.join()
     assert seen == {"previous": None}
+
+
+def test_sigterm_in_the_cli_does_what_ctrl_c_does():
+    from orchestrator.cli import _interruptible
+
+    def campaign():
+        with _CtrlC() as stop:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            return stop.pressed
+    assert _interruptible(campaign, resume="unused") is True
+    with pytest.raises(KeyboardInterrupt):     # outside a campaign: SIGTERM raises at once
+        _interruptible(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(1.0)),
+                       resume="unused")
