@@ -3,8 +3,8 @@
 distributed's ``utils.sync`` logs a NameError traceback from its event-loop thread when a
 KeyboardInterrupt arrives before its coroutine has started (``cancel`` reads an unassigned
 ``future``). The campaign turns the first Ctrl-C into a flag checked between client calls
-(:class:`orchestrator.campaign.execute._CtrlC`), and the CLI's SIGTERM does the same; these tests press Ctrl-C while the main
-thread blocks in such a call."""
+(:class:`orchestrator.campaign.execute._CtrlC`), and the CLI's SIGTERM does what Ctrl-C
+does; these tests press Ctrl-C while the main thread blocks in such a call."""
 import os
 import signal
 import threading
