@@ -229,6 +229,9 @@ def _add_campaign_options(parser, kind):
     _add_fmu_options(parser)
     parser.add_argument("--stop-time", type=_number, default=None,
                         help="override the stop time of every run, s")
+    parser.add_argument("--fmi-version", type=int, choices=(2, 3), default=None,
+                        help="fly the FMI 2.0 or the FMI 3.0 builds of the FMUs (fmus/ and "
+                             "fmus/fmi3/; scenario default 2), as run --fmi-version")
     parser.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     parser.add_argument("--quiet", action="store_true", help="no progress bar; only the path")
 
@@ -505,6 +508,8 @@ def _resume_command(args):
         for value in values or ():
             words += [option, str(value)]
     for option, value in (("--stop-time", args.stop_time),
+                          ("--fmi-version", args.fmi_version),
+                          ("--batch-size", args.batch_size),
                           ("--scheduler-timeout", args.scheduler_timeout),
                           ("--scheduler", args.scheduler), ("--tls-ca-file", args.tls_ca_file),
                           ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
@@ -512,15 +517,16 @@ def _resume_command(args):
             words += [option, str(value)]
     if args.scheduler is None:
         words += ["--workers", str(args.workers)]
+    words += [flag for flag, on in (("--no-plots", args.no_plots), ("--quiet", args.quiet))
+              if on]
     return shlex.join(words + ["--resume"])
 
 
 def _campaign_scenario(args, table, hint):
-    """The scenario of a campaign command, with --stop-time, refused without its table;
-    its contract warnings printed."""
-    scenario = _load(args)
-    if args.stop_time is not None:
-        scenario = _overrides(scenario, stop_time=args.stop_time)
+    """The scenario of a campaign command, with --stop-time and --fmi-version, refused
+    without its table; its contract warnings printed."""
+    scenario = _overrides(_load(args), stop_time=args.stop_time,
+                          fmi_version=args.fmi_version)
     if getattr(scenario, table) is None:
         raise OrchestratorError(
             f"{scenario.label}: no [{table}] table, so every run would fly the same "

@@ -2,6 +2,7 @@
 results on 1 and 2 dask workers, failed runs recorded, the files written."""
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -149,3 +150,41 @@ def test_cli_montecarlo(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(gust_loop_toml("mc_test", 0.5, u_start_perturbation=0.01) + '[montecarlo]\nruns = 0\n')
     assert main(["montecarlo", str(bad), "--out", str(tmp_path), "--quiet"]) == 2
+
+
+def test_cli_montecarlo_flies_the_fmi3_builds(tmp_path):
+    """--fmi-version 3: every FMU from fmus/fmi3/, and the metrics those of the FMI 2.0
+    event-stepping campaign up to its event slack (FMI 3.0 acts at each crossing, FMI 2.0
+    1e-3 of a half wingbeat after it)."""
+    from orchestrator.cli import main
+    path = tmp_path / "mc.toml"
+    path.write_text(gust_loop_toml("mc_test", 1.5, u_start_perturbation=0.01) + PARAMS)
+    tables = {}
+    for version in ("2", "3"):
+        out = tmp_path / f"fmi{version}"
+        assert main(["montecarlo", str(path), "--runs", "3", "--workers", "1", "--out",
+                     str(out), "--quiet", "--no-plots", "--fmi-version", version]) == 0
+        summary = json.loads((out / "mc_test_montecarlo" / "summary.json").read_text())
+        parents = {Path(p).parent.name for p in summary["fmus"].values()}
+        assert parents == ({"fmi3"} if version == "3" else {"fmus"})
+        tables[version] = list(csv.DictReader(open(out / "mc_test_montecarlo" / "runs.csv")))
+    assert [r["status"] for r in tables["3"]] == ["completed"] * 3
+    for two, three in zip(tables["2"], tables["3"]):
+        assert two["plant.mass"] == three["plant.mass"]          # the same samples
+        for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz",
+                    "max_abs_chi_error_deg"):
+            assert float(three[key]) == pytest.approx(float(two[key]), rel=1e-3, abs=1e-6)
+            assert float(three[key]) != float(two[key])           # truly the other build
+
+
+def test_resume_command_repeats_the_options_that_matter():
+    from orchestrator.cli import _resume_command, build_parser
+    args = build_parser().parse_args(
+        ["sensitivity", "my file.toml", "--fmi-version", "3", "--batch-size", "4",
+         "--quiet", "--no-plots", "--workers", "1", "--set", "plant.mass=1e-3"])
+    command = _resume_command(args)
+    assert command.startswith("python -m orchestrator sensitivity 'my file.toml' ")
+    for words in ("--fmi-version 3", "--batch-size 4", "--quiet", "--no-plots",
+                  "--workers 1", "--set plant.mass=1e-3"):
+        assert words in command
+    assert command.endswith("--resume")
