@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fmu_harness import errors, open_fmu
-from fwmav_fmu.slaves import fmi2_export
+from fwmav_fmu.slaves import native
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
@@ -21,7 +21,7 @@ NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController
 
 
 def test_the_library_compiles_with_every_warning_an_error(tmp_path):
-    command = fmi2_export.compile_command(tmp_path / "layer.so", ["-Werror"])
+    command = native.compile_command(tmp_path / "layer.so", ["-Werror"])
     run = subprocess.run(command, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
 

@@ -5,7 +5,7 @@ unknowns with their dependencies), a default experiment.
 Each FMU carries in its resources: its slave script, ``fwmav_boot.py``, a copy of the
 ``fwmav_fmu`` package (stamped with a hash of its content), its data files and
 ``fwmav_config.json`` (start values, file names). Its native library is our own export
-layer (:mod:`.fmi2_export`), not pythonfmu's: see that module for why.
+layer (:mod:`.native`), not pythonfmu's: see that module for why.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from xml.etree import ElementTree as ET
 
 from ..plant import SIMULATION_STEPS_PER_BEAT
 from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, load_coefficients, load_vehicle
-from . import fmi2_export, interface
+from . import interface, native
 from .scripts import slave_script
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -43,7 +43,7 @@ def package_stamp() -> str:
 
 def _stage_package(staging: Path, stamp: str) -> Path:
     target = staging / "fwmav_fmu"
-    shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "fmi2_export"))
+    shutil.copytree(PACKAGE_DIR, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
     (target / "_stamp.txt").write_text(stamp + "\n")
     return target
 
@@ -98,7 +98,7 @@ def _build(name, staging, config, extra_files, dest, xml_fixer, default_stop=18.
         fmu = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project,
                                         canGetAndSetFMUstate=True))
         complete_model_description(fmu, xml_fixer, default_stop, step, ranges=ranges, note=note)
-    install_export_layer(fmu, library or fmi2_export.build_library(staging / "native"))
+    install_export_layer(fmu, library or native.build_library(staging / "native"))
     return fmu
 
 
@@ -110,11 +110,11 @@ def install_export_layer(fmu: Path, library: Path | None = None):
     """
     fmu = Path(fmu)
     if library is None:
-        library = fmi2_export.build_library(Path(tempfile.gettempdir()) / "fwmav-cosim-native")
+        library = native.build_library(Path(tempfile.gettempdir()) / "fwmav-cosim-native")
     with zipfile.ZipFile(fmu) as zin:
         entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
     root = ET.fromstring(entries["modelDescription.xml"])
-    fmi2_export.install(entries, root.find("CoSimulation").get("modelIdentifier"), library,
+    native.install(entries, root.find("CoSimulation").get("modelIdentifier"), library,
                         fmi_version=int(root.get("fmiVersion", "2.0").split(".")[0]))
     _write_zip(fmu, entries)
 
@@ -135,7 +135,7 @@ def build_all_fmus(schedule_path, out_dir, vehicle=None, coefficients=None, quie
     written = []
     with tempfile.TemporaryDirectory(prefix="fwmav_fmu_build_") as tmp:
         tmp = Path(tmp)
-        library = fmi2_export.build_library(tmp / "native")
+        library = native.build_library(tmp / "native")
         # plant: starts on the hover trim orbit; vehicle parameters from the vehicle file
         stage = tmp / "plant"
         stage.mkdir()
@@ -476,6 +476,6 @@ def package_script(script, dest=".", role="controller", project_files=()):
     add_contract_units(fmu, role, event_mode="def update_discrete_states" in text)
     try:
         install_export_layer(fmu)       # the project's export layer replaces pythonfmu's
-    except fmi2_export.ExportBuildError as exc:
+    except native.ExportBuildError as exc:
         raise PackagingError(f"{script}: {exc}") from exc
     return fmu

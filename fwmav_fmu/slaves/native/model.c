@@ -1,5 +1,5 @@
 /* The FMU's variable table, resources/fwmav_model.txt, written at packaging time from the
- * modelDescription (fmi2_export/__init__.py, model_table):
+ * modelDescription (native/__init__.py, model_table):
  *
  *   fmi_version <2|3>                      (2 if absent: tables written before FMI 3.0)
  *   guid <the modelDescription's guid (FMI 3.0: its instantiationToken)>
