@@ -5,6 +5,7 @@ KeyboardInterrupt arrives before its coroutine has started (``cancel`` reads an 
 ``future``). The campaign turns the first Ctrl-C into a flag checked between client calls
 (:class:`orchestrator.campaign.execute._CtrlC`), and the CLI's SIGTERM does what Ctrl-C
 does; these tests press Ctrl-C while the main thread blocks in such a call."""
+import logging
 import os
 import signal
 import threading
@@ -35,20 +36,26 @@ def test_first_ctrl_c_is_a_flag_the_second_raises():
     assert signal.getsignal(signal.SIGINT) is before
 
 
-def test_ctrl_c_inside_a_blocking_client_call_waits_for_the_check():
+def test_ctrl_c_inside_a_blocking_client_call_waits_for_the_check(caplog):
+    """The loop is kept busy so that Ctrl-C lands in ``sync`` before its coroutine starts:
+    without the flag, this logs the NameError traceback every time."""
     from dask.distributed import Client, LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster, Client(cluster) as client:
-        future = client.submit(time.sleep, 0.6, pure=False)
-        with _CtrlC() as stop:
-            timer = _press_ctrl_c_after(0.05)
+        future = client.submit(time.sleep, 0.3, pure=False)
+        client.loop.add_callback(time.sleep, 0.5)      # the event loop thread is busy
+        with caplog.at_level(logging.ERROR), _CtrlC() as stop:
+            timer = _press_ctrl_c_after(0.1)
             try:
                 client.gather(future)       # blocks in distributed's sync() meanwhile
             finally:
                 timer.join()
+            time.sleep(0.7)                 # what the loop does after the busy callback
             assert stop.pressed
             with pytest.raises(KeyboardInterrupt):
                 stop.check()
+    logged = [r for r in caplog.records if r.exc_info or "Traceback" in r.getMessage()]
+    assert logged == []
 
 
 def test_not_installed_outside_the_main_thread():
