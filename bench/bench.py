@@ -326,7 +326,10 @@ def bench_fmu(repeat):
     row("fmu", "speed_profile via FMUs, COLD process (empty caches)", wall, "s",
         f"RTF {STOP / wall:.1f}; incl. interpreter, imports, numba compile")
     fresh = []
-    for _ in range(max(1, repeat // 2)):
+    # one untimed process first: right after a rebuild the FMUs' numba cache is still empty,
+    # and "warm caches" is what this row claims; then the median of at least 3
+    subprocess.run([sys.executable, "-c", code], text=True, capture_output=True, check=True)
+    for _ in range(max(3, repeat // 2)):
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-c", code], text=True, capture_output=True, check=True)
         fresh.append((time.perf_counter() - t0, json.loads(out.stdout.strip().splitlines()[-1])))
