@@ -16,11 +16,11 @@ from __future__ import annotations
 import bisect
 import json
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
 
+from . import diagnostics
 from .errors import ScheduleError
 from .reference import chi_reference
 
@@ -99,9 +99,9 @@ class GainSchedule:
         s = self._speeds
         if not s[0] <= speed <= s[-1]:
             if not self._warned:
-                warnings.warn(f"reference speed vx_ref = {speed:g} m/s outside the schedule "
-                              f"[{s[0]:g}, {s[-1]:g}] m/s ({self.source}); trims and gains "
-                              "clamped to the nearest end", stacklevel=3)
+                diagnostics.warn(f"reference speed vx_ref = {speed:g} m/s outside the "
+                                 f"schedule [{s[0]:g}, {s[-1]:g}] m/s ({self.source}); trims "
+                                 "and gains clamped to the nearest end", stacklevel=3)
                 self._warned = True
             i = 0 if speed < s[0] else len(s) - 1
             return i, i, 0.0

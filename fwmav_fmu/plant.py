@@ -9,10 +9,10 @@ at the very start).
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 
+from . import diagnostics
 from .aero import wing_loads
 from .dynamics import (GRID_TOLERANCE, MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance,
                        global_velocity)
@@ -221,9 +221,9 @@ class Plant:
             self._loads_valid = True
         X, Z, M, J = self._loads.tolist()
         if not self._clamp_warned and not self._J_range[0] <= J <= self._J_range[1]:
-            warnings.warn(f"advance ratio J = {J:.3g} outside the coefficient table's range "
-                          f"[{self._J_range[0]:g}, {self._J_range[1]:g}]: coefficients clamped",
-                          stacklevel=2)
+            diagnostics.warn(f"advance ratio J = {J:.3g} outside the coefficient table's "
+                             f"range [{self._J_range[0]:g}, {self._J_range[1]:g}]: "
+                             "coefficients clamped", stacklevel=2)
             self._clamp_warned = True
         return X, Z, M, J
 

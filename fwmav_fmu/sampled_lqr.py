@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import diagnostics
 from .control_law import HalfWingbeatClock, read_schedule_points
 from .errors import ScheduleError
 from .floquet import COMMAND_STEPS, STATE_STEPS, sampled_data_analysis
@@ -300,9 +301,9 @@ class SampledSchedule:
         s = self._speeds
         if not s[0] <= speed <= s[-1]:
             if not self._warned:
-                warnings.warn(f"reference speed vx_ref = {speed:g} m/s outside the schedule "
-                              f"[{s[0]:g}, {s[-1]:g}] m/s ({self.source}); trims and gains "
-                              "clamped to the nearest end", stacklevel=3)
+                diagnostics.warn(f"reference speed vx_ref = {speed:g} m/s outside the "
+                                 f"schedule [{s[0]:g}, {s[-1]:g}] m/s ({self.source}); trims "
+                                 "and gains clamped to the nearest end", stacklevel=3)
                 self._warned = True
             row = self._table[0 if speed < s[0] else -1]
         elif len(s) == 1:

@@ -221,6 +221,61 @@ def test_controller_warns_through_the_fmi_logger_outside_the_schedule():
     ctl.close()
 
 
+def test_fmus_stepping_on_threads_keep_their_warnings_and_the_hosts_apart():
+    """Three controllers outside their schedule step on three Python threads while the
+    host's own thread warns in a loop (the GIL switched every microsecond). Each instance
+    logs its one warning, the host sees every warning it issued, and none of the host's
+    reaches an FMU's log. (The slaves used ``warnings.catch_warnings`` per step, which is
+    process-wide: host warnings issued during a step on another thread were taken for the
+    FMU's, about a fifth of them in this test.)"""
+    import sys
+    import threading
+    import warnings as py_warnings
+    filters, show = list(py_warnings.filters), py_warnings.showwarning
+    controllers = [_open("FwmavController", f"ctl{k}_") for k in range(3)]
+    for k, ctl in enumerate(controllers):
+        ctl.set("vx_ref", 2.5 + k)
+        ctl.call("exitInitializationMode")
+    barrier, failures, steps = threading.Barrier(len(controllers) + 1), [], {}
+
+    def fly(ctl):
+        try:
+            barrier.wait()
+            for i in range(1000):
+                ctl.do_step(0.002 * i, 0.002)       # raises FmuCallError if not fmi2OK
+            steps[ctl.spec.role] = i + 1
+        except Exception as exc:                    # noqa: BLE001 (reported below)
+            failures.append(exc)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=fly, args=(c,)) for c in controllers]
+        for th in threads:
+            th.start()
+        with py_warnings.catch_warnings(record=True) as host:
+            py_warnings.simplefilter("always")
+            barrier.wait()
+            issued = 0
+            while any(th.is_alive() for th in threads):
+                py_warnings.warn(f"the host's warning {issued}")
+                issued += 1
+            for th in threads:
+                th.join(120)
+    finally:
+        sys.setswitchinterval(interval)
+    try:
+        assert failures == [] and sorted(steps.values()) == [1000] * 3
+        assert issued > 0 and len(host) == issued
+        for k, ctl in enumerate(controllers):
+            warned = warnings(ctl)
+            assert len(warned) == 1, warned[:3]
+            assert f"vx_ref = {2.5 + k:g} m/s outside the schedule" in warned[0]
+        assert py_warnings.filters == filters and py_warnings.showwarning is show
+    finally:
+        for ctl in controllers:
+            ctl.close()
+
+
 def test_plant_warns_once_when_J_leaves_the_table():
     plant = _open("FwmavPlant", "plant")
     plant.call("exitInitializationMode")

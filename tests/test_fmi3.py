@@ -577,3 +577,25 @@ print([m.decode() for s, m in logged if s == 1])
     assert run.returncode == 0, run.stderr[-2000:]
     assert "built from fwmav_fmu another-build, but this process already runs" in run.stdout, \
         run.stdout[-2000:]
+
+
+def test_a_warning_at_an_event_goes_to_the_fmi_log():
+    """The controller acting in Event Mode on a reference outside its schedule logs the
+    physics' warning once, with status warning, naming the event (fwmav_fmu.diagnostics)."""
+    ctl = Fmu3(fmu3("FwmavController"), events=True)
+    try:
+        ctl.init(stop=1.0)
+        ctl.raw("fmi3EnterStepMode")
+        vrs = (ctypes.c_uint32 * 2)(ctl.vr["psi"], ctl.vr["vx_ref"])
+        for k in range(1, 4):           # half-wingbeat crossings at t = 0.02, 0.04, 0.06 s
+            assert ctl.step(0.02 * (k - 1), 0.02)[0] == OK
+            assert ctl.raw("fmi3SetFloat64", vrs, 2, (c_double * 2)(k * math.pi, 2.5), 2) == OK
+            assert ctl.raw("fmi3EnterEventMode") == OK
+            assert ctl.raw("fmi3UpdateDiscreteStates", *[None] * 6) == OK
+            assert ctl.raw("fmi3EnterStepMode") == OK
+        warned = [text for status, text in ctl.log if status == 1]
+        assert len(warned) == 1, ctl.log
+        assert "event at t = 0.04 s: reference speed vx_ref = 2.5 m/s outside the schedule" \
+            in warned[0]
+    finally:
+        ctl.close()

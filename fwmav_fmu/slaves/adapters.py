@@ -140,7 +140,7 @@ class ControllerAdapter:
             # commands: the recorded chi_ref does not depend on extra communication points
             self.chi_ref = self._chi_reference(self.vx_ref)
 
-    def update_discrete_states(self):
+    def on_event(self):
         """At an event (FMI 3.0 Event Mode, at ``self.time``): act on the inputs of now."""
         self.require_finite(CONTROLLER_INPUTS)
         if self.started:

@@ -7,8 +7,9 @@ import copy
 import json
 import math
 import operator
-import warnings
 from pathlib import Path
+
+from fwmav_fmu.diagnostics import collecting
 
 
 class SlaveError(Exception):
@@ -129,10 +130,11 @@ class SlaveCore:
                  category="logStatusWarning")
 
     def _relay(self, caught, where):
-        # Python warnings of the physics (a reference outside the schedule, J outside the
-        # coefficient table, ...) become FMI log messages with status warning
-        for w in caught:
-            self.warn(f"{where}{w.message}")
+        # the physics' warnings (a reference outside the schedule, J outside the coefficient
+        # table, a floating-point error: fwmav_fmu.diagnostics) become FMI log messages with
+        # status warning
+        for message in caught:
+            self.warn(f"{where}{message}")
 
     def check_outputs(self):
         """fmi2Error unless every Real output is finite (a finite but absurd input can
@@ -147,8 +149,7 @@ class SlaveCore:
 
     # ---- FMI calls
     def exit_initialization_mode(self):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with collecting() as caught:
             try:
                 self.initialize()
                 self.check_outputs()
@@ -163,7 +164,16 @@ class SlaveCore:
         self.time = float(start_time)
 
     def update_discrete_states(self):
-        """An event (FMI 3.0 Event Mode, at ``self.time``): nothing changes by default."""
+        """An event (FMI 3.0 Event Mode, at ``self.time``): ``on_event``, its warnings logged."""
+        with collecting() as caught:
+            try:
+                self.on_event()
+            finally:
+                if caught:
+                    self._relay(caught, f"event at t = {self.time:g} s: ")
+
+    def on_event(self):
+        """What a slave does at an event; nothing by default."""
 
     def do_step(self, current_time, step_size):
         self.event_end, self.event_passed = None, False
@@ -171,8 +181,7 @@ class SlaveCore:
             self.log(f"{self.instance_name}: step_size = {step_size!r}: must be > 0",
                      status=self.FAMILY.ERROR, category="logStatusError")
             return False
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with collecting() as caught:
             try:
                 self.advance(current_time, step_size)
                 self.check_outputs()

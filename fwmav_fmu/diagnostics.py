@@ -1,0 +1,60 @@
+"""The physics' warnings, to whoever collects them in this thread, else Python's warnings.
+
+The physics warns of a few things it clamps (a reference speed outside the schedule, an
+advance ratio outside the coefficient table) with :func:`warn`. In-process (design, tests,
+notebooks) that is an ordinary :class:`UserWarning`. An FMU's slave steps the physics under
+:class:`collecting`, which gathers these warnings and numpy's floating-point errors for it
+to log through the FMI logger.
+
+Nothing global changes while collecting: the collector is a context variable and numpy's
+error state is per context too. (``warnings.catch_warnings``, which the slaves used before,
+swaps the process-wide filters and ``showwarning``; with FMUs stepped on several threads at
+once, the threads restored each other's state and left the host's warnings filters changed
+or its warnings going to a dead list.)
+"""
+import contextvars
+import warnings
+
+import numpy as np
+
+__all__ = ["warn", "collecting"]
+
+_collector = contextvars.ContextVar("fwmav_fmu_warnings", default=None)
+
+
+def warn(message, stacklevel=1):
+    """Warn ``message``: into the list of the enclosing :class:`collecting` of this thread,
+    else as a :class:`UserWarning` (``stacklevel`` as for :func:`warnings.warn`, counted from
+    the caller)."""
+    sink = _collector.get()
+    if sink is None:
+        warnings.warn(message, UserWarning, stacklevel=stacklevel + 1)
+    else:
+        sink.append(str(message))
+
+
+class collecting:
+    """``with collecting() as caught:`` the physics' warnings of the block, as strings in
+    the list ``caught``, with numpy's overflow, invalid-value and divide-by-zero errors
+    ("floating-point overflow in the physics"); underflow is ignored, as numpy's default.
+    Nestable; only this thread (context) is affected."""
+
+    __slots__ = ("caught", "_token", "_errstate")
+
+    def __enter__(self):
+        self.caught = caught = []
+        self._token = _collector.set(caught)
+        self._errstate = np.errstate(over="call", invalid="call", divide="call",
+                                     under="ignore", call=self._numpy_error)
+        self._errstate.__enter__()
+        return caught
+
+    def _numpy_error(self, kind, flag):
+        self.caught.append(f"floating-point {kind} in the physics")
+
+    def __exit__(self, *exc):
+        try:
+            self._errstate.__exit__(*exc)
+        finally:
+            _collector.reset(self._token)
+        return False
