@@ -228,6 +228,11 @@ def test_bad_arguments_are_refused_and_leave_the_instance_working():
         inst.init()
         assert inst.raw("fmi3SetFloat64", mass, 1, (c_double * 1)(1e-3), 1) == ERROR
         assert "fixed parameter: set it before fmi3ExitInitializationMode" in inst.errors()[-1]
+        assert inst.raw("fmi3GetFloat64", None, 1, (c_double * 1)(), 1) == ERROR
+        assert inst.errors()[-1].endswith(
+            "fmi3GetFloat64: valueReferences is NULL with nValueReferences = 1")
+        assert inst.raw("fmi3SetFloat64", mass, 1, None, 1) == ERROR
+        assert inst.errors()[-1].endswith("values is NULL with nValueReferences = 1")
         null_flags = inst.raw("fmi3DoStep", c_double(0), c_double(0.01), c_bool(True),
                               None, None, None, None)
         assert null_flags == ERROR and "is NULL" in inst.errors()[-1]

@@ -88,13 +88,17 @@ def load_slave_class(resources, fmi_version=2):
     try:
         spec.loader.exec_module(module)
     except BaseException:
-        del sys.modules[unique]
+        sys.modules.pop(unique, None)
         raise
     finally:
+        # one snapshot (atomic under the GIL): _inside gives up the GIL (realpath), and
+        # another thread may meanwhile release what it loaded (a KeyError here, 1 run in 15
+        # of two FMUs instantiated at once on two threads)
+        added = [(name, m) for name, m in list(sys.modules.items()) if name not in before]
         folder = os.path.realpath(resources)
         _loaded.setdefault(resources, set()).update(
-            name for name in set(sys.modules) - before
-            if _inside(getattr(sys.modules[name], "__file__", None), folder) or name == unique)
+            name for name, m in added
+            if name == unique or _inside(getattr(m, "__file__", None), folder))
     candidates = [obj for obj in vars(module).values()
                   if inspect.isclass(obj) and issubclass(obj, Fmi2Slave) and obj is not Fmi2Slave
                   and obj.__module__ == unique and not inspect.isabstract(obj)]

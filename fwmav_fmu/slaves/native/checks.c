@@ -36,15 +36,22 @@ int fw_illegal_state(Instance *inst, const char *fname, int mask)
     return ERROR_STATUS;
 }
 
+/* The arguments' names in the caller's version: vr, nvr, value (FMI 2.0) or
+ * valueReferences, nValueReferences, values (FMI 3.0). */
+static const char *const ARRAY_NAMES[2][3] = {{"vr", "nvr", "value"},
+                                              {"valueReferences", "nValueReferences", "values"}};
+
 /* NULL arrays with nvr > 0, unknown value references, a type that is not `type`. */
 int fw_bad_references(Instance *inst, const char *fname, const unsigned vr[],
                           size_t nvr, const void *values, VarType type)
 {
+    const Model *model = fw_model_of(inst);
     if (nvr && (!vr || !values)) {
-        fw_log(inst, ERROR_STATUS, "%s: %s is NULL with nvr = %zu", fname, vr ? "value" : "vr", nvr);
+        const char *const *names = ARRAY_NAMES[model->fmi_version == 3];
+        fw_log(inst, ERROR_STATUS, "%s: %s is NULL with %s = %zu", fname, names[vr ? 2 : 0],
+               names[1], nvr);
         return 1;
     }
-    const Model *model = fw_model_of(inst);
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] >= model->n_vars) {
             fw_log(inst, ERROR_STATUS, "%s: value reference %u does not exist (this FMU has 0 .. %zu)",
