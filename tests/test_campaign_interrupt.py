@@ -82,3 +82,16 @@ def test_sigterm_in_the_cli_does_what_ctrl_c_does():
     with pytest.raises(KeyboardInterrupt):     # outside a campaign: SIGTERM raises at once
         _interruptible(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(1.0)),
                        resume="unused")
+
+
+def test_an_ignored_ctrl_c_stays_ignored():
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with _CtrlC() as stop:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            assert not stop.pressed
+            stop.check()                            # nothing to raise
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)

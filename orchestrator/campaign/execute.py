@@ -223,7 +223,9 @@ class _CtrlC:
     def __enter__(self):
         import signal
         import threading
-        if threading.current_thread() is threading.main_thread():
+        current = signal.getsignal(signal.SIGINT)   # None: set outside Python; leave it
+        if threading.current_thread() is threading.main_thread() and \
+                current not in (signal.SIG_IGN, None):     # an ignored Ctrl-C stays ignored
             self.previous = signal.signal(signal.SIGINT, self._handle)
         return self
 
