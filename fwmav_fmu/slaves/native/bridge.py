@@ -191,7 +191,9 @@ class Instance:
             return
         where = self._api["names"].get(where, where.replace("fmi2", "fmi3") if self.fmi3 else where)
         text = f"{where}: {type(exc).__name__}: {exc}{hint}"
-        if not isinstance(exc, (ValueError, TypeError, KeyError, ImportError)):
+        # the message of a bad value or a missing package says it all; anything else (a
+        # KeyError included: its message is only the key) comes with its traceback
+        if not isinstance(exc, (ValueError, TypeError, ImportError)):
             text += "\n" + "".join(traceback.format_exception(exc)).rstrip()
         self._queue(ERROR, "logStatusError", text)
 
