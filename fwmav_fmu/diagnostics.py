@@ -7,10 +7,14 @@ notebooks) that is an ordinary :class:`UserWarning`. An FMU's slave steps the ph
 to log through the FMI logger.
 
 Nothing global changes while collecting: the collector is a context variable and numpy's
-error state is per context too. (``warnings.catch_warnings``, which the slaves used before,
-swaps the process-wide filters and ``showwarning``; with FMUs stepped on several threads at
-once, the threads restored each other's state and left the host's warnings filters changed
-or its warnings going to a dead list.)
+error state is per thread (per context with numpy 2). (``warnings.catch_warnings``, which
+the slaves used before, swaps the process-wide filters and ``showwarning``: a host thread's
+warnings issued while an FMU stepped on another thread went into that FMU's log.)
+
+So inside an FMU step: other libraries' Python warnings (numba, scipy) are no longer in the
+FMU's log but go to the host's warnings; and numpy's error handling is the FMU's own
+(overflow, invalid value and divide by zero logged as warnings), not whatever the host set
+with ``np.seterr`` on that thread.
 """
 import contextvars
 import warnings
@@ -37,7 +41,7 @@ class collecting:
     """``with collecting() as caught:`` the physics' warnings of the block, as strings in
     the list ``caught``, with numpy's overflow, invalid-value and divide-by-zero errors
     ("floating-point overflow in the physics"); underflow is ignored, as numpy's default.
-    Nestable; only this thread (context) is affected."""
+    An inner ``np.errstate`` still wins. Nestable; only this thread (context) is affected."""
 
     __slots__ = ("caught", "_token", "_errstate")
 

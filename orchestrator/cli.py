@@ -554,14 +554,10 @@ def _interruptible(run, resume):
     import signal
     import threading
 
-    from .campaign.execute import CampaignInterrupted
+    from .campaign.execute import CampaignInterrupted, request_stop
 
-    def terminate(signum, frame):       # a polite kill does what Ctrl-C does now
-        ctrl_c = signal.getsignal(signal.SIGINT)
-        if callable(ctrl_c):
-            ctrl_c(signal.SIGINT, frame)
-        else:
-            raise KeyboardInterrupt
+    def terminate(signum, frame):       # a polite kill stops the campaign as Ctrl-C does
+        request_stop()
 
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, terminate) if main_thread else None

@@ -16,8 +16,20 @@ import pytest
 from orchestrator.campaign.execute import _CtrlC
 
 
-def _press_ctrl_c_after(seconds):
-    timer = threading.Timer(seconds, os.kill, (os.getpid(), signal.SIGINT))
+@pytest.fixture(autouse=True)
+def python_ctrl_c():
+    """Python's own SIGINT handler, whatever this process inherited (a background job of a
+    script starts with SIGINT ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def _press_ctrl_c_after(seconds, sent):
+    def press():
+        sent.append(time.monotonic())
+        os.kill(os.getpid(), signal.SIGINT)
+    timer = threading.Timer(seconds, press)
     timer.start()
     return timer
 
@@ -44,17 +56,19 @@ def test_ctrl_c_inside_a_blocking_client_call_waits_for_the_check(caplog):
                       dashboard_address=None) as cluster, Client(cluster) as client:
         future = client.submit(time.sleep, 0.3, pure=False)
         client.loop.add_callback(time.sleep, 0.5)      # the event loop thread is busy
+        sent = []
         with caplog.at_level(logging.ERROR), _CtrlC() as stop:
-            timer = _press_ctrl_c_after(0.1)
+            timer = _press_ctrl_c_after(0.1, sent)
             try:
                 client.gather(future)       # blocks in distributed's sync() meanwhile
+                returned = time.monotonic()
             finally:
                 timer.join()
             time.sleep(0.7)                 # what the loop does after the busy callback
-            assert stop.pressed
+            logged = [r for r in caplog.records if r.exc_info or "Traceback" in r.getMessage()]
+            assert stop.pressed and sent[0] < returned     # pressed during the call
             with pytest.raises(KeyboardInterrupt):
                 stop.check()
-    logged = [r for r in caplog.records if r.exc_info or "Traceback" in r.getMessage()]
     assert logged == []
 
 
@@ -68,6 +82,19 @@ def test_not_installed_outside_the_main_thread():
     thread.start()
     thread.join()
     assert seen == {"previous": None}
+
+
+def test_sigterm_in_the_cli_stops_a_campaign_also_where_ctrl_c_is_ignored():
+    from orchestrator.cli import _interruptible
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # a background job of a script
+
+    def campaign():
+        with _CtrlC() as stop:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            return stop.pressed
+    assert _interruptible(campaign, resume="unused") is True
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_sigterm_in_the_cli_does_what_ctrl_c_does():

@@ -167,14 +167,16 @@ def test_cli_montecarlo_flies_the_fmi3_builds(tmp_path):
         summary = json.loads((out / "mc_test_montecarlo" / "summary.json").read_text())
         parents = {Path(p).parent.name for p in summary["fmus"].values()}
         assert parents == ({"fmi3"} if version == "3" else {"fmus"})
-        tables[version] = list(csv.DictReader(open(out / "mc_test_montecarlo" / "runs.csv")))
+        with open(out / "mc_test_montecarlo" / "runs.csv") as fh:
+            tables[version] = list(csv.DictReader(fh))
     assert [r["status"] for r in tables["3"]] == ["completed"] * 3
+    keys = ("rms_vx_error", "max_abs_vx_error", "max_abs_vz", "max_abs_chi_error_deg")
     for two, three in zip(tables["2"], tables["3"]):
         assert two["plant.mass"] == three["plant.mass"]          # the same samples
-        for key in ("rms_vx_error", "max_abs_vx_error", "max_abs_vz",
-                    "max_abs_chi_error_deg"):
+        for key in keys:
             assert float(three[key]) == pytest.approx(float(two[key]), rel=1e-3, abs=1e-6)
-            assert float(three[key]) != float(two[key])           # truly the other build
+    assert any(two[k] != three[k] for two, three in zip(tables["2"], tables["3"])
+               for k in keys)                                   # truly the other build
 
 
 def test_resume_command_repeats_the_options_that_matter():

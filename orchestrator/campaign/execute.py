@@ -26,7 +26,7 @@ from .cluster import BundlePlugin, CampaignBundle, cluster_threads, open_client,
 from .runs import column_units, lost_row, table_columns
 from .store import RunStore, campaign_folder, table_schema
 
-__all__ = ["CampaignResult", "CampaignInterrupted", "run_campaign",
+__all__ = ["CampaignResult", "CampaignInterrupted", "run_campaign", "request_stop",
            "default_batch_size", "check_cluster_options"]
 
 
@@ -214,22 +214,34 @@ class _CtrlC:
     (distributed 2026.11: ``utils.sync.cancel`` reads ``future`` unassigned). So while a
     campaign runs, the first Ctrl-C only sets the flag; :meth:`check`, called between the
     client's calls, raises the KeyboardInterrupt there. A second Ctrl-C raises at once (a
-    way out of a hung cluster). Installed in the main thread only (signals go there)."""
+    way out of a hung cluster). :func:`request_stop` (the CLI's SIGTERM) presses the same
+    flag, also where SIGINT is ignored (a background job of a script). Main thread only
+    (signals go there); an ignored SIGINT, or one handled outside Python, is left as it is.
+    A Ctrl-C after the last check (the last runs finishing) lets the campaign complete."""
+
+    active = None
+    """The flag of the campaign running in the main thread, if any."""
 
     def __init__(self):
         self.pressed = False
         self.previous = None
+        self.main = False
 
     def __enter__(self):
         import signal
         import threading
-        current = signal.getsignal(signal.SIGINT)   # None: set outside Python; leave it
-        if threading.current_thread() is threading.main_thread() and \
-                current not in (signal.SIG_IGN, None):     # an ignored Ctrl-C stays ignored
-            self.previous = signal.signal(signal.SIGINT, self._handle)
+        self.main = threading.current_thread() is threading.main_thread()
+        if self.main:
+            _CtrlC.active = self
+            if signal.getsignal(signal.SIGINT) not in (signal.SIG_IGN, None):
+                self.previous = signal.signal(signal.SIGINT, self._handle)
         return self
 
-    def _handle(self, signum, frame):
+    def _handle(self, signum=None, frame=None):
+        self.press()
+
+    def press(self):
+        """The first press sets the flag; the second raises KeyboardInterrupt."""
         if self.pressed:
             raise KeyboardInterrupt
         self.pressed = True
@@ -240,9 +252,20 @@ class _CtrlC:
 
     def __exit__(self, *exc):
         import signal
+        if self.main:
+            _CtrlC.active = None
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
         return False
+
+
+def request_stop():
+    """Stop the campaign running in the main thread as Ctrl-C does (its first press sets the
+    flag, a second raises KeyboardInterrupt); with none running, raise KeyboardInterrupt."""
+    stop = _CtrlC.active
+    if stop is None:
+        raise KeyboardInterrupt
+    stop.press()
 
 
 def _hold_interrupts():

@@ -91,10 +91,10 @@ def load_slave_class(resources, fmi_version=2):
         sys.modules.pop(unique, None)
         raise
     finally:
-        # one snapshot (atomic under the GIL): _inside gives up the GIL (realpath), and
-        # another thread may meanwhile release what it loaded (a KeyError here, 1 run in 15
-        # of two FMUs instantiated at once on two threads)
-        added = [(name, m) for name, m in list(sys.modules.items()) if name not in before]
+        # one copy of sys.modules (one C call under the GIL): _inside gives up the GIL
+        # (realpath), and another thread may meanwhile release what it loaded (a KeyError
+        # here, 1 run in 15 of two FMUs instantiated at once on two threads)
+        added = [(name, m) for name, m in sys.modules.copy().items() if name not in before]
         folder = os.path.realpath(resources)
         _loaded.setdefault(resources, set()).update(
             name for name, m in added
