@@ -54,8 +54,8 @@ def test_ctrl_c_inside_a_blocking_client_call_waits_for_the_check(caplog):
     from dask.distributed import Client, LocalCluster
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster, Client(cluster) as client:
-        future = client.submit(time.sleep, 0.3, pure=False)
-        client.loop.add_callback(time.sleep, 0.5)      # the event loop thread is busy
+        future = client.submit(time.sleep, 0.5, pure=False)
+        client.loop.add_callback(time.sleep, 1.0)      # the event loop thread is busy
         sent = []
         with caplog.at_level(logging.ERROR), _CtrlC() as stop:
             timer = _press_ctrl_c_after(0.1, sent)
@@ -64,7 +64,7 @@ def test_ctrl_c_inside_a_blocking_client_call_waits_for_the_check(caplog):
                 returned = time.monotonic()
             finally:
                 timer.join()
-            time.sleep(0.7)                 # what the loop does after the busy callback
+            time.sleep(0.5)                 # what the loop does after the busy callback
             logged = [r for r in caplog.records if r.exc_info or "Traceback" in r.getMessage()]
             assert stop.pressed and sent[0] < returned     # pressed during the call
             with pytest.raises(KeyboardInterrupt):
