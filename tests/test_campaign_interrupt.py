@@ -84,41 +84,34 @@ def test_not_installed_outside_the_main_thread():
     assert seen == {"previous": None}
 
 
+def _campaign_sent_sigterm():
+    """A campaign's flag in place while this process is sent SIGTERM: pressed or not."""
+    with _CtrlC() as stop:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+        return stop.pressed
+
+
 def test_sigterm_in_the_cli_stops_a_campaign_also_where_ctrl_c_is_ignored():
     from orchestrator.cli import _interruptible
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # a background job of a script
-
-    def campaign():
-        with _CtrlC() as stop:
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(0.05)
-            return stop.pressed
-    assert _interruptible(campaign, resume="unused") is True
+    assert _interruptible(_campaign_sent_sigterm, resume="unused") is True
     assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_sigterm_in_the_cli_does_what_ctrl_c_does():
     from orchestrator.cli import _interruptible
-
-    def campaign():
-        with _CtrlC() as stop:
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(0.05)
-            return stop.pressed
-    assert _interruptible(campaign, resume="unused") is True
+    assert _interruptible(_campaign_sent_sigterm, resume="unused") is True
     with pytest.raises(KeyboardInterrupt):     # outside a campaign: SIGTERM raises at once
         _interruptible(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(1.0)),
                        resume="unused")
 
 
 def test_an_ignored_ctrl_c_stays_ignored():
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        with _CtrlC() as stop:
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-            assert not stop.pressed
-            stop.check()                            # nothing to raise
-        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # restored by the python_ctrl_c fixture
+    with _CtrlC() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        assert not stop.pressed
+        stop.check()                                # nothing to raise
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
