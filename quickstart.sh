@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One command: set up (venv + install), build what is missing or stale (design + FMUs),
-# run the default closed-loop scenario. Extra arguments go to `orchestrator run`.
+# run the default closed-loop scenario. Extra arguments go to `fwmav-cosim run`.
 set -euo pipefail
 cd "$(dirname "$0")"
 if [ ! -x .venv/bin/python ]; then
@@ -10,4 +10,4 @@ fi
 python -m pip install --quiet --upgrade pip
 python -m pip install --quiet -e .
 python build.py --if-needed
-python -m orchestrator run speed_profile "$@"
+python -m fwmav_cosim run speed_profile "$@"

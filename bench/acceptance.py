@@ -19,9 +19,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.master import run_scenario  # noqa: E402
-from orchestrator.metrics import tracking_metrics  # noqa: E402
-from orchestrator.scenario import load_scenario, with_overrides  # noqa: E402
+from fwmav_cosim.master import run_scenario  # noqa: E402
+from fwmav_cosim.metrics import tracking_metrics  # noqa: E402
+from fwmav_cosim.scenario import load_scenario, with_overrides  # noqa: E402
 
 FMUS = ROOT / "fmus"
 

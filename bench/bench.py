@@ -230,7 +230,7 @@ def closed_loop_rk45(model, schedule, profile, stop, start, max_step=1e-4):
     from scipy.integrate import solve_ivp
     from fwmav_fmu.control_law import ScheduledController
     from fwmav_fmu.dynamics import N_STATE, global_velocity, rhs
-    from orchestrator.stepping import event_step
+    from fwmav_cosim.stepping import event_step
     arrays = model.arrays()
     y = np.zeros(N_STATE)
     y[:7] = start
@@ -287,8 +287,8 @@ FMU_SNIPPET = """
 import sys, time, json
 t0 = time.perf_counter()
 sys.path.insert(0, {root!r})
-from orchestrator.scenario import load_scenario, with_overrides
-from orchestrator.master import run_scenario
+from fwmav_cosim.scenario import load_scenario, with_overrides
+from fwmav_cosim.master import run_scenario
 sc = with_overrides(load_scenario("speed_profile", fmu_dir={fmus!r}), stepping="events", step=0.05)
 r = run_scenario(sc)
 import resource
@@ -298,7 +298,7 @@ print(json.dumps({{"wall": time.perf_counter() - t0, "run": r.wall_time, "status
 
 
 def _fmu_scenario(stop_time=None, stepping="events", step=0.05):
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     sc = load_scenario("speed_profile", fmu_dir=ROOT / "fmus")
     return with_overrides(sc, stepping=stepping, step=step, stop_time=stop_time)
 
@@ -311,7 +311,7 @@ def _as_closed_loop_dict(run):
 def bench_fmu(repeat):
     """speed_profile through the FMUs with the orchestrator (event stepping)."""
     import json
-    from orchestrator.master import run_scenario
+    from fwmav_cosim.master import run_scenario
     if not (ROOT / "fmus" / "FwmavPlant.fmu").exists():
         sys.exit("bench: fmus/ missing: run `python build.py` first")
     code = FMU_SNIPPET.format(root=str(ROOT), fmus=str(ROOT / "fmus"))
@@ -363,7 +363,7 @@ def bench_fmu(repeat):
     m, _ = timed(lambda: run_scenario(sc_fixed), max(1, repeat // 3))
     row("fmu", "speed_profile via FMUs, FIXED 1 ms communication step", m, "s", f"RTF {STOP / m:.1f}")
     if (ROOT / "fmus" / "fmi3" / "FwmavPlant.fmu").exists():
-        from orchestrator.scenario import with_overrides
+        from fwmav_cosim.scenario import with_overrides
         sc3 = with_overrides(_fmu_scenario(), fmi_version=3)
         run_scenario(sc3)
         m3, _ = timed(lambda: result.__setitem__("r3", run_scenario(sc3)), repeat)
@@ -376,7 +376,7 @@ def bench_profile(repeat):
     """Where the time goes in a warm FMU run (cProfile, top functions by own time)."""
     import cProfile
     import pstats
-    from orchestrator.master import run_scenario
+    from fwmav_cosim.master import run_scenario
     sc = _fmu_scenario()
     run_scenario(sc)
     profiler = cProfile.Profile()
@@ -408,8 +408,8 @@ import ctypes, json, statistics, sys, time
 sys.path.insert(0, {root!r})
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.scenario import load_scenario
 sc = load_scenario("speed_profile", fmu_dir={fmus!r})
 run_scenario(sc)
 runs = []

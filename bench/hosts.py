@@ -16,7 +16,7 @@ Hosts (every one runs the same exported SSP or the same scenario; every run must
   ecos serial     the same with --noParallel
   libcosim, do-nothing FMUs   libcosim on the same SSP whose FMUs carry bench/null_fmu.c
                   instead of our binaries: what libcosim costs by itself for 18 000 steps
-  ours            python -m orchestrator run speed_profile --stepping fixed --step 1e-3
+  ours            python -m fwmav_cosim run speed_profile --stepping fixed --step 1e-3
                   --algorithm jacobi (figures included, as the README's command; --out a
                   temporary folder); "ours, --no-plots" is printed for information
   fmi2 C host     tests/native_host/cosim_host.c (FMI 2.0, Jacobi, fixed 1 ms) from a bare
@@ -148,7 +148,7 @@ def c_host_commands(fmu_dir: Path, work: Path) -> dict:
     import fmpy
     sys.path.insert(0, str(ROOT))
     sys.path.insert(0, str(ROOT / "tests" / "native_host"))
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     from wiring import write_wiring
     cc = os.environ.get("CC", "cc")
     hosts = {}
@@ -215,7 +215,7 @@ def null_fmu_ssp(fmu_dir: Path, work: Path) -> Path:
             for name, data in entries.items():
                 zout.writestr(name, data)
     ssp = work / "null_speed_profile.ssp"
-    subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "speed_profile", str(ssp),
+    subprocess.run([sys.executable, "-m", "fwmav_cosim", "export-ssp", "speed_profile", str(ssp),
                     "--fmu-dir", str(folder), "--step", str(STEP)], cwd=ROOT, check=True,
                    capture_output=True, text=True)
     return ssp
@@ -223,7 +223,7 @@ def null_fmu_ssp(fmu_dir: Path, work: Path) -> Path:
 
 def run_all(args, fmu_dir: Path, work: Path):
     ssp = work / "speed_profile.ssp"
-    subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "speed_profile", str(ssp),
+    subprocess.run([sys.executable, "-m", "fwmav_cosim", "export-ssp", "speed_profile", str(ssp),
                     "--fmu-dir", str(fmu_dir), "--step", str(STEP)], cwd=ROOT, check=True,
                    capture_output=True, text=True)
 
@@ -241,7 +241,7 @@ def run_all(args, fmu_dir: Path, work: Path):
                 "--stopTime", str(STOP), "--noCsv", "-l", "warn"]
         hosts["ecos parallel"] = (base, BARE_ENV)
         hosts["ecos serial"] = (base + ["--noParallel"], BARE_ENV)
-    ours = [sys.executable, "-m", "orchestrator", "run", "speed_profile", "--stepping", "fixed",
+    ours = [sys.executable, "-m", "fwmav_cosim", "run", "speed_profile", "--stepping", "fixed",
             "--step", str(STEP), "--algorithm", "jacobi", "--fmu-dir", str(fmu_dir),
             "--out", str(work / "results"), "--quiet"]
     hosts["ours"] = (ours, None)

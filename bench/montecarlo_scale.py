@@ -13,7 +13,7 @@
   machine the wall-clock rate follows the other load, the CPU per run much less;
 - the same on a separate-process cluster (``dask scheduler`` + 2 ``dask worker`` processes
   started in a temporary folder, not the project's);
-- the client's peak memory (peak resident set, ``VmHWM``, of the ``python -m orchestrator
+- the client's peak memory (peak resident set, ``VmHWM``, of the ``python -m fwmav_cosim
   montecarlo --scheduler ...`` process) for a 200- and a 2000-run campaign
   on that cluster: it must not grow with the number of runs beyond the results table;
 - time from the command to the first finished run on disk (first Parquet part), for the
@@ -48,7 +48,7 @@ def row(what, value, unit, note=""):
 
 
 def scenario():
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     return with_overrides(load_scenario("montecarlo_hover", fmu_dir=ROOT / "fmus"),
                           stop_time=STOP_TIME)
 
@@ -103,12 +103,12 @@ class ProcessCluster:
 
 
 def cli_campaign(runs, extra, env=None, stop_time=STOP_TIME):
-    """Run ``python -m orchestrator montecarlo`` in a fresh process; returns (seconds to the
+    """Run ``python -m fwmav_cosim montecarlo`` in a fresh process; returns (seconds to the
     first Parquet part on disk, peak resident memory of that process in MiB (``VmHWM``,
     sampled every 5 ms), summary.json)."""
     out = Path(tempfile.mkdtemp(prefix="fwmav-bench-mc-"))
     parts = out / "montecarlo_hover_montecarlo" / "parts"
-    cmd = [sys.executable, "-m", "orchestrator", "montecarlo", "montecarlo_hover",
+    cmd = [sys.executable, "-m", "fwmav_cosim", "montecarlo", "montecarlo_hover",
            "--fmu-dir", str(ROOT / "fmus"), "--stop-time", str(stop_time), "--runs", str(runs),
            "--out", str(out), "--no-plots", "--quiet", *extra]
     err = open(out / "stderr.txt", "w+")
@@ -147,8 +147,8 @@ def bench_per_run(repeat, n=20):
     """In one process, interleaved: a run as the tasks ran it before (model descriptions
     read and FMUs instantiated per run) and as now (prepared once, instances kept and reset
     with fmi2Reset)."""
-    from orchestrator.master import prepare
-    from orchestrator.campaign import parse_montecarlo, run_one, sample
+    from fwmav_cosim.master import prepare
+    from fwmav_cosim.campaign import parse_montecarlo, run_one, sample
     sc = scenario()
     prepared = prepare(sc)
     plan = parse_montecarlo(sc, prepared[0])
@@ -188,8 +188,8 @@ def timed_campaign(client, runs):
         process), ``client_ms`` (CPU of this process per run) and ``free_core_rate``
         (workers / worker CPU per run: the rate if each worker had a core of its own).
     """
-    from orchestrator.campaign import run_montecarlo
-    from orchestrator.campaign.cluster import cluster_threads
+    from fwmav_cosim.campaign import run_montecarlo
+    from fwmav_cosim.campaign.cluster import cluster_threads
     sc = scenario()
     threads = cluster_threads(client)[1]
     run_montecarlo(sc, runs=2 * threads, client=client, progress=False, batch_size=1)
@@ -223,7 +223,7 @@ def _report(label, results, repeat):
 
 
 def bench_local(repeat, runs):
-    from orchestrator.campaign.cluster import open_client
+    from fwmav_cosim.campaign.cluster import open_client
     rates = {}
     for workers in (1, 2):
         client, cluster = open_client(workers)

@@ -12,7 +12,7 @@ periodic model (FwmavSampledLQR, fwmav_fmu/sampled_lqr.py), after `python build.
 
     python bench/sampled_lqr_compare.py [--out results/sampled_lqr_compare] [--runs 64]
 
-Every flight goes through the orchestrator's CLI (``python -m orchestrator run`` /
+Every flight goes through the orchestrator's CLI (``python -m fwmav_cosim run`` /
 ``montecarlo``); the sampled-data variants of the shipped scenarios are the same TOML files
 with the controller FMU swapped (written into the output folder). Stand-in data: the numbers
 are this model's with the stand-in coefficients, not the paper's.
@@ -30,7 +30,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-SCENARIOS = ROOT / "orchestrator" / "scenarios"
+SCENARIOS = ROOT / "fwmav_cosim" / "scenarios"
 DESIGN = ROOT / "fmus" / "design"
 GUSTS = ("gust_step_hover", "gust_cosine_hover", "gust_step_1ms", "gust_cosine_1ms")
 DESIGNS = {"continuous": "FwmavController.fmu", "sampled": "FwmavSampledLQR.fmu"}
@@ -52,7 +52,7 @@ def variant(name, design, out):
 
 
 def run(name, design, out):
-    from orchestrator.cli import main
+    from fwmav_cosim.cli import main
     scenario = variant(name, design, out)
     dest = out / "runs" / design
     code = main(["run", str(scenario), "--out", str(dest), "--quiet", "--no-plots"])
@@ -65,7 +65,7 @@ def run(name, design, out):
 
 
 def montecarlo(design, out, runs, workers):
-    from orchestrator.cli import main
+    from fwmav_cosim.cli import main
     scenario = variant("montecarlo_hover", design, out)
     dest = out / "montecarlo" / design
     if dest.exists():

@@ -8,8 +8,8 @@
   a Monte Carlo campaign (``montecarlo_hover``, 3 s flights) with the same number of runs, on
   one LocalCluster of 2 workers, alternated (sensitivity, Monte Carlo, sensitivity, ...), after
   a warm-up campaign of each; runs / seconds from the first submission to the last result,
-  as ``orchestrator.campaign.montecarlo.runs_per_second`` measures; and their ratio;
-- the cost of the estimators (SALib, through ``orchestrator.campaign.sensitivity.estimate``)
+  as ``fwmav_cosim.campaign.montecarlo.runs_per_second`` measures; and their ratio;
+- the cost of the estimators (SALib, through ``fwmav_cosim.campaign.sensitivity.estimate``)
   for about 10 000 runs of 7 parameters: Sobol' N = 1024 (9216 runs; d = 8 would give 10 240)
   with 1000 bootstrap resamples, and Morris r = 1250 (10 000 runs), on a synthetic metric.
 The 1-minute load average is printed with every figure: the machine is shared.
@@ -37,25 +37,25 @@ def row(what, value, unit, note=""):
 
 
 def _scenario(name):
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     return with_overrides(load_scenario(name, fmu_dir=ROOT / "fmus"), stop_time=STOP_TIME)
 
 
 def _sensitivity_rate(client, scenario, samples):
-    from orchestrator.campaign.sensitivity_campaign import run_sensitivity
+    from fwmav_cosim.campaign.sensitivity_campaign import run_sensitivity
     _, result = run_sensitivity(scenario, samples=samples, client=client, progress=False)
     return len(result.rows) / result.wall_time
 
 
 def _montecarlo_rate(client, scenario, runs):
-    from orchestrator.campaign import run_montecarlo
+    from fwmav_cosim.campaign import run_montecarlo
     result = run_montecarlo(scenario, runs=runs, client=client, progress=False)
     return runs / result.wall_time
 
 
 def throughput(repeat, samples):
     """Alternated sensitivity / Monte Carlo campaigns of the same size on 2 workers."""
-    from orchestrator.campaign.cluster import open_client
+    from fwmav_cosim.campaign.cluster import open_client
     gsa, mc = _scenario("sensitivity_hover_gust"), _scenario("montecarlo_hover")
     runs = samples * (7 + 2)
     client, cluster = open_client(2)
@@ -80,8 +80,8 @@ def throughput(repeat, samples):
 
 def estimator_cost(repeat):
     """SALib's estimators on about 10 000 runs of 7 parameters (a synthetic metric)."""
-    from orchestrator.campaign.parameters import Parameter
-    from orchestrator.campaign.sensitivity import SensitivityPlan, estimate, unit_design
+    from fwmav_cosim.campaign.parameters import Parameter
+    from fwmav_cosim.campaign.sensitivity import SensitivityPlan, estimate, unit_design
     params = tuple(Parameter(f"p.x{i}", "uniform", "absolute", {"low": 0.0, "high": 1.0}, 0.5)
                    for i in range(7))
     for method, samples in (("sobol", 1024), ("morris", 1250)):

@@ -1,4 +1,4 @@
-"""The tests' one way to hold an FMU instance: the master's own :class:`orchestrator.fmu.FmuInstance`.
+"""The tests' one way to hold an FMU instance: the master's own :class:`fwmav_cosim.fmu.FmuInstance`.
 
 :func:`open_fmu` gives an instance that is instantiated (logging on), set up, has its start
 values and is in initialization mode, exactly as the master prepares its FMUs; every FMI
@@ -12,8 +12,8 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from orchestrator.fmu import FmuCallError, FmuInstance, status_label
-from orchestrator.scenario import FmuSpec
+from fwmav_cosim.fmu import FmuCallError, FmuInstance, status_label
+from fwmav_cosim.scenario import FmuSpec
 
 __all__ = ["open_fmu", "FmuCallError", "messages", "errors", "warnings", "real_outputs"]
 
@@ -43,7 +43,7 @@ def open_fmu(path, name=None, start=None, unique=True):
 
     Returns
     -------
-    orchestrator.fmu.FmuInstance
+    fwmav_cosim.fmu.FmuInstance
     """
     path = Path(path)
     md = _model_description(str(path), path.stat().st_mtime_ns)

@@ -66,7 +66,7 @@ def linear_parameters():
 
 
 def interrupt_after_first_part(command, parts, cwd, env, timeout=120):
-    """Start ``python -m orchestrator COMMAND...`` in its own process group, send SIGINT
+    """Start ``python -m fwmav_cosim COMMAND...`` in its own process group, send SIGINT
     (Ctrl-C in a terminal) once a part is on disk; returns (exit code, stderr, indices of the
     runs on disk)."""
     import os
@@ -74,7 +74,7 @@ def interrupt_after_first_part(command, parts, cwd, env, timeout=120):
     import time
 
     import pyarrow.parquet as pq
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", *command], cwd=cwd, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "fwmav_cosim", *command], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:

@@ -3,7 +3,7 @@
 distributed's ``utils.sync`` logs a NameError traceback from its event-loop thread when a
 KeyboardInterrupt arrives before its coroutine has started (``cancel`` reads an unassigned
 ``future``). The campaign turns the first Ctrl-C into a flag checked between client calls
-(:class:`orchestrator.campaign.execute._CtrlC`), and the CLI's SIGTERM does what Ctrl-C
+(:class:`fwmav_cosim.campaign.execute._CtrlC`), and the CLI's SIGTERM does what Ctrl-C
 does; these tests press Ctrl-C while the main thread blocks in such a call."""
 import logging
 import os
@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from orchestrator.campaign.execute import _CtrlC
+from fwmav_cosim.campaign.execute import _CtrlC
 
 
 @pytest.fixture(autouse=True)
@@ -93,14 +93,14 @@ def _campaign_sent_sigterm():
 
 
 def test_sigterm_in_the_cli_stops_a_campaign_also_where_ctrl_c_is_ignored():
-    from orchestrator.cli import _interruptible
+    from fwmav_cosim.cli import _interruptible
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # a background job of a script
     assert _interruptible(_campaign_sent_sigterm, resume="unused") is True
     assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_sigterm_in_the_cli_does_what_ctrl_c_does():
-    from orchestrator.cli import _interruptible
+    from fwmav_cosim.cli import _interruptible
     assert _interruptible(_campaign_sent_sigterm, resume="unused") is True
     with pytest.raises(KeyboardInterrupt):     # outside a campaign: SIGTERM raises at once
         _interruptible(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(1.0)),

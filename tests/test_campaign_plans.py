@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.errors import ScenarioError
-from orchestrator.master import prepare
-from orchestrator.campaign import parse_montecarlo, sample
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.cli import main
+from fwmav_cosim.errors import ScenarioError
+from fwmav_cosim.master import prepare
+from fwmav_cosim.campaign import parse_montecarlo, sample
+from fwmav_cosim.scenario import load_scenario
 from sensitivity_fixtures import closed_form_toml
 
-PACKAGE = Path(__file__).resolve().parents[1] / "orchestrator" / "campaign"
+PACKAGE = Path(__file__).resolve().parents[1] / "fwmav_cosim" / "campaign"
 
 TABLE = """[montecarlo]
 seed = 5

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from conftest import load_fixture_builder
 
-from orchestrator import cli
-from orchestrator.cli import main
-from orchestrator.master import run_scenario
-from orchestrator.metrics import tracking_metrics
-from orchestrator.results import write_results
-from orchestrator.scenario import load_scenario, with_overrides
+from fwmav_cosim import cli
+from fwmav_cosim.cli import main
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.metrics import tracking_metrics
+from fwmav_cosim.results import write_results
+from fwmav_cosim.scenario import load_scenario, with_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = ROOT / "fmus"
@@ -157,9 +157,9 @@ def test_mass_outside_its_range_is_refused_before_the_run(tmp_path, capsys, valu
 
 @real_fmus
 def test_scenario_start_and_perturb_outside_the_range_are_refused(tmp_path):
-    from orchestrator.errors import ScenarioError
-    from orchestrator.master import prepare
-    text = (ROOT / "orchestrator" / "scenarios" / "speed_profile.toml").read_text()
+    from fwmav_cosim.errors import ScenarioError
+    from fwmav_cosim.master import prepare
+    text = (ROOT / "fwmav_cosim" / "scenarios" / "speed_profile.toml").read_text()
     text = text.replace("../../fmus/", FMU_DIR.as_posix() + "/")
     path = tmp_path / "sp.toml"
     path.write_text(text + "\n[fmus.plant.perturb]\nu_start = 20.0\n")
@@ -235,7 +235,7 @@ def test_plot_command_uses_the_header_units(toy_fmus, tmp_path, capsys, monkeypa
 
 def test_run_figures_carry_the_stand_in_label_and_the_band_legend(toy_fmus, tmp_path,
                                                                   monkeypatch):
-    from orchestrator import results
+    from fwmav_cosim import results
     path = _toy(tmp_path, toy_fmus, stop_time=0.3, step=1e-2)
     result = run_scenario(load_scenario(path))
     result = dataclasses.replace(result, data_notes=["ToyFwmavPlant.fmu: STAND-IN data"])
@@ -253,7 +253,7 @@ def test_run_figures_carry_the_stand_in_label_and_the_band_legend(toy_fmus, tmp_
 def test_montecarlo_figure_labels_have_units():
     import pyarrow as pa
 
-    from orchestrator.campaign import column_label
+    from fwmav_cosim.campaign import column_label
     schema = pa.schema([pa.field("plant.mass", pa.float64(), metadata={"unit": "kg"})])
     mc = type("MC", (), {"schema": schema})()
     assert column_label(mc, "plant.mass") == "plant.mass [kg]"
@@ -281,7 +281,7 @@ def test_ssp_connectors_carry_units_and_libcosim_reads_the_parameter_set(toy_fmu
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    from orchestrator.ssp import SSC_NS, SSD_NS, SSV_NS
+    from fwmav_cosim.ssp import SSC_NS, SSD_NS, SSV_NS
     path = _toy(tmp_path, toy_fmus, stop_time=0.2, step=1e-2)
     ssp = tmp_path / "toy.ssp"
     assert main(["export-ssp", str(path), str(ssp), "--set", "plant.u_start=0.07"]) == 0
@@ -331,7 +331,16 @@ def test_editable_install_takes_the_quiet_path():
     package-dir "" = "." the packages' parent goes on sys.path as a plain .pth, silently."""
     setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert setuptools["package-dir"] == {"": "."}
-    assert set(setuptools["packages"]["find"]["include"]) == {"fwmav_fmu*", "orchestrator*"}
+    assert set(setuptools["packages"]["find"]["include"]) == {"fwmav_fmu*", "fwmav_cosim*"}
+
+
+def test_version_is_the_distributions(capsys):
+    from importlib import metadata
+    with pytest.raises(SystemExit) as done:
+        cli.main(["--version"])
+    assert done.value.code == 0
+    printed = capsys.readouterr().out.strip()
+    assert printed == f"fwmav-cosim {metadata.version('fwmav-cosim')}"
 
 
 # 13 ------------------------------------------------------------------------------------
@@ -360,8 +369,8 @@ def _scenario_elsewhere(tmp_path, toy_fmus):
 
 
 def test_fmus_are_found_in_the_documented_places(toy_fmus, tmp_path, monkeypatch):
-    from orchestrator.errors import ScenarioError
-    from orchestrator.scenario import FMU_DIR_ENV, last_build_record
+    from fwmav_cosim.errors import ScenarioError
+    from fwmav_cosim.scenario import FMU_DIR_ENV, last_build_record
     path, folder = _scenario_elsewhere(tmp_path, toy_fmus)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.delenv(FMU_DIR_ENV, raising=False)
@@ -397,7 +406,7 @@ def test_a_non_editable_install_carries_every_data_file():
     import fnmatch
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
         "package-data"]
-    for package in ("fwmav_fmu", "orchestrator"):
+    for package in ("fwmav_fmu", "fwmav_cosim"):
         for path in (ROOT / package).rglob("*"):
             if path.is_file() and path.suffix not in (".py", ".pyc") and \
                     "__pycache__" not in path.parts and path.name != "_stamp.txt":

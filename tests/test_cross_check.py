@@ -1,4 +1,4 @@
-"""Reference results in the FMI cross-check layout (orchestrator/cross_check.py, the
+"""Reference results in the FMI cross-check layout (fwmav_cosim/cross_check.py, the
 ``cross-check`` subcommand), on the project's FMUs (skipped if they are not built).
 
 The tolerance of the fmpy comparison is zero: fmpy and our master step the same
@@ -18,10 +18,10 @@ import pytest
 from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
 from fmpy.util import read_csv, read_ref_opt_file
 
-from orchestrator import cross_check
-from orchestrator.cli import main
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario, with_overrides
+from fwmav_cosim import cross_check
+from fwmav_cosim.cli import main
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.scenario import load_scenario, with_overrides
 
 FMU_DIR = Path(__file__).resolve().parent.parent / "fmus"
 MODELS = ["FwmavPlant", "FwmavController", "SpeedReference"]

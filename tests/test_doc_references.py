@@ -14,7 +14,7 @@ SKIP_DIRS = {".git", ".venv", "fmus", "results", "build", "__pycache__", ".pytes
              ".hypothesis"}
 GENERATED = {"fmus", "results", "build"}        # written by build.py and runs, not tracked
 TEXT_SUFFIXES = {".py", ".md", ".toml", ".sh", ".csv", ".txt", ".cfg"}
-PROJECT_DIRS = ("docs", "orchestrator", "fwmav_fmu", "tests", "bench", "examples", ".ci")
+PROJECT_DIRS = ("docs", "fwmav_cosim", "fwmav_fmu", "tests", "bench", "examples", ".ci")
 # the spec files of the project's authors, which a clone does not have (spelled in parts
 # so that this file does not match itself)
 FORBIDDEN = [re.compile(p) for p in (r"\.\./" + "shared", "/work/" + "shared",
@@ -26,7 +26,7 @@ PATH_RE = re.compile(r"(?<![\w./<>{}-])((?:\.\./)+[\w.-]+(?:/[\w.-]+)*|(?:%s)/(?
                      r"(?:[\w-][\w.-]*\.%s\b|[\w.-]+/))" % (_DIRS, _EXT))
 LINK_RE = re.compile(r"\]\(([^)\s]+)\)")
 # scenario snippets in docs and tests quote paths relative to the shipped scenarios' folder
-SCENARIO_BASE = ROOT / "orchestrator" / "scenarios"
+SCENARIO_BASE = ROOT / "fwmav_cosim" / "scenarios"
 
 
 def project_files():
@@ -113,7 +113,7 @@ def test_the_check_has_teeth():
 
 
 def test_cli_help_names_only_project_files():
-    from orchestrator.cli import build_parser
+    from fwmav_cosim.cli import build_parser
     parser = build_parser()
     texts = [parser.format_help()]
     for action in parser._subparsers._group_actions:

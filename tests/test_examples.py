@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.contract import check_fmu
+from fwmav_cosim.cli import main
+from fwmav_cosim.contract import check_fmu
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "my_controller"
@@ -21,8 +21,8 @@ pytestmark = pytest.mark.skipif(
 
 
 def package(script, dest):
-    """`python -m orchestrator package-controller` in a subprocess (the build runs the script)."""
-    done = subprocess.run([sys.executable, "-m", "orchestrator", "package-controller",
+    """`python -m fwmav_cosim package-controller` in a subprocess (the build runs the script)."""
+    done = subprocess.run([sys.executable, "-m", "fwmav_cosim", "package-controller",
                            str(script), "--project-file", str(SCHEDULE), "--dest", str(dest)],
                           capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stdout + done.stderr

@@ -16,9 +16,9 @@ from hypothesis import strategies as st
 
 from fmu_harness import FmuCallError, errors, open_fmu, real_outputs, warnings
 
-from orchestrator.errors import ScenarioError
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario, with_overrides
+from fwmav_cosim.errors import ScenarioError
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.scenario import load_scenario, with_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
@@ -291,8 +291,8 @@ def test_plant_warns_once_when_J_leaves_the_table():
 # ---- the orchestrator: an FMU failing mid-run, determinism ---------------------------------
 
 def test_plant_failing_mid_run_is_reported_with_partial_results(tmp_path):
-    from orchestrator.cli import main
-    text = (ROOT / "orchestrator" / "scenarios" / "gust_step_hover.toml").read_text()
+    from fwmav_cosim.cli import main
+    text = (ROOT / "fwmav_cosim" / "scenarios" / "gust_step_hover.toml").read_text()
     text = text.replace("amplitude_x = 0.3", "amplitude_x = nan").replace(
         "stop_time = 10.0", "stop_time = 2.0")
     (tmp_path / "nan_gust.toml").write_text(text.replace('name = "gust_step_hover"',

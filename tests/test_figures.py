@@ -1,12 +1,12 @@
-"""The figures drawn in a second process (orchestrator.figures, what the CLI does) are the
+"""The figures drawn in a second process (fwmav_cosim.figures, what the CLI does) are the
 figures drawn in this one; when that process cannot draw, this one does."""
 import pytest
 from conftest import load_fixture_builder
 
-from orchestrator.figures import FigureProcess
-from orchestrator.master import run_scenario
-from orchestrator.results import write_results
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.figures import FigureProcess
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.results import write_results
+from fwmav_cosim.scenario import load_scenario
 
 builder = load_fixture_builder()
 toy_fmus = builder.toy_fmus

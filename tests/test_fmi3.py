@@ -362,9 +362,9 @@ def test_fmpy_simulate_of_each_fmi3_fmu_exits_0_ten_times(name, tmp_path):
 # ---- the orchestrator --------------------------------------------------------------------
 
 def _metrics(fmi_version, slack=None, stop=None):
-    from orchestrator.master import run_scenario
-    from orchestrator.metrics import tracking_metrics
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.metrics import tracking_metrics
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     sc = with_overrides(load_scenario("speed_profile"), fmi_version=fmi_version,
                         event_slack=slack, stop_time=stop)
     result = run_scenario(sc)
@@ -513,9 +513,9 @@ def test_a_users_fmi3_controller_is_packaged_with_our_layer_and_acts_in_event_mo
     layer, the contract's units, Event Mode (it defines update_discrete_states); flown in
     place of the controller with early return, it acts once a half wingbeat."""
     from fmpy import read_model_description
-    from orchestrator.contract import check_fmu
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.contract import check_fmu
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     fmu3("FwmavPlant")
     fmu = _package_user_controller(tmp_path, with_events=True)
     md = read_model_description(str(fmu))
@@ -541,9 +541,9 @@ def test_a_users_fmi3_controller_is_packaged_with_our_layer_and_acts_in_event_mo
 
 def test_a_users_fmi3_controller_without_event_mode_is_refused_for_event_stepping(tmp_path):
     from fmpy import read_model_description
-    from orchestrator.errors import ScenarioError
-    from orchestrator.master import prepare, run_scenario
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.errors import ScenarioError
+    from fwmav_cosim.master import prepare, run_scenario
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     fmu3("FwmavPlant")
     fmu = _package_user_controller(tmp_path, with_events=False)
     assert not read_model_description(str(fmu)).coSimulation.hasEventMode

@@ -45,14 +45,14 @@ def fmi3_host(tmp_path_factory):
 
 
 def _scenario(**overrides):
-    from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
     return with_overrides(load_scenario(resolve_scenario_path("speed_profile")), **overrides)
 
 
 @pytest.fixture(scope="module")
 def fmi3_run():
     """The orchestrator's FMI 3.0 run of speed_profile (early return at 50 ms)."""
-    from orchestrator.master import run_scenario
+    from fwmav_cosim.master import run_scenario
     result = run_scenario(_scenario(fmi_version=3))
     assert result.status == "completed", result.message
     return result
@@ -97,7 +97,7 @@ def test_fmi3_host_communicates_once_a_half_wingbeat_at_the_crossings(fmi3_run, 
 def _differences(run2, run3):
     """What differs between an FMI 2.0 and the FMI 3.0 event run: the tracking metrics and,
     row by row (both have one row a crossing; the stop row left out), the wingbeat means."""
-    from orchestrator.metrics import tracking_metrics
+    from fwmav_cosim.metrics import tracking_metrics
     m2, m3 = tracking_metrics(run2), tracking_metrics(run3)
     out = {key: abs(m2[key] - m3[key]) for key in m3 if key.startswith(("max_", "rms_"))}
     assert len(run2.time) == len(run3.time)
@@ -109,7 +109,7 @@ def _differences(run2, run3):
 def test_fmi2_event_stepping_converges_to_the_fmi3_run_as_the_slack_shrinks(fmi3_run):
     """FMI 2.0 event stepping acts event_slack (a fraction of a half wingbeat) after each
     crossing; FMI 3.0 at it. Ten times less slack, about ten times smaller differences."""
-    from orchestrator.master import run_scenario
+    from fwmav_cosim.master import run_scenario
     diffs = {}
     for slack in (1e-3, 1e-4):
         run2 = run_scenario(_scenario(event_slack=slack))
@@ -129,7 +129,7 @@ def test_fmi2_event_stepping_converges_to_the_fmi3_run_as_the_slack_shrinks(fmi3
 
 def test_fmi3_host_fixed_mode_equals_the_orchestrators_fixed_fmi3_run(fmi3_host, tmp_path):
     """mode fixed: no early return, no Event Mode, every FMU a fixed step (2 s at 1 ms)."""
-    from orchestrator.master import run_scenario
+    from fwmav_cosim.master import run_scenario
     scenario = _scenario(fmi_version=3, stepping="fixed", step=1e-3, stop_time=2.0)
     reference = run_scenario(scenario)
     assert reference.status == "completed", reference.message

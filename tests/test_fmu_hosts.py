@@ -102,8 +102,8 @@ RECORDED = ("vx_mean", "vz_mean", "chi_mean", "u_mean", "w_mean", "q_mean", "vx"
 def _wiring(scenario, folder):
     """The native host's wiring file for ``scenario`` (value references from the FMUs)."""
     from fmpy import extract, read_model_description
-    from orchestrator.master import gauss_seidel_order
-    from orchestrator.scenario import effective_start
+    from fwmav_cosim.master import gauss_seidel_order
+    from fwmav_cosim.scenario import effective_start
     roles = gauss_seidel_order(scenario.fmus)
     lines, variables = [], {}
     for role in roles:
@@ -129,8 +129,8 @@ def _wiring(scenario, folder):
 
 
 def test_native_host_closed_loop_equals_the_orchestrators_jacobi_run(native_host, tmp_path):
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
     scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
                               algorithm="jacobi", step=1e-3, stop_time=3.0, stepping="fixed")
     wiring = _wiring(scenario, tmp_path)
@@ -244,8 +244,8 @@ def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path, fmi_versio
     # 1 ms step. fmu_manipulation_toolbox 2.0 passes FMI 3.0 FMUs their inputs as each one
     # steps, in the listed order (controller, plant, reference): the Gauss-Seidel run (measured:
     # equal to 1e-9 to it, 3.2e-4 m/s from the Jacobi one)
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
     scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
                               algorithm="jacobi" if fmi_version == 2 else "gauss-seidel",
                               step=1e-3, stepping="fixed", fmi_version=fmi_version)

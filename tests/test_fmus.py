@@ -9,11 +9,11 @@ from fmpy import read_model_description
 from fmu_harness import FmuCallError, errors, open_fmu
 
 from fwmav_fmu.slaves import interface
-from orchestrator.exchange import Exchange
-from orchestrator.fmu import FmuInstance
-from orchestrator.master import _initialise, prepare, run_scenario
-from orchestrator.scenario import load_scenario
-from orchestrator.stepping import StepPolicy, gauss_seidel_order
+from fwmav_cosim.exchange import Exchange
+from fwmav_cosim.fmu import FmuInstance
+from fwmav_cosim.master import _initialise, prepare, run_scenario
+from fwmav_cosim.scenario import load_scenario
+from fwmav_cosim.stepping import StepPolicy, gauss_seidel_order
 
 ROOT = Path(__file__).resolve().parent.parent
 NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",

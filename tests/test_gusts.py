@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fwmav_fmu.gusts import Gust, GustError
-from orchestrator.metrics import disturbance_metrics, gust_window, recovery_time
+from fwmav_cosim.metrics import disturbance_metrics, gust_window, recovery_time
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
@@ -95,7 +95,7 @@ def test_wind_fmu_rejects_a_bad_shape_with_its_name(wind_fmu):
 
 class _FakeResult:
     def __init__(self, t, vx, wind, status="completed", disturbance=None):
-        from orchestrator.scenario import Bounds, Connection, FmuSpec, Scenario
+        from fwmav_cosim.scenario import Bounds, Connection, FmuSpec, Scenario
         fmus = {r: FmuSpec(r, Path(f"{r}.fmu")) for r in ("plant", "controller", "wind")}
         self.scenario = Scenario(name="fake", source=None, start_time=0.0, stop_time=t[-1],
                                  step=0.01, algorithm="gauss-seidel", stepping="fixed",
@@ -166,7 +166,7 @@ def test_disturbance_table_timing_wins():
 @needs_fmus
 def test_gust_scenario_reports_peak_and_recovery(tmp_path):
     import json
-    from orchestrator.cli import main
+    from fwmav_cosim.cli import main
     code = main(["run", "gust_cosine_hover", "--fmu-dir", str(FMU_DIR), "--stop-time", "6",
                  "--out", str(tmp_path), "--quiet", "--no-plots"])
     assert code == 0
@@ -183,8 +183,8 @@ def test_gust_scenario_reports_peak_and_recovery(tmp_path):
 @needs_fmus
 def test_wind_reaches_the_plant_one_step_held():
     """Gauss-Seidel, sources last: over [t, t + h] the plant flies the wind at t."""
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     sc = with_overrides(load_scenario("gust_step_hover", fmu_dir=FMU_DIR), stop_time=3.2)
     sc = dataclasses.replace(sc, outputs=["wind.wind_x", "plant.wind_x", "plant.vx"])
     run = run_scenario(sc)

@@ -1,13 +1,13 @@
 """The contract exists three times: docs/interface.md (for people), fwmav_fmu/slaves/interface.py
 (the FMU side: ports and units the slaves register and the packaging writes) and
-orchestrator/contract.py (the master's checker, which imports nothing from fwmav_fmu).
+fwmav_cosim/contract.py (the master's checker, which imports nothing from fwmav_fmu).
 They must say the same thing."""
 from pathlib import Path
 
 import pytest
 
 from fwmav_fmu.slaves import interface
-from orchestrator.contract import CONTRACT
+from fwmav_cosim.contract import CONTRACT
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "interface.md"
 SECTIONS = {"plant": "## Plant", "controller": "## Controller", "reference": "## Reference"}

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.errors import ScenarioError
-from orchestrator.master import prepare
-from orchestrator.campaign import (parse_montecarlo, run_montecarlo, sample,
+from fwmav_cosim.errors import ScenarioError
+from fwmav_cosim.master import prepare
+from fwmav_cosim.campaign import (parse_montecarlo, run_montecarlo, sample,
                                    scenario_for_run, write_montecarlo)
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.scenario import load_scenario
 from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 
 pytestmark = requires_real_fmus
@@ -140,7 +140,7 @@ def test_failed_runs_are_recorded_not_lost(tmp_path):
 
 
 def test_cli_montecarlo(tmp_path):
-    from orchestrator.cli import main
+    from fwmav_cosim.cli import main
     path = tmp_path / "mc.toml"
     path.write_text(gust_loop_toml("mc_test", 0.5, u_start_perturbation=0.01) + PARAMS)
     code = main(["montecarlo", str(path), "--runs", "2", "--workers", "1", "--out",
@@ -156,7 +156,7 @@ def test_cli_montecarlo_flies_the_fmi3_builds(tmp_path):
     """--fmi-version 3: every FMU from fmus/fmi3/, and the metrics those of the FMI 2.0
     event-stepping campaign up to its event slack (FMI 3.0 acts at each crossing, FMI 2.0
     1e-3 of a half wingbeat after it)."""
-    from orchestrator.cli import main
+    from fwmav_cosim.cli import main
     path = tmp_path / "mc.toml"
     path.write_text(gust_loop_toml("mc_test", 1.5, u_start_perturbation=0.01) + PARAMS)
     tables = {}
@@ -180,12 +180,12 @@ def test_cli_montecarlo_flies_the_fmi3_builds(tmp_path):
 
 
 def test_resume_command_repeats_the_options_that_matter():
-    from orchestrator.cli import _resume_command, build_parser
+    from fwmav_cosim.cli import _resume_command, build_parser
     args = build_parser().parse_args(
         ["sensitivity", "my file.toml", "--fmi-version", "3", "--batch-size", "4",
          "--quiet", "--no-plots", "--workers", "1", "--set", "plant.mass=1e-3"])
     command = _resume_command(args)
-    assert command.startswith("python -m orchestrator sensitivity 'my file.toml' ")
+    assert command.startswith("python -m fwmav_cosim sensitivity 'my file.toml' ")
     for words in ("--fmi-version 3", "--batch-size 4", "--quiet", "--no-plots",
                   "--workers 1", "--set plant.mass=1e-3"):
         assert words in command

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.master import prepare
-from orchestrator.campaign import parse_montecarlo, run_montecarlo, run_one, sample
-from orchestrator.campaign.cluster import CampaignBundle
-from orchestrator.campaign.store import read_parquet_rows
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.master import prepare
+from fwmav_cosim.campaign import parse_montecarlo, run_montecarlo, run_one, sample
+from fwmav_cosim.campaign.cluster import CampaignBundle
+from fwmav_cosim.campaign.store import read_parquet_rows
+from fwmav_cosim.scenario import load_scenario
 from montecarlo_fixtures import FMU_DIR, REAL, gust_loop_toml, requires_real_fmus
 
 pytestmark = requires_real_fmus
@@ -187,7 +187,7 @@ def test_cli_campaign_of_8_runs_through_scheduler(cluster, tmp_path):
     path = _write_scenario(tmp_path, FMU_DIR)
     out = tmp_path / "out"
     proc = subprocess.run(
-        [sys.executable, "-m", "orchestrator", "montecarlo", str(path), "--runs", "8",
+        [sys.executable, "-m", "fwmav_cosim", "montecarlo", str(path), "--runs", "8",
          "--scheduler", cluster.address, "--out", str(out), "--no-plots"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300, env=_clean_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -208,7 +208,7 @@ def test_worker_killed_mid_campaign_loses_and_duplicates_nothing(cluster, tmp_pa
     with cluster.client() as c:
         before = c.run(os.getpid)
         proc = subprocess.Popen(
-            [sys.executable, "-m", "orchestrator", "montecarlo", str(path), "--runs", str(runs),
+            [sys.executable, "-m", "fwmav_cosim", "montecarlo", str(path), "--runs", str(runs),
              "--scheduler", cluster.address, "--out", str(out), "--no-plots", "--quiet",
              "--batch-size", "2"],
             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -262,7 +262,7 @@ def test_batches_of_a_worker_that_keeps_dying_are_split_not_lost(tmp_path):
         parts = out / "mc_cluster_montecarlo" / "parts"
         with c.client() as client:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "orchestrator", "montecarlo", str(path), "--runs",
+                [sys.executable, "-m", "fwmav_cosim", "montecarlo", str(path), "--runs",
                  str(runs), "--scheduler", c.address, "--out", str(out), "--no-plots",
                  "--quiet", "--batch-size", "4"],
                 cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -301,7 +301,7 @@ def test_tls_scheduler_with_dask_security(tmp_path):
     try:
         assert c.address.startswith("tls://")
         path = _write_scenario(tmp_path, FMU_DIR, stop=1.0)
-        base = [sys.executable, "-m", "orchestrator", "montecarlo", str(path), "--runs", "3",
+        base = [sys.executable, "-m", "fwmav_cosim", "montecarlo", str(path), "--runs", "3",
                 "--out", str(tmp_path / "out"), "--no-plots", "--quiet"]
         run = lambda *extra: subprocess.run(base + list(extra), cwd=tmp_path, text=True,  # noqa: E731
                                             capture_output=True, timeout=300, env=_clean_env())
@@ -337,7 +337,7 @@ def test_bad_scheduler_addresses_are_usage_errors(tmp_path):
     for address, message in (("http://x:1", "must be tcp://HOST:PORT or tls://HOST:PORT"),
                              ("tcp://127.0.0.1:1", "cannot connect to the dask scheduler")):
         proc = subprocess.run(
-            [sys.executable, "-m", "orchestrator", "montecarlo", str(path), "--runs", "2",
+            [sys.executable, "-m", "fwmav_cosim", "montecarlo", str(path), "--runs", "2",
              "--scheduler", address, "--out", str(tmp_path), "--quiet"],
             cwd=tmp_path, capture_output=True, text=True, timeout=120,
             env={**_clean_env(), "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "2s"})
@@ -349,7 +349,7 @@ def test_shipped_sensitivity_example_interrupted_and_resumed_on_the_cluster(clus
     """``sensitivity sensitivity_hover_gust`` (a small design, short flights) through the
     separate-process cluster, interrupted with SIGINT after the first part and resumed,
     gives the indices of the same design on a LocalCluster, bit for bit."""
-    from orchestrator.cli import main
+    from fwmav_cosim.cli import main
     from sensitivity_fixtures import interrupt_after_first_part
     options = ["--samples", "8", "--stop-time", "2", "--fmu-dir", str(FMU_DIR), "--quiet",
                "--no-plots", "--batch-size", "1"]
@@ -368,7 +368,7 @@ def test_shipped_sensitivity_example_interrupted_and_resumed_on_the_cluster(clus
     assert code == 130, stderr[-3000:]
     assert "--resume" in stderr and "Traceback" not in stderr
     assert 0 < len(done) < 72
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", *command, "--resume"],
+    proc = subprocess.run([sys.executable, "-m", "fwmav_cosim", *command, "--resume"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300,
                           env=_clean_env())
     assert proc.returncode == 0, proc.stderr[-3000:]

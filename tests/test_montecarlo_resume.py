@@ -14,11 +14,11 @@ import time
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.master import prepare, run_scenario
-from orchestrator.campaign import parse_montecarlo, sample, scenario_for_run
-from orchestrator.campaign.store import read_parquet_rows
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.cli import main
+from fwmav_cosim.master import prepare, run_scenario
+from fwmav_cosim.campaign import parse_montecarlo, sample, scenario_for_run
+from fwmav_cosim.campaign.store import read_parquet_rows
+from fwmav_cosim.scenario import load_scenario
 from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 
 pytestmark = requires_real_fmus
@@ -99,7 +99,7 @@ def test_interrupted_campaign_resumes_to_the_uninterrupted_table(scenario_file, 
     assert len(reference) == RUNS and {r["status"] for r in reference} >= {"completed", "failed"}
 
     parts = out / "mc_resume_montecarlo" / "parts"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator",
+    proc = subprocess.Popen([sys.executable, "-m", "fwmav_cosim",
                              *_campaign_command(scenario_file, out)],
                             cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)

@@ -1,4 +1,4 @@
-"""The interface-contract check (orchestrator.contract) against toy FMUs."""
+"""The interface-contract check (fwmav_cosim.contract) against toy FMUs."""
 
 import sys
 from pathlib import Path
@@ -7,9 +7,9 @@ import pytest
 from conftest import load_fixture_builder
 from fmpy import read_model_description
 
-from orchestrator.cli import main
-from orchestrator.contract import CONTRACT, check_fmu, contract_problems
-from orchestrator.errors import ContractError
+from fwmav_cosim.cli import main
+from fwmav_cosim.contract import CONTRACT, check_fmu, contract_problems
+from fwmav_cosim.errors import ContractError
 
 
 builder = load_fixture_builder()
@@ -130,7 +130,7 @@ def test_cli_check_fmu_raw_pythonfmu_build(tmp_path, capsys):
     assert "fix for the missing units:" in out and "package-controller" in out
     packaged = tmp_path / "packaged"
     # in a subprocess: pythonfmu's build imports the script
-    done = subprocess.run([sys.executable, "-m", "orchestrator", "package-controller",
+    done = subprocess.run([sys.executable, "-m", "fwmav_cosim", "package-controller",
                            str(script), "--dest", str(packaged)], capture_output=True,
                           text=True, cwd=Path(__file__).resolve().parent.parent)
     assert done.returncode == 0, done.stderr
@@ -139,7 +139,7 @@ def test_cli_check_fmu_raw_pythonfmu_build(tmp_path, capsys):
 
 
 def test_contract_and_packaging_tables_agree():
-    """The checker (orchestrator/contract.py) and the units the packaging writes
+    """The checker (fwmav_cosim/contract.py) and the units the packaging writes
     (fwmav_fmu/slaves/interface.py) are two copies of docs/interface.md: they must agree,
     or the package helper would write FMUs that check-fmu refuses."""
     from fwmav_fmu.slaves import interface

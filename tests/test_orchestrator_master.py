@@ -1,4 +1,4 @@
-"""The stepping loop (orchestrator.master) and the results (orchestrator.results), on toy FMUs."""
+"""The stepping loop (fwmav_cosim.master) and the results (fwmav_cosim.results), on toy FMUs."""
 
 import dataclasses
 import json
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import load_fixture_builder
 
-from orchestrator.cli import main
-from orchestrator.master import event_step, gauss_seidel_order, run_scenario
-from orchestrator.metrics import tracking_metrics, wingbeat_average
-from orchestrator.results import write_results
-from orchestrator.scenario import load_scenario, with_overrides
+from fwmav_cosim.cli import main
+from fwmav_cosim.master import event_step, gauss_seidel_order, run_scenario
+from fwmav_cosim.metrics import tracking_metrics, wingbeat_average
+from fwmav_cosim.results import write_results
+from fwmav_cosim.scenario import load_scenario, with_overrides
 
 builder = load_fixture_builder()
 toy_fmus = builder.toy_fmus
@@ -248,7 +248,7 @@ def test_cli_run_and_help(toy_fmus, tmp_path, capsys):
         with pytest.raises(SystemExit) as info:
             main(cmd + ["--help"])
         assert info.value.code == 0
-    assert "usage: python -m orchestrator" in capsys.readouterr().out
+    assert "usage: python -m fwmav_cosim" in capsys.readouterr().out
     assert main(["list"]) == 0
     assert "speed_profile" in capsys.readouterr().out
     assert main(["run", "no_such_scenario"]) == 2

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.contract import check_fmu
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario, with_overrides
+from fwmav_cosim.cli import main
+from fwmav_cosim.contract import check_fmu
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.scenario import load_scenario, with_overrides
 
 FMU_DIR = Path(__file__).resolve().parent.parent / "fmus"
 ROLES = {"FwmavPlant.fmu": "plant", "FwmavController.fmu": "controller",
@@ -72,7 +72,7 @@ def test_real_ssp_runs_in_libcosim_like_jacobi(tmp_path):
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    from orchestrator.ssp import export_ssp
+    from fwmav_cosim.ssp import export_ssp
     sc = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=0.1,
                         algorithm="jacobi", stepping="fixed", step=1e-3)
     ssp = export_ssp(sc, tmp_path / "speed_profile.ssp")

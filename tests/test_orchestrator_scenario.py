@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 from conftest import load_fixture_builder
 
-from orchestrator.errors import ScenarioError
-from orchestrator.master import prepare
-from orchestrator.scenario import (SCENARIO_DIR, list_scenarios, load_scenario,
+from fwmav_cosim.errors import ScenarioError
+from fwmav_cosim.master import prepare
+from fwmav_cosim.scenario import (SCENARIO_DIR, list_scenarios, load_scenario,
                                    resolve_scenario_path, with_overrides)
 
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from conftest import load_fixture_builder
 
-from orchestrator.cli import main
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario, with_overrides
-from orchestrator.ssp import SSD_NS, SSV_NS, export_ssp
+from fwmav_cosim.cli import main
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.scenario import load_scenario, with_overrides
+from fwmav_cosim.ssp import SSD_NS, SSV_NS, export_ssp
 
 libcosimpy = pytest.importorskip("libcosimpy")
 

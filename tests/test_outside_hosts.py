@@ -115,9 +115,9 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
         ecos, tmp_path, fmi_version):
     """Both builds: ecos loads FMI 3.0 FMUs too (fmus/fmi3/, at the fixed step: it neither
     allows early return nor uses Event Mode, so the plant steps as the FMI 2.0 one)."""
-    from orchestrator.cli import main
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario, resolve_scenario_path, with_overrides
+    from fwmav_cosim.cli import main
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
     if fmi_version == 3 and not all((FMU_DIR / "fmi3" / f"{n}.fmu").is_file() for n in NAMES):
         pytest.skip(f"FMI 3.0 FMUs not built in {FMU_DIR / 'fmi3'}")
     ssp = tmp_path / "speed_profile.ssp"

@@ -183,8 +183,8 @@ def test_fmu_honours_the_contract_and_the_scenario_flies(tmp_path):
     and the shipped scenario sampled_lqr flies (its first 4 s: hover, then the ramp starts)."""
     if not FMU.is_file():
         pytest.skip(f"{FMU} not built (run build.py)")
-    from orchestrator.cli import main
-    from orchestrator.contract import check_fmu
+    from fwmav_cosim.cli import main
+    from fwmav_cosim.contract import check_fmu
     assert check_fmu(FMU, "controller") == []
     code = main(["run", "sampled_lqr", "--stop-time", "4", "--out", str(tmp_path), "--quiet",
                  "--no-plots"])

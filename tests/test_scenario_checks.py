@@ -15,9 +15,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.errors import ScenarioError
-from orchestrator.scenario import (PRECONDITIONS, Bounds, Checker, Connection,
+from fwmav_cosim.cli import main
+from fwmav_cosim.errors import ScenarioError
+from fwmav_cosim.scenario import (PRECONDITIONS, Bounds, Checker, Connection,
                                    load_scenario, require_bounds_plant,
                                    require_controller_in_loop, require_disturbance_window,
                                    require_event_plant, require_inputs_connected_once,
@@ -79,7 +79,7 @@ def test_run_refuses_a_bad_override(demo, tmp_path, capsys, option, value, expec
 
 def test_stop_time_nan_in_a_fresh_process_is_exit_2_without_traceback(demo, tmp_path):
     for value in ("nan", "inf"):
-        run = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(demo),
+        run = subprocess.run([sys.executable, "-m", "fwmav_cosim", "run", str(demo),
                               "--stop-time", value, "--out", str(tmp_path)],
                              capture_output=True, text=True, cwd=ROOT, timeout=120)
         assert run.returncode == 2, run.stderr
@@ -144,7 +144,7 @@ def test_events_override_needs_a_plant(tmp_path):
 # --- the precondition functions ---
 
 def test_every_precondition_is_exported_and_documented():
-    import orchestrator.scenario as module
+    import fwmav_cosim.scenario as module
     for rule in PRECONDITIONS:
         assert rule.__name__ in module.__all__ and rule.__name__ in module.__doc__
         assert rule.__doc__

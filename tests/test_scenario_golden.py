@@ -1,6 +1,6 @@
 """The scenario parser gives what it gave before the issue-11 refactor.
 
-``orchestrator_fixtures/scenario_golden.json`` holds the answers of ``orchestrator/scenario.py``
+``orchestrator_fixtures/scenario_golden.json`` holds the answers of ``fwmav_cosim/scenario.py``
 as it was before the refactor (commit ca39f7a) to every shipped scenario and to some 250
 variations of one scenario that uses every section (each changes one or two fields: wrong
 types, nan, inf, negative, zero, unknown keys and roles, missing tables): the Scenario it
@@ -12,7 +12,7 @@ import json
 
 import pytest
 
-import orchestrator.scenario as scenario_module
+import fwmav_cosim.scenario as scenario_module
 from orchestrator_fixtures.scenario_cases import GOLDEN, answers
 
 # Where the new parser answers differently on purpose: case -> the new answer.

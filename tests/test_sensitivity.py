@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.errors import ScenarioError
-from orchestrator.master import prepare
-from orchestrator.campaign.sensitivity import parse_sensitivity
-from orchestrator.scenario import load_scenario
+from fwmav_cosim.cli import main
+from fwmav_cosim.errors import ScenarioError
+from fwmav_cosim.master import prepare
+from fwmav_cosim.campaign.sensitivity import parse_sensitivity
+from fwmav_cosim.scenario import load_scenario
 from sensitivity_fixtures import (ISHIGAMI_S1, ISHIGAMI_ST, LINEAR_COEFFICIENTS,
                                   LINEAR_RANGES, closed_form_toml,
                                   ishigami_parameters, linear_parameters)
@@ -185,7 +185,7 @@ def test_cli_errors_exit_2_without_traceback(tmp_path, closed_form_fmu, capsys):
 
 def test_normal_parameters_map_through_the_inverse_distribution(tmp_path,
                                                                 closed_form_fmu):
-    from orchestrator.campaign.sensitivity import sensitivity_design, unit_design
+    from fwmav_cosim.campaign.sensitivity import sensitivity_design, unit_design
     path = tmp_path / "n.toml"
     path.write_text(closed_form_toml(closed_form_fmu, """[sensitivity]
 samples = 256

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario, with_overrides
+from fwmav_cosim.cli import main
+from fwmav_cosim.master import run_scenario
+from fwmav_cosim.scenario import load_scenario, with_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "ssp.md"

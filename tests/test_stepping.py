@@ -1,5 +1,5 @@
 """The event-step formula exists on both sides of the FMI boundary (the orchestrator imports
-nothing from fwmav_fmu): orchestrator.stepping.event_step for the master and the bench,
+nothing from fwmav_fmu): fwmav_cosim.stepping.event_step for the master and the bench,
 fwmav_fmu.plant.Plant.time_to_next_crossing for the in-process loop. They must agree."""
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fwmav_fmu.plant import Plant
-from orchestrator.stepping import event_step
+from fwmav_cosim.stepping import event_step
 
 
 @pytest.mark.parametrize("psi", [0.0, 1e-9, 0.5, math.pi - 1e-7, math.pi, 3 * math.pi + 0.25,
@@ -33,8 +33,8 @@ def test_record_step_records_within_the_wingbeat_and_keeps_the_events():
     wingbeat means at the events are those of the events-only run (issue 18; before, the
     plant's RK4 steps cut at the extra points moved them by ~1e-5). A grid point between a
     psi crossing and its event step's end (the slack, ~2e-5 s) is left out."""
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario, with_overrides
+    from fwmav_cosim.master import run_scenario
+    from fwmav_cosim.scenario import load_scenario, with_overrides
     base = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=4.0)
     events = run_scenario(base)
     fine = run_scenario(with_overrides(base, record_step=1e-3))

@@ -3,7 +3,7 @@
 The single source on the FMU side: the slaves register their ports from these tables and
 take their name lists from :func:`names` (or the lists below); the packaging completes each
 modelDescription (units, ModelStructure) from them. SI units; angles in rad. The
-orchestrator's own copy of the contract (``orchestrator/contract.py``) is checked against
+orchestrator's own copy of the contract (``fwmav_cosim/contract.py``) is checked against
 these tables and against docs/interface.md by ``tests/test_orchestrator_contract.py``.
 """
 

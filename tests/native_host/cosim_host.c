@@ -11,7 +11,7 @@
  *   record <fmu> <vr> <column name>
  *   run <start time> <stop time> <step>
  *
- * Procedure (orchestrator/master.py, Jacobi): instantiate all, setupExperiment, start
+ * Procedure (fwmav_cosim/master.py, Jacobi): instantiate all, setupExperiment, start
  * values, enterInitializationMode, propagate the connections once per FMU, exit
  * initialisation, propagate once more; then per step: doStep every FMU from the values of
  * the step's start, then read all outputs, then write all inputs.

@@ -15,7 +15,7 @@
  * The FMUs are listed in Gauss-Seidel order (controller, plant, others): a "transfer" of an
  * FMU passes its outputs on to the inputs they are connected to.
  *
- * mode events (orchestrator/stepping.py, StepPolicy._early_return_step): instantiate with
+ * mode events (fwmav_cosim/stepping.py, StepPolicy._early_return_step): instantiate with
  * eventModeUsed and earlyReturnAllowed; after initialisation settle the discrete states and
  * enter Step Mode. Per step from t: if the last step ended at an event, every FMU enters
  * Event Mode, updates its discrete states and returns to Step Mode, then every FMU

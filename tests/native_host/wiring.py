@@ -11,7 +11,7 @@ def write_wiring(scenario, folder, recorded, mode=None):
 
     Parameters
     ----------
-    scenario : orchestrator.scenario.Scenario
+    scenario : fwmav_cosim.scenario.Scenario
     folder : Path
         Where the FMUs are unzipped (one sub-folder per role) and the file is written.
     recorded : iterable of str
@@ -21,8 +21,8 @@ def write_wiring(scenario, folder, recorded, mode=None):
         (mode, plant) are written only when it is given.
     """
     from fmpy import extract, read_model_description
-    from orchestrator.master import gauss_seidel_order
-    from orchestrator.scenario import effective_start
+    from fwmav_cosim.master import gauss_seidel_order
+    from fwmav_cosim.scenario import effective_start
     folder = Path(folder)
     roles = gauss_seidel_order(scenario.fmus)
     lines, variables = [], {}

@@ -1,10 +1,10 @@
 """Scenario files, good and bad, and a canonical dump of what loading them gives.
 
 Used by ``tests/test_scenario_golden.py`` to check that the scenario parser gives the same
-:class:`~orchestrator.scenario.Scenario` (or the same error message) as the parser before the
+:class:`~fwmav_cosim.scenario.Scenario` (or the same error message) as the parser before the
 issue-11 refactor, whose answers are stored in ``scenario_golden.json`` (written by
 ``python tests/orchestrator_fixtures/scenario_cases.py REV`` from git's version of
-``orchestrator/scenario.py`` at REV). Nothing here opens an FMU: ``load_scenario`` only
+``fwmav_cosim/scenario.py`` at REV). Nothing here opens an FMU: ``load_scenario`` only
 checks that the files exist, so empty files stand in for them.
 """
 
@@ -228,7 +228,7 @@ def canonical(scenario, root):
 
 
 def _answer(call, root):
-    from orchestrator.errors import ScenarioError
+    from fwmav_cosim.errors import ScenarioError
     try:
         return {"scenario": call()}
     except ScenarioError as exc:
@@ -238,7 +238,7 @@ def _answer(call, root):
 
 
 def answers(module, workdir):
-    """What ``module`` (a version of orchestrator.scenario) answers to every case.
+    """What ``module`` (a version of fwmav_cosim.scenario) answers to every case.
 
     Returns
     -------
@@ -272,16 +272,16 @@ def answers(module, workdir):
 
 
 def _module_at(rev):
-    """orchestrator/scenario.py as it was at git revision ``rev``, as a module."""
+    """fwmav_cosim/scenario.py as it was at git revision ``rev``, as a module."""
     import subprocess
     import sys
     import types
     repo = Path(__file__).resolve().parents[2]
-    source = subprocess.check_output(["git", "show", f"{rev}:orchestrator/scenario.py"],
+    source = subprocess.check_output(["git", "show", f"{rev}:fwmav_cosim/scenario.py"],
                                      cwd=repo)
-    module = types.ModuleType("orchestrator._scenario_at_rev")
-    module.__package__ = "orchestrator"
-    module.__file__ = str(repo / "orchestrator" / "scenario.py")   # for SCENARIO_DIR
+    module = types.ModuleType("fwmav_cosim._scenario_at_rev")
+    module.__package__ = "fwmav_cosim"
+    module.__file__ = str(repo / "fwmav_cosim" / "scenario.py")   # for SCENARIO_DIR
     sys.modules[module.__name__] = module
     exec(compile(source, f"scenario.py@{rev}", "exec"), module.__dict__)
     return module
@@ -297,7 +297,7 @@ if __name__ == "__main__":
         f"  {json.dumps(case)}: {json.dumps(answer, sort_keys=True)}"
         for case, answer in sorted(result[section].items())) + "\n}"
         for section in ("shipped", "cases", "overrides")]
-    GOLDEN.write_text(f'{{"generated_from": {json.dumps(f"orchestrator/scenario.py at {rev}")},\n'
+    GOLDEN.write_text(f'{{"generated_from": {json.dumps(f"fwmav_cosim/scenario.py at {rev}")},\n'
                       + ",\n".join(lines) + "}\n")
     n = {k: len(v) for k, v in result.items()}
     print(f"wrote {GOLDEN} ({n})")

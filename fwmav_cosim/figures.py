@@ -3,7 +3,7 @@
 matplotlib takes about 0.3 s to import, longer than drawing both figures. The CLI starts
 this module as a process of its own (:class:`FigureProcess`) before it flies the FMUs: the
 import then happens on the other core, and when the run is done the process only draws
-(``python -m orchestrator.figures`` reads one pickled (RunResult, folder) from stdin). If it
+(``python -m fwmav_cosim.figures`` reads one pickled (RunResult, folder) from stdin). If it
 cannot (it died, or the machine has no second process to give), the caller draws in its own
 process: the figures are the same either way (:func:`results.plot_controls`,
 :func:`results.plot_tracking`).
@@ -22,7 +22,7 @@ class FigureProcess:
 
     def __init__(self):
         try:
-            self._proc = subprocess.Popen([sys.executable, "-m", "orchestrator.figures"],
+            self._proc = subprocess.Popen([sys.executable, "-m", "fwmav_cosim.figures"],
                                           stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.PIPE)
         except OSError:

@@ -1,8 +1,8 @@
 """fmpy-driven co-simulation master for the FWMAV FMUs.
 
 Knows the FMUs only through the interface contract (docs/interface.md,
-:mod:`orchestrator.contract`).
-Run ``python -m orchestrator --help``.
+:mod:`fwmav_cosim.contract`).
+Run ``python -m fwmav_cosim --help``.
 """
 
 from .contract import CLOSED_LOOP_CONNECTIONS, CONTRACT, check_fmu, contract_problems

@@ -80,7 +80,7 @@ def run_montecarlo(scenario, runs=None, seed=None, workers=2, scheduler=None, cl
     progress : bool or None, optional
         tqdm bar over the finished runs: True always, None if stderr is a TTY, False never.
     prepared : tuple, optional
-        :func:`orchestrator.master.prepare` of the scenario; None means call it.
+        :func:`fwmav_cosim.master.prepare` of the scenario; None means call it.
     out_dir : str or pathlib.Path, optional
         Parent of the campaign's folder ``<name>_montecarlo``; None: a temporary folder,
         removed at the end.
@@ -166,7 +166,7 @@ def runs_per_second(scenario, runs, workers=2, scheduler=None, batch_size=None):
     Parameters
     ----------
     scenario : Scenario, str or pathlib.Path
-        A scenario, or a file / shipped name for :func:`orchestrator.scenario.load_scenario`.
+        A scenario, or a file / shipped name for :func:`fwmav_cosim.scenario.load_scenario`.
     runs : int
         Runs to time (the scenario's ``[montecarlo]`` parameters are sampled, or the
         nominal scenario if it has none).

@@ -188,12 +188,12 @@ class Scenario:
     description : str
     disturbance : dict or None
         The ``[disturbance]`` table (keys ``wind_role``, ``start_time``, ``end_time``,
-        ``vx_tolerance``; see ``orchestrator/metrics.py``), None if absent.
+        ``vx_tolerance``; see ``fwmav_cosim/metrics.py``), None if absent.
     montecarlo : dict or None
-        The raw ``[montecarlo]`` table, validated by ``orchestrator/campaign/plans.py``; None
+        The raw ``[montecarlo]`` table, validated by ``fwmav_cosim/campaign/plans.py``; None
         if absent. A plain ``run`` ignores it.
     sensitivity : dict or None
-        The raw ``[sensitivity]`` table, validated by ``orchestrator/campaign/sensitivity.py``;
+        The raw ``[sensitivity]`` table, validated by ``fwmav_cosim/campaign/sensitivity.py``;
         None if absent. A plain ``run`` ignores it.
     record_step : float or None
         With event stepping: also record (and communicate) on the grid start_time + k
@@ -250,7 +250,7 @@ def resolve_scenario_path(name_or_path):
     Parameters
     ----------
     name_or_path : str or pathlib.Path
-        An existing file, or a bare name resolved to ``orchestrator/scenarios/<name>.toml``.
+        An existing file, or a bare name resolved to ``fwmav_cosim/scenarios/<name>.toml``.
 
     Returns
     -------
@@ -841,13 +841,13 @@ def _read_disturbance(check, doc, fmus):
 
 
 def _read_montecarlo(check, doc):
-    """The raw ``[montecarlo]`` table (its contents: :mod:`orchestrator.campaign.plans`)."""
+    """The raw ``[montecarlo]`` table (its contents: :mod:`fwmav_cosim.campaign.plans`)."""
     return check.table(doc, "montecarlo", usage="[montecarlo] seed = ..., "
                        "[montecarlo.parameters] 'role.var' = { dist = ... } (docs/montecarlo.md)")
 
 
 def _read_sensitivity(check, doc):
-    """The raw ``[sensitivity]`` table (its contents: :mod:`orchestrator.campaign.sensitivity`)."""
+    """The raw ``[sensitivity]`` table (its contents: :mod:`fwmav_cosim.campaign.sensitivity`)."""
     return check.table(doc, "sensitivity", usage="[sensitivity] method = 'sobol' | 'morris', "
                        "[sensitivity.parameters] 'role.var' = { dist = ... } "
                        "(docs/sensitivity.md)")

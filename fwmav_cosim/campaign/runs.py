@@ -19,12 +19,12 @@ __all__ = ["METRIC_KEYS", "DISTURBANCE_KEYS", "METRIC_UNITS", "run_one", "scenar
 
 METRIC_KEYS = ("max_abs_vx_error", "rms_vx_error", "max_abs_vz", "rms_vz",
                "max_abs_chi_error_deg", "rms_chi_error_deg")
-"""Tracking metrics recorded per run (:func:`orchestrator.metrics.tracking_metrics`)."""
+"""Tracking metrics recorded per run (:func:`fwmav_cosim.metrics.tracking_metrics`)."""
 
 DISTURBANCE_KEYS = ("peak_vx_error", "peak_vz", "peak_chi_error_deg",
                     "recovery_time_after_start", "recovery_time_after_end")
 """Disturbance figures recorded per run when the scenario has a gust
-(:func:`orchestrator.metrics.disturbance_metrics`)."""
+(:func:`fwmav_cosim.metrics.disturbance_metrics`)."""
 
 METRIC_UNITS = {
     "max_abs_vx_error": "m/s", "rms_vx_error": "m/s", "max_abs_vz": "m/s", "rms_vz": "m/s",
@@ -94,10 +94,10 @@ def run_one(index, scenario, names, values, prepared=None, instances=None, outpu
     values : sequence of float
         Their values for this run.
     prepared : tuple, optional
-        :func:`orchestrator.master.prepare` of ``scenario`` (valid for every run: the
+        :func:`fwmav_cosim.master.prepare` of ``scenario`` (valid for every run: the
         samples change start values only); None means call it.
     instances : dict, optional
-        FMU instances kept between runs (:func:`orchestrator.master.run_scenario`); None:
+        FMU instances kept between runs (:func:`fwmav_cosim.master.run_scenario`); None:
         fresh instances.
     outputs : sequence of str
         FMU outputs whose end value is recorded as a metric.

@@ -156,7 +156,7 @@ def unit_fix(role):
     """The fix for contract variables without a unit, for messages."""
     option = "" if role == "controller" else f" --role {role}"
     return (f"pythonfmu's Real() takes no unit: package the script with "
-            f"'{PACKAGE_HELPER} SCRIPT.py{option}' (or 'python -m orchestrator "
+            f"'{PACKAGE_HELPER} SCRIPT.py{option}' (or 'python -m fwmav_cosim "
             f"package-controller SCRIPT.py{option}'), which adds the contract's units "
             "(docs/interface.md)")
 

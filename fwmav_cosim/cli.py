@@ -1,4 +1,4 @@
-"""Command line: ``python -m orchestrator`` (or ``fwmav-cosim``)
+"""Command line: ``python -m fwmav_cosim`` (or ``fwmav-cosim``)
 ``{run,montecarlo,sensitivity,check-fmu,package-controller,export-ssp,cross-check,list,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
@@ -40,7 +40,7 @@ OPTION_NAMES = {"algorithm": "--algorithm", "step": "--step", "stop_time": "--st
                 "event_slack": "--event-slack", "record_step": "--record-step",
                 "fmi_version": "--fmi-version"}
 """How scenario overrides are named in messages: they are checked by the scenario's own
-checker (:func:`orchestrator.scenario.with_overrides`), so ``--stop-time nan`` reads
+checker (:func:`fwmav_cosim.scenario.with_overrides`), so ``--stop-time nan`` reads
 ``--stop-time = nan: must be finite``."""
 
 
@@ -91,9 +91,23 @@ def _nonnegative_int(text):
 
 
 def _prog():
-    """``fwmav-cosim`` when run by that console script, else ``python -m orchestrator``."""
+    """``fwmav-cosim`` when run by that console script, else ``python -m fwmav_cosim``."""
     name = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
-    return "fwmav-cosim" if name == "fwmav-cosim" else "python -m orchestrator"
+    return "fwmav-cosim" if name == "fwmav-cosim" else "python -m fwmav_cosim"
+
+
+def _version():
+    """The installed distribution's version (the source tree's pyproject if not installed)."""
+    from importlib import metadata
+    try:
+        return metadata.version("fwmav-cosim")
+    except metadata.PackageNotFoundError:
+        import tomllib
+        pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+        try:
+            return tomllib.loads(pyproject.read_text())["project"]["version"] + " (not installed)"
+        except (OSError, KeyError, tomllib.TOMLDecodeError):
+            return "unknown (not installed)"
 
 
 def build_parser():
@@ -104,6 +118,8 @@ def build_parser():
                     "It knows the FMUs only by the interface contract (docs/interface.md).",
         epilog=f"Run '{_prog()} <command> --help' for a command's options. Docs: "
                "docs/orchestrator.md, docs/interface.md (the contract).")
+    parser.add_argument("--version", action="version", version=f"fwmav-cosim {_version()}",
+                        help="print the installed fwmav-cosim's version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package,
                 _add_export, _add_cross, _add_list, _add_plot, _add_build):
@@ -196,8 +212,8 @@ def _add_montecarlo(sub):
                     "Exit code 0 if every run completed or diverged, 1 if some run failed "
                     "(an FMU error) or was lost, 2 for a bad scenario, [montecarlo] table, "
                     "option, output folder or cluster, 130 if interrupted.",
-        epilog="Examples: python -m orchestrator montecarlo montecarlo_hover --runs 64 "
-               "--workers 2 --seed 7;  python -m orchestrator montecarlo my.toml --runs 5000 "
+        epilog="Examples: python -m fwmav_cosim montecarlo montecarlo_hover --runs 64 "
+               "--workers 2 --seed 7;  python -m fwmav_cosim montecarlo my.toml --runs 5000 "
                "--scheduler tcp://10.0.0.1:8786 --out /data/mc (and the same with --resume "
                "after an interruption)")
     mc.add_argument("scenario", help="scenario file or shipped scenario name, with a "
@@ -256,9 +272,9 @@ def _add_sensitivity(sub):
                     "(a run failed or was lost: the indices need every run), 2 (a bad "
                     "scenario, [sensitivity] table, option, folder or cluster), 130 "
                     "(interrupted).",
-        epilog="Examples: python -m orchestrator sensitivity sensitivity_hover_gust;  "
-               "python -m orchestrator sensitivity sensitivity_hover_gust --method morris "
-               "--samples 20;  python -m orchestrator sensitivity my.toml --scheduler "
+        epilog="Examples: python -m fwmav_cosim sensitivity sensitivity_hover_gust;  "
+               "python -m fwmav_cosim sensitivity sensitivity_hover_gust --method morris "
+               "--samples 20;  python -m fwmav_cosim sensitivity my.toml --scheduler "
                "tcp://10.0.0.1:8786 --out /data/gsa (and the same with --resume)")
     sens.add_argument("scenario", help="scenario file or shipped scenario name, with a "
                                        "[sensitivity] table")
@@ -383,9 +399,9 @@ def _add_cross(sub):
                     "Exit code 0 if the layout was written / every column is within "
                     "tolerance, 1 if some column is not (the worst is named, with its time), "
                     "2 for a missing column or file, or an FMU that is missing or fails.",
-        epilog=f"Examples: python -m orchestrator cross-check;  fmpy simulate "
+        epilog=f"Examples: python -m fwmav_cosim cross-check;  fmpy simulate "
                f"{plant}/FwmavPlant.fmu --stop-time 1 --output-interval 0.001 --input-file "
-               f"{plant}/FwmavPlant_in.csv --output-file out.csv;  python -m orchestrator "
+               f"{plant}/FwmavPlant_in.csv --output-file out.csv;  python -m fwmav_cosim "
                f"cross-check --compare out.csv --model-dir {plant}")
     xc.add_argument("--dest", type=Path, default=Path("fmus/cross-check"),
                     help="root of the layout to write (default: %(default)s); each model "
@@ -501,7 +517,7 @@ def _cmd_run(args):
 
 def _resume_command(args):
     import shlex
-    words = ["python", "-m", "orchestrator", args.command, str(args.scenario),
+    words = ["python", "-m", "fwmav_cosim", args.command, str(args.scenario),
              "--out", str(args.out)]
     for option, values in (("--fmu-dir", args.fmu_dir), ("--fmu", args.fmu),
                            ("--set", args.set_values)):
@@ -807,7 +823,7 @@ def main(argv=None):
 
 
 def entry():
-    """The ``fwmav-cosim`` / ``python -m orchestrator`` entry point: :func:`main`, then exit.
+    """The ``fwmav-cosim`` / ``python -m fwmav_cosim`` entry point: :func:`main`, then exit.
 
     Once the command is done, ``gc.freeze()`` moves every object out of the cyclic
     collector's reach: the interpreter's own teardown then does not traverse numba's and

@@ -11,7 +11,7 @@
 - :func:`run_batch` is the task: it runs a batch of samples on one worker. Each worker
   writes each FMU once into its local directory (by SHA-256), prepares the scenario once
   per campaign, and keeps its FMU instances from run to run (``fmi2Reset`` between runs,
-  :func:`orchestrator.master.run_scenario`'s ``instances``), one set per worker thread.
+  :func:`fwmav_cosim.master.run_scenario`'s ``instances``), one set per worker thread.
 """
 
 import dataclasses
@@ -167,7 +167,7 @@ def run_batch(plugin_name, items):
     Returns
     -------
     list of dict
-        :func:`orchestrator.campaign.runs.run_one`'s row of each item, in order.
+        :func:`fwmav_cosim.campaign.runs.run_one`'s row of each item, in order.
     """
     state = _worker_campaign(plugin_name)
     if not hasattr(_KEPT, "instances"):
@@ -178,7 +178,7 @@ def run_batch(plugin_name, items):
 
 
 def _probe():
-    import orchestrator.campaign.runs  # noqa: F401  (the workers must import the package)
+    import fwmav_cosim.campaign.runs  # noqa: F401  (the workers must import the package)
     return True
 
 

@@ -16,7 +16,7 @@ One job a module; each imports only modules above it in this list (no import cyc
 - :mod:`.montecarlo`, :mod:`.sensitivity_campaign`: a Monte Carlo / a sensitivity campaign,
   run and written.
 
-The names below are loaded on first use, so ``from orchestrator.campaign.plans import
+The names below are loaded on first use, so ``from fwmav_cosim.campaign.plans import
 PLANS`` does not import dask.
 """
 

@@ -107,7 +107,7 @@ def parse_montecarlo(scenario, model_descriptions):
     ----------
     scenario : Scenario
     model_descriptions : dict of str to ModelDescription
-        By role (:func:`orchestrator.master.prepare`).
+        By role (:func:`fwmav_cosim.master.prepare`).
 
     Returns
     -------

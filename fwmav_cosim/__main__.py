@@ -1,4 +1,4 @@
-"""``python -m orchestrator``: see :mod:`orchestrator.cli`."""
+"""``python -m fwmav_cosim``: see :mod:`fwmav_cosim.cli`."""
 
 from .cli import entry
 

@@ -21,7 +21,7 @@ def _pyplot():
 
 def figure_note(notes):
     """The stand-in label of the figures, or "" (``notes``: ``"<FMU file>: <description>"``
-    of the FMUs on stand-in data, :func:`orchestrator.master.stand_in_notes`)."""
+    of the FMUs on stand-in data, :func:`fwmav_cosim.master.stand_in_notes`)."""
     if not notes:
         return ""
     files = ", ".join(n.split(":")[0] for n in notes)

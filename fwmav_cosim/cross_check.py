@@ -26,7 +26,7 @@ The references come from our own FMU-level code (:func:`simulate_single`: one
 :class:`fmu.FmuInstance`, fixed steps ``t_k = start + k * StepSize`` as fmpy computes them,
 the inputs set before each step), written with every digit (``repr``), so that a host that
 drives the FMU the same way reproduces them exactly. :func:`compare_result` compares a
-tool's result CSV with a ``_ref.csv`` (``python -m orchestrator cross-check --compare``).
+tool's result CSV with a ``_ref.csv`` (``python -m fwmav_cosim cross-check --compare``).
 
 The orchestrator knows the FMUs only through the interface contract: the models are named
 by their FMU files, their inputs and outputs read from the modelDescription.
@@ -448,7 +448,7 @@ def readme_text(case, fmi_version, inputs, outputs):
     return f"""# {m} (FMI {fmi_version}.0 Co-Simulation, {PLATFORMS[fmi_version]})
 
 Exported by {TOOL_NAME} {package_version()}; the reference results are produced by its own
-master (`orchestrator/cross_check.py`: the FMU stepped alone at a fixed step).
+master (`fwmav_cosim/cross_check.py`: the FMU stepped alone at a fixed step).
 
 ## Experiment
 
@@ -462,7 +462,7 @@ master (`orchestrator/cross_check.py`: the FMU stepped alone at a fixed step).
 
 {check}
 
-    python -m orchestrator cross-check --compare my_result.csv --model-dir <this folder>
+    python -m fwmav_cosim cross-check --compare my_result.csv --model-dir <this folder>
 
 {verdict}
 
