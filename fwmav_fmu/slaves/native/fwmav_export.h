@@ -9,6 +9,8 @@
  *   instance.c        one instance: its state machine, its log, its value cache, and the
  *                     calls into the Python bridge (bridge.py)
  *   checks.c          the argument checks both API files make
+ *   log.c             logging to the host, shared with the C back end (cmodel/c_instance.c,
+ *                     the portable FMUs' instance core over a C model instead of Python)
  *   fmi2_functions.c  the FMI 2.0 Co-Simulation API: argument and state checks, then the core
  *   fmi3_functions.c  the FMI 3.0 Co-Simulation API (early return, Event Mode), the same way
  */
@@ -167,6 +169,13 @@ typedef struct {
 void fw_log_to(fw_logger logger, void *env, const char *instance, int status,
                const char *fmt, ...) __attribute__((format(printf, 5, 6)));
 void fw_log(Instance *inst, int status, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+
+/* log.c, shared by both back ends: a status's log category; one line to an FMI 2.0 logger
+ * ('#' doubled) or stderr; printf into a malloc'ed string (NULL if out of memory). */
+const char *fw_category_of(int status);
+void fw_emit(fw_logger logger, void *env, const char *instance, int status,
+             const char *category, const char *text);
+char *fw_vformat(const char *fmt, va_list ap);
 
 const char *fw_state_name(State s);
 State fw_state(const Instance *inst);

@@ -88,61 +88,10 @@ typedef struct SavedState {
 
 /* ---- logging ------------------------------------------------------------------------------ */
 
-static const char *category_of(int status)
-{
-    static const char *const names[] = {"logAll", "logStatusWarning", "logStatusDiscard",
-                                        "logStatusError"};
-    return status >= 0 && status <= ERROR ? names[status] : "logStatusError";
-}
-
-/* FMI 2.0 section 2.1.5: '#' starts a value reference in a message; a literal one is "##". */
-static void emit(fw_logger logger, void *env, const char *instance, int status,
-                 const char *category, const char *text)
-{
-    size_t n = strlen(text), hashes = 0;
-    for (size_t i = 0; i < n; i++) hashes += text[i] == '#';
-    char *escaped = hashes ? malloc(n + hashes + 1) : NULL;
-    if (escaped) {
-        size_t j = 0;
-        for (size_t i = 0; i < n; i++) {
-            escaped[j++] = text[i];
-            if (text[i] == '#') escaped[j++] = '#';
-        }
-        escaped[j] = 0;
-        text = escaped;
-    }
-    if (logger) logger(env, instance, status, category, "%s", text);
-    else fprintf(stderr, "%s: %s\n", instance, text);
-    free(escaped);
-}
-
-void fw_log_to(fw_logger logger, void *env, const char *instance, int status, const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    char *text = NULL;
-    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
-    va_end(ap);
-    emit(logger, env, instance ? instance : "?", status, category_of(status), text ? text : fmt);
-    free(text);
-}
-
 static void emit_inst(Instance *inst, int status, const char *category, const char *text)
 {
     if (inst->logger3) inst->logger3(inst->env, status, category, text);
-    else emit(inst->logger, inst->env, inst->name, status, category, text);
-}
-
-void fw_log3_to(fw_logger3 logger, void *env, const char *instance, int status, const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    char *text = NULL;
-    if (vasprintf(&text, fmt, ap) < 0) text = NULL;
-    va_end(ap);
-    if (logger) logger(env, status, category_of(status), text ? text : fmt);
-    else fprintf(stderr, "%s: %s\n", instance ? instance : "?", text ? text : fmt);
-    free(text);
+    else fw_emit(inst->logger, inst->env, inst->name, status, category, text);
 }
 
 /* One line of the instance's: to the logger now, or after the call if inside one. */
@@ -187,22 +136,8 @@ void fw_log(Instance *inst, int status, const char *fmt, ...)
     char *text = NULL;
     if (vasprintf(&text, fmt, ap) < 0) text = NULL;
     va_end(ap);
-    post(inst, status, category_of(status), text ? text : fmt);
+    post(inst, status, fw_category_of(status), text ? text : fmt);
     free(text);
-}
-
-const char *fw_state_name(State s)
-{
-    switch (s) {
-    case S_INSTANTIATED: return "instantiated";
-    case S_INITIALIZATION: return "initialization mode";
-    case S_STEP_COMPLETE: return "step complete";
-    case S_STEP_FAILED: return "step failed";
-    case S_TERMINATED: return "terminated";
-    case S_ERROR: return "error";
-    case S_EVENT: return "event mode";
-    }
-    return "?";
 }
 
 State fw_state(const Instance *inst) { return inst->state; }
