@@ -22,7 +22,7 @@ from .errors import ContractError, OrchestratorError
 from .master import prepare, run_scenario
 from .campaign.plans import PLANS
 from .campaign.sensitivity import METHODS
-from .scenario import (ALGORITHMS, STEPPINGS, SCENARIO_DIR, last_build_record,
+from .scenario import (ALGORITHMS, FMU_KINDS, STEPPINGS, SCENARIO_DIR, last_build_record,
                        list_scenarios, load_scenario, with_overrides)
 
 __all__ = ["main", "entry", "build_parser"]
@@ -132,6 +132,11 @@ def _add_fmu_options(parser, overrides=True):
     sensitivity)."""
     parser.add_argument("--fmu-dir", type=Path, default=None, action="append", metavar="DIR",
                         help=_FMU_DIR_HELP)
+    parser.add_argument("--fmu-kind", choices=FMU_KINDS, default="auto",
+                        help="which form of the shipped FMUs to fly: 'portable' (C, no Python "
+                             "needed; DIR/portable/ beside each FMU found, as 'build' writes "
+                             "them), 'python' (the Python FMUs), or 'auto' (default: portable "
+                             "where built, else the FMU as found; docs/portable.md)")
     if not overrides:
         return
     parser.add_argument("--fmu", action="append", default=None, metavar="ROLE=PATH",
@@ -464,7 +469,8 @@ def _add_build(sub):
 def _load(args):
     """The scenario of ``args`` with its --fmu-dir, --fmu and --set (when the command has them)."""
     return load_scenario(args.scenario, fmu_dir=args.fmu_dir, fmu=getattr(args, "fmu", None),
-                         set_values=getattr(args, "set_values", None))
+                         set_values=getattr(args, "set_values", None),
+                         fmu_kind=getattr(args, "fmu_kind", "auto"))
 
 
 def _cmd_run(args):
@@ -531,6 +537,8 @@ def _resume_command(args):
                           ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
         if value is not None:
             words += [option, str(value)]
+    if args.fmu_kind != "auto":
+        words += ["--fmu-kind", args.fmu_kind]
     if args.scheduler is None:
         words += ["--workers", str(args.workers)]
     words += [flag for flag, on in (("--no-plots", args.no_plots), ("--quiet", args.quiet))

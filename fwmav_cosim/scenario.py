@@ -85,6 +85,12 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 ALGORITHMS = ("gauss-seidel", "jacobi")
 FMI_VERSIONS = (2, 3)
 FMI3_FOLDER = "fmi3"
+PORTABLE_FOLDER = "portable"
+FMU_KINDS = ("auto", "portable", "python")
+"""Which form of a shipped FMU a scenario flies (``--fmu-kind``, docs/portable.md): ``auto``
+its portable build (``DIR/portable/X.fmu`` beside ``DIR/X.fmu``, what ``fwmav-cosim build``
+writes) where there is one, else the FMU as found; ``portable`` that build, or an error;
+``python`` the FMU as found."""
 """Where the FMI 3.0 build of an FMU lies, beside its FMI 2.0 build (``fwmav-cosim build``)."""
 STEPPINGS = ("fixed", "events")
 
@@ -861,7 +867,34 @@ def _read_toml(path):
         raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
 
 
-def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
+def fmus_of_kind(check, fmus, kind, given=()):
+    """The FMU files of ``kind`` (:data:`FMU_KINDS`); a file named with ``--fmu`` (``given``)
+    is taken as it is."""
+    if kind not in FMU_KINDS:
+        check.fail(f"fmu_kind = {kind!r}: must be one of {', '.join(map(repr, FMU_KINDS))}")
+    if kind == "python":
+        return fmus
+    out = {}
+    for role, spec in fmus.items():
+        folder = spec.path.parent
+        if role in given or PORTABLE_FOLDER in (folder.name, folder.parent.name):
+            out[role] = spec
+            continue
+        other = (folder.parent / PORTABLE_FOLDER / FMI3_FOLDER if folder.name == FMI3_FOLDER
+                 else folder / PORTABLE_FOLDER) / spec.path.name
+        if other.is_file():
+            out[role] = dataclasses.replace(spec, path=other.resolve())
+        elif kind == "portable":
+            check.fail(f"fmus.{role}: fmu_kind = 'portable', but there is no portable build of "
+                       f"{spec.path} (looked at {other}); the shipped models have one ({BUILD_HINT}"
+                       "); a Python FMU of your own has none: name it with --fmu ROLE=PATH, or "
+                       "use --fmu-kind auto")
+        else:
+            out[role] = spec
+    return out
+
+
+def load_scenario(path, fmu_dir=None, fmu=None, set_values=None, fmu_kind="auto"):
     """Read and validate a scenario file (without opening the FMUs).
 
     Parameters
@@ -878,6 +911,9 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
         ``"ROLE.VARIABLE=VALUE"`` start values (``--set``), over the file's; checked with
         the file's rules (and, by :func:`validate_against_fmus`, against the FMUs: unknown
         variable, type, range), messages naming ``--set ROLE.VARIABLE``.
+    fmu_kind : str, optional
+        ``auto`` (default), ``portable`` or ``python``: which form of each shipped FMU
+        (:data:`FMU_KINDS`).
 
     Returns
     -------
@@ -900,6 +936,7 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None):
     fmu_paths = _fmu_paths(check, fmu)
     used = {}
     fmus = _read_fmus(check, doc, path.parent, fmu_dir, fmu_paths, used)
+    fmus = fmus_of_kind(check, fmus, fmu_kind, fmu_paths)
     fmus = fmus_of_version(check, fmus, settings["fmi_version"], fmu_paths)
     command_line = {}
     if fmu_paths:

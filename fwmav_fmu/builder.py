@@ -6,7 +6,8 @@ clone and ``fwmav-cosim build`` run this).
      the sampled-data LQR on the periodic model (fwmav_fmu/sampled_lqr.py)
      -> DEST/design/gain_schedule.json, sampled_lqr_schedule.json and the design figures (PNG).
   2. fmus:   package the FMUs (plant, controllers, speed reference, gust) into DEST as FMI 2.0
-     Co-Simulation FMUs, and into DEST/fmi3 as FMI 3.0 ones.
+     Co-Simulation FMUs, and into DEST/fmi3 as FMI 3.0 ones; and their portable forms (C, no
+     Python on the target, linux64 + win64) into DEST/portable and DEST/portable/fmi3.
 
     python build.py                      # both stages, into fmus/ of the clone
     fwmav-cosim build --dest my_fmus     # the same from an installed package
@@ -116,11 +117,27 @@ def run_fmus(args):
     schedule = args.out / "gain_schedule.json"
     if not schedule.exists():
         sys.exit(f"{args.prog} fmus: {schedule} not found: run `{args.prog} design` first")
-    for version, dest in ((2, args.dest), (3, args.dest / FMI3_FOLDER)):
-        for path in build_all_fmus(schedule, dest, vehicle=args.vehicle,
-                                   coefficients=args.coefficients, quiet=args.quiet,
-                                   fmi_version=version):
+    for version, dest, portable_dest in (
+            (2, args.dest, args.dest / PORTABLE_FOLDER),
+            (3, args.dest / FMI3_FOLDER, args.dest / PORTABLE_FOLDER / FMI3_FOLDER)):
+        written = build_all_fmus(schedule, dest, vehicle=args.vehicle,
+                                 coefficients=args.coefficients, quiet=args.quiet,
+                                 fmi_version=version)
+        for path in written:
             print(f"fmus: wrote {path}")
+        if not args.no_portable:
+            for path in _portable_fmus(args, written, portable_dest):
+                print(f"fmus: wrote {path}")
+
+
+def _portable_fmus(args, python_fmus, dest):
+    """The portable FMUs (no Python on the target; linux64 and win64 binaries and their C
+    sources) of the Python FMUs just written: DEST/portable, DEST/portable/fmi3."""
+    from fwmav_fmu.slaves.native.portable import PortableError, build_portable_fmus
+    try:
+        return build_portable_fmus(python_fmus, dest)
+    except PortableError as exc:
+        sys.exit(f"{args.prog} fmus: {exc}\n(--no-portable builds the Python FMUs only)")
 
 
 def add_arguments(parser, default_dest):
@@ -149,6 +166,10 @@ def add_arguments(parser, default_dest):
     parser.add_argument("--no-floquet", action="store_true",
                         help="skip the Floquet analysis of the trim orbits and of the sampled-data "
                              "closed loop (keys 'floquet', 'sampled_data' and their figures)")
+    parser.add_argument("--no-portable", action="store_true",
+                        help="build the Python FMUs only, not their portable forms (DEST/portable: "
+                             "no Python needed where they run; linux64 and win64 binaries, cross-"
+                             "compiled with mingw-w64, and the C sources)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--if-needed", action="store_true",
                         help="do nothing if DEST was built from these very sources and options")
@@ -170,7 +191,7 @@ def build(args, prog="build.py"):
     stamp = build_stamp(args)
     stamp_file = args.dest / ".build_stamp"
     if args.if_needed and stamp_file.exists() and stamp_file.read_text() == stamp \
-            and all((args.dest / f"{n}.fmu").exists() and (args.dest / FMI3_FOLDER / f"{n}.fmu").exists()
+            and all((folder / f"{n}.fmu").exists() for folder in _fmu_folders(args)
                     for n in FMU_NAMES):
         print(f"{prog}: {args.dest} is up to date with the sources (delete it or drop --if-needed to rebuild)")
         return
@@ -185,8 +206,20 @@ def build(args, prog="build.py"):
 FMI3_FOLDER = "fmi3"
 """The FMI 3.0 FMUs (same names and variables) go to DEST/fmi3; the FMI 2.0 ones to DEST."""
 
+PORTABLE_FOLDER = "portable"
+"""The portable FMUs go to DEST/portable (FMI 2.0) and DEST/portable/fmi3 (FMI 3.0): the same
+names as the Python FMUs, so that ``--fmu-dir DEST/portable`` swaps every one of them."""
+
 FMU_NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController", "SpeedReference",
              "GustWind", "FwmavSampledLQR")
+
+
+def _fmu_folders(args):
+    """The folders a build of ``args`` fills with every one of FMU_NAMES."""
+    folders = [args.dest, args.dest / FMI3_FOLDER]
+    if not args.no_portable:
+        folders += [args.dest / PORTABLE_FOLDER, args.dest / PORTABLE_FOLDER / FMI3_FOLDER]
+    return folders
 
 
 def build_stamp(args) -> str:
@@ -198,5 +231,5 @@ def build_stamp(args) -> str:
         if path is not None and Path(path).exists():
             digest.update(Path(path).read_bytes())
     digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes,
-                        args.no_floquet)).encode())
+                        args.no_floquet, args.no_portable)).encode())
     return digest.hexdigest()

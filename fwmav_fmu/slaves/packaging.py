@@ -35,7 +35,7 @@ def package_stamp() -> str:
     """Hash of the package's sources and data: names the stable import folder."""
     digest = hashlib.sha256()
     for path in sorted(PACKAGE_DIR.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".toml", ".csv", ".json", ".c"):
+        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".toml", ".csv", ".json", ".c", ".h"):
             digest.update(str(path.relative_to(PACKAGE_DIR)).encode())
             digest.update(path.read_bytes())
     return digest.hexdigest()[:16]

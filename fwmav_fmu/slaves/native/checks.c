@@ -138,6 +138,20 @@ static int hex(char c)
 /* fmuResourceLocation -> a folder: "file:///a%20b/resources/", "file://localhost/...",
  * "file:/..." are URIs (percent-decoded); "/a b/resources" is a plain path (as it is).
  * Returns a malloc'ed path, or NULL with a message. */
+/* C:\... , C:/... or \\server\share (a Windows host's resource folder; FMI 3.0 hands over
+ * a native path) */
+static int absolute_windows_path(const char *s)
+{
+#ifdef _WIN32
+    int drive = ((s[0] >= 'A' && s[0] <= 'Z') || (s[0] >= 'a' && s[0] <= 'z')) && s[1] == ':' &&
+                (s[2] == '\\' || s[2] == '/');
+    return drive || (s[0] == '\\' && s[1] == '\\');
+#else
+    (void)s;
+    return 0;
+#endif
+}
+
 char *fw_resources_path(const char *location, char *why, size_t nwhy)
 {
     const char *s = location;
@@ -154,7 +168,7 @@ char *fw_resources_path(const char *location, char *why, size_t nwhy)
     } else if (uri) {
         s += 5;
     }
-    if (s[0] != '/') {
+    if (s[0] != '/' && !absolute_windows_path(s)) {
         snprintf(why, nwhy, "fmuResourceLocation '%s' is neither an absolute file URI nor an "
                  "absolute path", location);
         return NULL;

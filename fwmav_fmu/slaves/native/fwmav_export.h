@@ -20,6 +20,16 @@
 #include <stdarg.h>
 #include <stddef.h>
 
+/* printf-style checks of the log functions (mingw-w64 with __USE_MINGW_ANSI_STDIO formats
+ * as C99 says, which its default "printf" attribute does not know) */
+#if defined(__MINGW32__)
+#define FW_PRINTF(fmt, args) __attribute__((format(gnu_printf, fmt, args)))
+#elif defined(__GNUC__)
+#define FW_PRINTF(fmt, args) __attribute__((format(printf, fmt, args)))
+#else
+#define FW_PRINTF(fmt, args)
+#endif
+
 /* ---- the Python C API (stable ABI only), resolved with dlsym ------------------------- */
 
 typedef struct _object PyObject;
@@ -167,8 +177,8 @@ typedef struct {
 /* Log one line through the host's logger ('#' doubled, FMI 2.0 section 2.1.5), or to
  * stderr when the host gave none. */
 void fw_log_to(fw_logger logger, void *env, const char *instance, int status,
-               const char *fmt, ...) __attribute__((format(printf, 5, 6)));
-void fw_log(Instance *inst, int status, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+               const char *fmt, ...) FW_PRINTF(5, 6);
+void fw_log(Instance *inst, int status, const char *fmt, ...) FW_PRINTF(3, 4);
 
 /* log.c, shared by both back ends: a status's log category; one line to an FMI 2.0 logger
  * ('#' doubled) or stderr; printf into a malloc'ed string (NULL if out of memory). */
@@ -189,7 +199,7 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
                          const Fmi3Options *fmi3);
 /* Log one line before an instance exists, to an FMI 3.0 host's logger (or stderr). */
 void fw_log3_to(fw_logger3 logger, void *env, const char *instance, int status,
-                const char *fmt, ...) __attribute__((format(printf, 5, 6)));
+                const char *fmt, ...) FW_PRINTF(5, 6);
 void fw_free(Instance *inst);
 
 /* Calls into the slave. Each returns an FMI status (0 OK ... 3 error) and moves the state
