@@ -3,6 +3,9 @@
 # Run by hand (not in CI: it fetches from GitHub):
 #
 #     bash bench/external_checkers.sh DEST [FMU_DIR]      # FMU_DIR defaults to fmus/
+#     bash bench/external_checkers.sh DEST fmus/portable   # the portable FMUs (docs/portable.md)
+#     bash bench/external_checkers.sh DEST fmus/portable/fmi3   # FMI 3.0: fmusim (the checker
+#                                                               # is FMI 1.0/2.0 only)
 #
 #   fmusim      the Modelica Reference-FMUs' simulator, C version, tag v0.0.39
 #               (https://github.com/modelica/Reference-FMUs), against Debian's libxml2-dev,

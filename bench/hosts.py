@@ -6,6 +6,7 @@ process, medians of --repeat runs.
     python bench/hosts.py                          # the FMUs in fmus/
     python bench/hosts.py --fmu-dir /tmp/fmus_old --repeat 5
     python bench/hosts.py --taskset 0              # every host on one core
+    python bench/hosts.py --kinds portable         # the portable FMUs only (default: both)
 
 Hosts (every one runs the same exported SSP or the same scenario; every run must exit 0):
   libcosim        libcosimpy 0.0.6 runs the exported SSP (`python -c`, this interpreter):
@@ -25,6 +26,8 @@ Hosts (every one runs the same exported SSP or the same scenario; every run must
                   at the plant's half-wingbeat crossings and Event Mode, step 50 ms: one
                   communication point a half wingbeat), the same environment and columns;
                   the ratio fmi3 C host / fmi2 C host is printed after the table
+Every host runs each FMU kind asked (--kinds): "python" (the Python FMUs of FMU_DIR) and
+"portable" (their C forms in FMU_DIR/portable, docs/portable.md); the rows are labelled so.
 The rounds are interleaved (one run of every host per round) so that a change of machine
 load hits every host alike; each run also prints its own CPU time and how many cores other
 processes kept busy meanwhile (ecos's parallel mode hands every step to TBB worker threads
@@ -141,7 +144,7 @@ def run_timed(cmd, env=None, cwd=None, timeout=900):
 C_HOST_COLUMNS = ("plant.vx_mean", "plant.psi")
 
 
-def c_host_commands(fmu_dir: Path, work: Path) -> dict:
+def c_host_commands(fmu_dir: Path, work: Path, kind: str = "python") -> dict:
     """The C hosts' commands {host: (cmd, env)}: cosim_host.c on the FMI 2.0 FMUs (fixed
     1 ms, speed_profile's FMUs, start values and connections) and, if FMU_DIR/fmi3 holds
     the FMI 3.0 builds, fmi3_host.c with early return at speed_profile's 50 ms step."""
@@ -153,20 +156,22 @@ def c_host_commands(fmu_dir: Path, work: Path) -> dict:
     cc = os.environ.get("CC", "cc")
     hosts = {}
     include = f"-I{Path(fmpy.__file__).parent / 'c-code'}"
-    base = load_scenario("speed_profile", fmu_dir=fmu_dir)
+    base = load_scenario("speed_profile", fmu_dir=fmu_dir, fmu_kind=kind)
     runs = {"fmi2 C host": ("cosim_host", with_overrides(base, algorithm="jacobi", step=STEP,
                                                          stepping="fixed"), None)}
-    if all((fmu_dir / "fmi3" / f"{n}.fmu").is_file()
+    folder3 = fmu_dir / ("portable/fmi3" if kind == "portable" else "fmi3")
+    if all((folder3 / f"{n}.fmu").is_file()
            for n in ("FwmavPlant", "FwmavController", "SpeedReference")):
         runs["fmi3 C host"] = ("fmi3_host", with_overrides(base, fmi_version=3), "events")
     else:
-        print(f"{fmu_dir / 'fmi3'} lacks the FMI 3.0 FMUs: the fmi3 C host row skipped")
+        print(f"{folder3} lacks the FMI 3.0 FMUs: the fmi3 C host row skipped")
     for host, (source, scenario, mode) in runs.items():
         exe = work / source
-        subprocess.run([cc, "-O2", "-std=c11", include, "-o", str(exe),
-                        str(ROOT / "tests" / "native_host" / f"{source}.c"), "-ldl"],
-                       check=True, capture_output=True)
-        folder = work / source.replace("_host", "_wiring")
+        if not exe.exists():
+                subprocess.run([cc, "-O2", "-std=c11", include, "-o", str(exe),
+                            str(ROOT / "tests" / "native_host" / f"{source}.c"), "-ldl"],
+                           check=True, capture_output=True)
+        folder = work / f"{source.replace('_host', '_wiring')}_{kind}"
         folder.mkdir()
         wiring = write_wiring(scenario, folder, C_HOST_COLUMNS, mode=mode)
         hosts[host] = ([str(exe), str(wiring)], BARE_ENV)
@@ -181,6 +186,8 @@ def main(argv=None):
     ap.add_argument("--taskset", metavar="CPUS",
                     help="run every host under `taskset -c CPUS` (e.g. 0: one core, which "
                     "takes cross-core thread hand-offs out of the comparison)")
+    ap.add_argument("--kinds", default="python,portable",
+                    help="FMU kinds to run, comma-separated: python, portable (default both)")
     ap.add_argument("--only", help="comma-separated subset of: libcosim,ecos-parallel,"
                     "ecos-serial,ours,ours-no-plots,libcosim-do-nothing-FMUs,fmi2-C-host,"
                     "fmi3-C-host")
@@ -221,18 +228,23 @@ def null_fmu_ssp(fmu_dir: Path, work: Path) -> Path:
     return ssp
 
 
-def run_all(args, fmu_dir: Path, work: Path):
-    ssp = work / "speed_profile.ssp"
+def _export_ssp(fmu_dir: Path, kind: str, ssp: Path):
     subprocess.run([sys.executable, "-m", "fwmav_cosim", "export-ssp", "speed_profile", str(ssp),
-                    "--fmu-dir", str(fmu_dir), "--step", str(STEP)], cwd=ROOT, check=True,
-                   capture_output=True, text=True)
+                    "--fmu-dir", str(fmu_dir), "--step", str(STEP), "--fmu-kind", kind],
+                   cwd=ROOT, check=True, capture_output=True, text=True)
 
+
+def host_commands(args, fmu_dir: Path, work: Path, kind: str) -> dict:
+    """Every host's command {name: (cmd, env)} on the FMUs of ``kind``."""
+    ssp = work / f"speed_profile_{kind}.ssp"
+    _export_ssp(fmu_dir, kind, ssp)
     hosts = {}
     hosts["libcosim"] = ([sys.executable, "-c", LIBCOSIM_SNIPPET.format(
         step_ns=round(STEP * 1e9), stop_ns=round(STOP * 1e9)), str(ssp)], None)
-    null_ssp = null_fmu_ssp(fmu_dir, work)
-    hosts["libcosim, do-nothing FMUs"] = ([sys.executable, "-c", LIBCOSIM_SNIPPET.format(
-        step_ns=round(STEP * 1e9), stop_ns=round(STOP * 1e9)), str(null_ssp)], None)
+    if kind == "python":
+        null_ssp = null_fmu_ssp(fmu_dir, work)
+        hosts["libcosim, do-nothing FMUs"] = ([sys.executable, "-c", LIBCOSIM_SNIPPET.format(
+            step_ns=round(STEP * 1e9), stop_ns=round(STOP * 1e9)), str(null_ssp)], None)
     ecos = find_ecos(args.ecos, work)
     if ecos is None:
         print("ecos not found (pip install ecospy; apt-get install libtbb12): its rows skipped")
@@ -243,14 +255,28 @@ def run_all(args, fmu_dir: Path, work: Path):
         hosts["ecos serial"] = (base + ["--noParallel"], BARE_ENV)
     ours = [sys.executable, "-m", "fwmav_cosim", "run", "speed_profile", "--stepping", "fixed",
             "--step", str(STEP), "--algorithm", "jacobi", "--fmu-dir", str(fmu_dir),
-            "--out", str(work / "results"), "--quiet"]
+            "--fmu-kind", kind, "--out", str(work / f"results_{kind}"), "--quiet"]
     hosts["ours"] = (ours, None)
     hosts["ours, --no-plots"] = (ours + ["--no-plots"], None)
-    hosts.update(c_host_commands(fmu_dir, work))
+    hosts.update(c_host_commands(fmu_dir, work, kind))
+    return {(h if h.endswith("do-nothing FMUs") else f"{h} [{kind}]"): v
+            for h, v in hosts.items()}
+
+
+def run_all(args, fmu_dir: Path, work: Path):
+    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    bad = [k for k in kinds if k not in ("python", "portable")]
+    if bad:
+        raise SystemExit(f"--kinds {args.kinds!r}: unknown kind(s) {bad}; use python, portable")
+    hosts = {}
+    for kind in kinds:
+        hosts.update(host_commands(args, fmu_dir, work, kind))
+    ssp = work / f"speed_profile_{kinds[0]}.ssp"
+    ecos = find_ecos(args.ecos, work)
     if args.only:
         keep = {k.strip() for k in args.only.split(",")}
         hosts = {h: v for h, v in hosts.items()
-                 if re.sub(r"[,\s-]+", "-", h) in keep}
+                 if re.sub(r"[,\s-]+", "-", re.sub(r" \[\w+\]$", "", h)) in keep}
 
     if args.taskset:
         taskset = shutil.which("taskset")
@@ -286,11 +312,13 @@ def run_all(args, fmu_dir: Path, work: Path):
             remove_our_leftovers(before, ssp)
             times[host].append(elapsed)
             load = f"{others:.2f}" if others is not None else "?"
-            print(f"  round {r + 1}: {host:<18} {elapsed:7.2f} s  (its CPU {own:6.2f} s; "
+            print(f"  round {r + 1}: {host:<30} {elapsed:7.2f} s  (its CPU {own:6.2f} s; "
                   f"other processes meanwhile: {load} cores)", flush=True)
 
-    ref = statistics.median(times["ours"]) if times.get("ours") else None
+    reference = next((h for h in times if h.startswith("ours [")), None)
+    ref = statistics.median(times[reference]) if reference else None
     print(f"\nload average after: {os.getloadavg()}")
+    print(f"\nratios against {reference}")
     print(f"\n| host | median (s) | runs (s) | host / ours | communication points |\n"
           f"|---|---|---|---|---|")
     for host, ts in times.items():
@@ -298,10 +326,17 @@ def run_all(args, fmu_dir: Path, work: Path):
         ratio = f"{med / ref:.2f}" if ref else "-"
         print(f"| {host} | {med:.2f} | {', '.join(f'{t:.2f}' for t in ts)} | {ratio} | "
               f"{points.get(host, '-')} |")
-    if times.get("fmi2 C host") and times.get("fmi3 C host"):
-        fmi2, fmi3 = (statistics.median(times[h]) for h in ("fmi2 C host", "fmi3 C host"))
-        print(f"ratio fmi3 C host (early return, 50 ms, {points['fmi3 C host']} points) / "
-              f"fmi2 C host (fixed 1 ms, {points['fmi2 C host']} points): {fmi3 / fmi2:.3f}")
+    for kind in kinds:
+        a, b = f"fmi2 C host [{kind}]", f"fmi3 C host [{kind}]"
+        if times.get(a) and times.get(b):
+            fmi2, fmi3 = statistics.median(times[a]), statistics.median(times[b])
+            print(f"ratio {b} (early return, 50 ms, {points[b]} points) / {a} (fixed 1 ms, "
+                  f"{points[a]} points): {fmi3 / fmi2:.3f}")
+    for host in [h for h in times if h.endswith("[portable]")]:
+        twin = host.replace("[portable]", "[python]")
+        if times.get(twin):
+            print(f"{host} / {twin}: "
+                  f"{statistics.median(times[host]) / statistics.median(times[twin]):.3f}")
     for host, ts in loops.items():
         print(f"{host}: stepping loop {statistics.median(ts):.2f} s (median; runs "
               f"{', '.join(f'{t:.2f}' for t in ts)}), the rest is start-up and teardown")

@@ -16,6 +16,7 @@
 - the client's peak memory (peak resident set, ``VmHWM``, of the ``python -m fwmav_cosim
   montecarlo --scheduler ...`` process) for a 200- and a 2000-run campaign
   on that cluster: it must not grow with the number of runs beyond the results table;
+- runs/s with the portable FMUs against the Python FMUs (``--kinds-only``: just that);
 - time from the command to the first finished run on disk (first Parquet part), for the
   default command (its LocalCluster starts first) and through ``--scheduler``.
 The 1-minute load average is printed with every figure: the machine is shared, so read the
@@ -47,9 +48,9 @@ def row(what, value, unit, note=""):
     print(f"  {what:<58} {value:>10.4g} {unit:<6} load {load:4.1f}  {note}", flush=True)
 
 
-def scenario():
+def scenario(kind="auto"):
     from fwmav_cosim.scenario import load_scenario, with_overrides
-    return with_overrides(load_scenario("montecarlo_hover", fmu_dir=ROOT / "fmus"),
+    return with_overrides(load_scenario("montecarlo_hover", fmu_dir=ROOT / "fmus", fmu_kind=kind),
                           stop_time=STOP_TIME)
 
 
@@ -176,7 +177,7 @@ def _cpu_seconds():
     return time.process_time()
 
 
-def timed_campaign(client, runs):
+def timed_campaign(client, runs, kind="auto"):
     """One campaign of ``runs`` runs on ``client``'s cluster after a warm-up campaign.
 
     Returns
@@ -190,7 +191,7 @@ def timed_campaign(client, runs):
     """
     from fwmav_cosim.campaign import run_montecarlo
     from fwmav_cosim.campaign.cluster import cluster_threads
-    sc = scenario()
+    sc = scenario(kind)
     threads = cluster_threads(client)[1]
     run_montecarlo(sc, runs=2 * threads, client=client, progress=False, batch_size=1)
     separate = client.cluster is None
@@ -258,6 +259,28 @@ def bench_separate(repeat, runs, memory_runs):
         cluster.stop()
 
 
+def bench_kinds(repeat, runs):
+    """Portable against Python FMUs (docs/portable.md): the same campaign on one 2-worker
+    LocalCluster, the two kinds interleaved."""
+    from fwmav_cosim.campaign.cluster import open_client
+    client, cluster = open_client(2)
+    results = {"python": [], "portable": []}
+    try:
+        client.wait_for_workers(2)
+        for _ in range(repeat):
+            for kind in results:
+                results[kind].append(timed_campaign(client, runs, kind))
+    finally:
+        client.close()
+        cluster.close()
+    med = {kind: _report(f"LocalCluster 2 workers, {kind} FMUs", r, repeat)
+           for kind, r in results.items()}
+    row("portable / Python FMUs (runs/s, 2 workers)", med["portable"]["rate"] / med["python"]["rate"],
+        "x", "target >= 1.5")
+    row("portable / Python FMUs (worker CPU per run)",
+        med["portable"]["worker_ms"] / med["python"]["worker_ms"], "x")
+
+
 def bench_first_run(repeat):
     firsts = [cli_campaign(16, ["--workers", "2"])[0] for _ in range(repeat)]
     row("command to first finished run on disk, default LocalCluster", statistics.median(firsts),
@@ -271,13 +294,19 @@ def main(argv=None):
     parser.add_argument("--runs", type=int, default=400, help="runs per throughput campaign")
     parser.add_argument("--memory-runs", type=int, default=2000,
                         help="runs of the large campaign whose client memory is measured")
+    parser.add_argument("--kinds-only", action="store_true",
+                        help="only the portable-against-Python FMUs comparison")
     args = parser.parse_args(argv)
+    if args.kinds_only:
+        bench_kinds(args.repeat, args.runs)
+        return
     print(f"Monte Carlo scale, montecarlo_hover {STOP_TIME:g} s flights, {os.cpu_count()} "
           f"cores, Python {sys.version.split()[0]}")
     bench_per_run(args.repeat)
     bench_local(args.repeat, args.runs)
     bench_separate(args.repeat, args.runs, args.memory_runs)
     bench_first_run(args.repeat)
+    bench_kinds(args.repeat, args.runs)
 
 
 if __name__ == "__main__":

@@ -251,9 +251,12 @@ def plant_inputs(fmu_path, experiment, steps=None):
 def record_controller_inputs(fmu_dir, fmi_version, experiment):
     """The controller's contract inputs as our master gave them in the closed-loop run of
     :data:`CONTROLLER_SCENARIO` (FMUs of ``fmi_version`` from ``fmu_dir``, fixed step,
-    Gauss-Seidel): the values of row k are those the controller stepped with from t_k."""
+    Gauss-Seidel): the values of row k are those the controller stepped with from t_k. The
+    FMUs are those of ``fmu_dir`` as they are (``fmu_kind = "python"``: not swapped for the
+    portable builds beside them), the ones the layout packs."""
     scenario = load_scenario(CONTROLLER_SCENARIO, fmu_dir=[Path(fmu_dir)],
-                             set_values=[f"reference.profile={CONTROLLER_PROFILE}"])
+                             set_values=[f"reference.profile={CONTROLLER_PROFILE}"],
+                             fmu_kind="python")
     scenario = with_overrides(scenario, stepping="fixed", step=experiment.step,
                               stop_time=experiment.stop_time, fmi_version=fmi_version)
     result = run_scenario(scenario)

@@ -119,7 +119,8 @@ def test_controller_reference_is_the_closed_loop_run(layout):
     """Our single-FMU driver, fed the recorded trajectory, gives the controller outputs of
     the closed-loop run it was recorded from, bit for bit."""
     scenario = load_scenario(cross_check.CONTROLLER_SCENARIO, fmu_dir=[FMU_DIR],
-                             set_values=[f"reference.profile={cross_check.CONTROLLER_PROFILE}"])
+                             set_values=[f"reference.profile={cross_check.CONTROLLER_PROFILE}"],
+                             fmu_kind="python")
     run = run_scenario(with_overrides(scenario, stepping="fixed", step=1e-3, stop_time=1.0))
     names, ref = cross_check.read_table(_folder(layout, 2, "FwmavController")
                                         / "FwmavController_ref.csv")

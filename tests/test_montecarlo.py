@@ -16,6 +16,8 @@ from montecarlo_fixtures import gust_loop_toml, requires_real_fmus
 
 pytestmark = requires_real_fmus
 
+ROOT = Path(__file__).resolve().parent.parent
+
 PARAMS = """
 [montecarlo]
 seed = 3
@@ -165,8 +167,9 @@ def test_cli_montecarlo_flies_the_fmi3_builds(tmp_path):
         assert main(["montecarlo", str(path), "--runs", "3", "--workers", "1", "--out",
                      str(out), "--quiet", "--no-plots", "--fmi-version", version]) == 0
         summary = json.loads((out / "mc_test_montecarlo" / "summary.json").read_text())
-        parents = {Path(p).parent.name for p in summary["fmus"].values()}
-        assert parents == ({"fmi3"} if version == "3" else {"fmus"})
+        # the portable builds where they are (--fmu-kind auto), of the version asked
+        parents = {Path(p).parent.relative_to(ROOT).as_posix() for p in summary["fmus"].values()}
+        assert parents == ({"fmus/portable/fmi3"} if version == "3" else {"fmus/portable"})
         with open(out / "mc_test_montecarlo" / "runs.csv") as fh:
             tables[version] = list(csv.DictReader(fh))
     assert [r["status"] for r in tables["3"]] == ["completed"] * 3

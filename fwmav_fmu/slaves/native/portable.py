@@ -227,7 +227,7 @@ def source_files(identifier: str, fmi_version: int) -> list[Path]:
 def compile_command(platform: str, sources, include: Path, target: Path) -> list:
     """The compiler command that builds ``target`` for ``platform`` (warnings on)."""
     *_, compiler, flags, link = PLATFORMS[platform]
-    return [compiler, "-shared", "-O2", "-std=gnu11", "-Wall", "-Wextra", *flags,
+    return [compiler, "-shared", "-O2", "-std=gnu11", "-ffp-contract=off", "-Wall", "-Wextra", *flags,
             f"-I{fmi_headers()}", f"-I{include}", "-o", str(target), *map(str, sources), *link]
 
 
@@ -340,7 +340,22 @@ def make_portable(python_fmu: Path, dest: Path, platforms=tuple(PLATFORMS)) -> P
     return target
 
 
-def build_portable_fmus(python_fmus, dest: Path, platforms=tuple(PLATFORMS)) -> list[Path]:
-    """The portable FMUs of those ``python_fmus`` that have a C model, into ``dest``."""
+def available_platforms(warn=print) -> tuple:
+    """The platforms whose compiler is here; linux64 is required, a missing win64
+    cross-compiler is a warning (the FMUs then carry linux64 binaries only)."""
+    found = tuple(p for p in PLATFORMS if not compilers_missing((p,)))
+    if "linux64" not in found:
+        raise PortableError(f"no {PLATFORMS['linux64'][3]} on PATH: the portable FMUs are C "
+                            "(Debian: apt-get install gcc)")
+    if len(found) < len(PLATFORMS):
+        warn(f"fmus: WARNING no {' or '.join(compilers_missing())} on PATH: the portable FMUs "
+             "get linux64 binaries only, no win64 (Debian: apt-get install gcc-mingw-w64-x86-64)")
+    return found
+
+
+def build_portable_fmus(python_fmus, dest: Path, platforms=None) -> list[Path]:
+    """The portable FMUs of those ``python_fmus`` that have a C model, into ``dest``
+    (``platforms`` None: :func:`available_platforms`)."""
+    platforms = available_platforms() if platforms is None else tuple(platforms)
     return [make_portable(fmu, dest, platforms) for fmu in python_fmus
             if Path(fmu).stem in KINDS]

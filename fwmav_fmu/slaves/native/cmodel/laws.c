@@ -4,9 +4,9 @@
  *
  * The same floating-point operations in the same order as Python/numpy, except the small
  * matrix-vector products (numpy's `K @ x` goes to BLAS, which may use FMA and another order
- * of summation): here a plain row-by-column sum, a few ulps from numpy. Build with
- * floating-point contraction off (GCC's default in -std=c11; clang honours the pragma below):
- * `a * b + c` must stay two roundings, as in numpy's elementwise operations.
+ * of summation): here a plain row-by-column sum, a few ulps from numpy. Floating-point
+ * contraction is off (the pragmas below): `a * b + c` stays two roundings, as in numpy's
+ * elementwise operations.
  *
  * Python semantics where C differs: math.floor gives an integer (saturated here outside the
  * range of long long, where Python's integers keep growing), `%` on ints is a floor modulo.
@@ -14,9 +14,26 @@
  * behaviour is defined and documented at the function (never undefined behaviour).
  *
  * Messages (warnings to the FwLog with status 1, errors into `why`) have Python's wording,
- * with Python's formatting of numbers (format(x, 'g'), repr(float)) and of strings (repr),
- * independent of the C locale. Differences from Python are listed at py_float() and
- * py_repr_str().
+ * with Python's formatting of numbers (format(x, 'g'), repr(float)) and of strings (repr).
+ * Nothing depends on the C locale: numbers are checked character by character here, then
+ * converted by strtod from a form without a decimal point; printf's digits are read back
+ * skipping whatever decimal point the locale gives it.
+ *
+ * What differs from Python, all at inputs Python refuses or raises on, or in messages:
+ * - psi NaN, infinite or beyond +-2.9e19 rad (math.floor raises or gives a huge int):
+ *   fw_half saturates, a NaN psi is never due (fw_clock_due, fw_clock_start);
+ * - more than FW_MAX_BREAKPOINTS breakpoints: refused (fw_parse_profile);
+ * - a profile of no breakpoint / a schedule of no node (Python raises): NaN (fw_profile_at,
+ *   fw_schedule_at);
+ * - 2 pi tau overflowing in a one_minus_cosine gust: NaN where math.cos raises
+ *   (fw_gust_factor);
+ * - float(): the Unicode spaces and digits of Unicode 14 (Python 3.11) (py_float); repr()
+ *   of a str: unassigned code points unescaped, invalid UTF-8 bytes as \xNN (py_repr_str);
+ *   repr() of a float: a tie at a power of two (py_repr_double); a duration quoted as a float
+ *   where Python was given an int (fw_gust_make);
+ * - the one clamp warning is per controller (its `warned`), Python's per schedule object;
+ * - numpy's floating-point errors (overflow, invalid), which an FMU's Python logs as warnings
+ *   under diagnostics.collecting, are not reported: the values are IEEE's all the same.
  *
  * No global state, no allocation, no threads; only the C standard library.
  */
@@ -34,7 +51,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-#ifdef __clang__
+/* No contraction of a * b + c into a fused multiply-add (numpy rounds twice): ISO C's pragma
+ * for clang (and others that know it), GCC's own for GCC, whose default in its GNU modes
+ * (-std=gnu11, as the packaging builds) is -ffp-contract=fast on targets with FMA. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("fp-contract=off")
+#else
 #pragma STDC FP_CONTRACT OFF
 #endif
 
@@ -315,7 +337,8 @@ static void py_repr_str(FwText *t, const char *s, size_t n)
         } else if (c < 0x7f || py_printable(c)) {
             text_mem(t, s + i, len);
         } else {
-            snprintf(buf, sizeof buf, c <= 0xff ? "\\x%02lx" : c <= 0xffff ? "\\u%04lx" : "\\U%08lx",
+            snprintf(buf, sizeof buf,
+                     c <= 0xff ? "\\x%02lx" : c <= 0xffff ? "\\u%04lx" : "\\U%08lx",
                      (unsigned long)c);
             text_str(t, buf);
         }
@@ -1009,7 +1032,9 @@ int fw_gust_make(FwGust *g, const char *shape, double amplitude_x, double amplit
 
 /* Gust.factor: the gust's shape at time t, in [0, 1]: step: 1 from start_time on (for
  * `duration` s, or for ever if 0); one_minus_cosine: 1/2 (1 - cos(2 pi tau / duration)) for
- * 0 <= tau <= duration; 0 otherwise (and for a shape that is none of these) */
+ * 0 <= tau <= duration; 0 otherwise (and for a shape that is none of these). One difference:
+ * where 2 pi tau overflows (duration and tau beyond 2.8e307 s) Python's math.cos(inf) raises
+ * ValueError; C's cos gives NaN. */
 double fw_gust_factor(const FwGust *g, double t)
 {
     double tau;

@@ -8,9 +8,18 @@
  * modulo, float(int) rounds to nearest. Messages are those of the Python exceptions and
  * warnings; the numbers in them are formatted as Python's repr() and format(x, 'g') do.
  *
- * Build it with ISO C semantics for floating point (as -std=c11 implies for gcc:
- * -ffp-contract=off): a fused multiply-add would change the last bits.
+ * No fused multiply-add: it would change the last bits (Python rounds each product). gcc
+ * contracts a*b+c in its default GNU modes wherever the target has FMA (-march=native,
+ * aarch64), clang within an expression by default: the pragmas below turn that off, as
+ * -std=c11 (-ffp-contract=off) does on the command line.
  */
+#if defined(__clang__)
+#pragma STDC FP_CONTRACT OFF
+#elif defined(__GNUC__)
+#pragma GCC optimize("fp-contract=off")
+#elif defined(_MSC_VER)
+#pragma fp_contract(off)
+#endif
 #if defined(__MINGW32__) && !defined(__USE_MINGW_ANSI_STDIO)
 #define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (two-digit exponents, as Python's) */
 #endif
@@ -591,8 +600,8 @@ static int plant_integrate(FwPlant *s, const FwPlantModel *m, double t_end, doub
         py_repr(s->y[I_PSI], a, sizeof a);
         py_format_g(s->time, 6, t, sizeof t);
         snprintf(text, sizeof text,
-                 "the RK4 phase grid stalls at psi = %s rad (t = %s s): so far from psi = 0 "
-                 "the rounding of the grid points exceeds the grid tolerance with "
+                 "the RK4 phase grid stalls at psi = %s rad (a step from t = %s s): so far "
+                 "from psi = 0 the rounding of the grid points exceeds the grid tolerance with "
                  "steps_per_beat = %d (fewer steps a wingbeat, or a reset of psi, help)", a, t,
                  s->steps_per_beat);
         emit(log, 3, text);
@@ -715,7 +724,7 @@ int fw_plant_advance_to_crossing(FwPlant *s, const FwPlantModel *m, double t_end
     half = s->steps_per_beat / 2;
     if (!floor_ll(psi / h_grid + FW_GRID_TOLERANCE, &k)) {
         if (reached)
-            *reached = s->time;
+            *reached = s->time; /* (the rebase may have moved it) */
         phase_error(s, psi, log);
         return 0;
     }
