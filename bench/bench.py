@@ -11,7 +11,7 @@ Sections
   nodes     wingbeat cost vs quadrature nodes
   inprocess speed_profile closed loop in-process (no FMI), event and fixed stepping;
             accuracy against a converged reference (1600 RK4 steps a wingbeat)
-  fmu       speed_profile through the FMUs (orchestrator, event stepping): cold process
+  fmu       speed_profile through the Python FMUs (orchestrator, event stepping): cold process
             with empty caches, fresh process with warm caches, warm in-process; accuracy;
             FMI cost ratio; peak memory; growth with simulated time; fixed 1 ms stepping
   rk45      the paper's integration: scipy RK45 with max_step 1e-4 s (ode45), same loop
@@ -25,6 +25,10 @@ Sections
   export    our FMU export layer against pythonfmu 0.7's native library (same FMUs, same
             slaves, only binaries/linux64/*.so swapped): warm speed_profile run and the cost
             of one fmi2GetReal / fmi2SetReal, each in its own process, alternated
+  portable  the portable FMUs (C, no Python; docs/portable.md) against the Python FMUs: sizes,
+            the build time they add, warm runs alternated (event and fixed 1 ms stepping),
+            whole `fwmav-cosim run` commands; bench/hosts.py and bench/montecarlo_scale.py
+            (--kinds-only) set them side by side in other hosts and in Monte Carlo
   native    the native layer from C hosts (tests/native_host/): fmi2GetReal of the plant's
             outputs and fmi2SetReal of its inputs from the thread that started Python and
             from another thread (median ns a call), memory per unload/reload cycle (VmRSS,
@@ -289,7 +293,8 @@ t0 = time.perf_counter()
 sys.path.insert(0, {root!r})
 from fwmav_cosim.scenario import load_scenario, with_overrides
 from fwmav_cosim.master import run_scenario
-sc = with_overrides(load_scenario("speed_profile", fmu_dir={fmus!r}), stepping="events", step=0.05)
+sc = with_overrides(load_scenario("speed_profile", fmu_dir={fmus!r}, fmu_kind="python"),
+                    stepping="events", step=0.05)
 r = run_scenario(sc)
 import resource
 print(json.dumps({{"wall": time.perf_counter() - t0, "run": r.wall_time, "status": r.status,
@@ -297,9 +302,11 @@ print(json.dumps({{"wall": time.perf_counter() - t0, "run": r.wall_time, "status
 """
 
 
-def _fmu_scenario(stop_time=None, stepping="events", step=0.05):
+def _fmu_scenario(stop_time=None, stepping="events", step=0.05, kind="python"):
+    """speed_profile on the FMUs of ``kind``: the Python FMUs unless asked (the rows of the
+    "fmu" section are those of the Python FMUs; section "portable" sets both side by side)."""
     from fwmav_cosim.scenario import load_scenario, with_overrides
-    sc = load_scenario("speed_profile", fmu_dir=ROOT / "fmus")
+    sc = load_scenario("speed_profile", fmu_dir=ROOT / "fmus", fmu_kind=kind)
     return with_overrides(sc, stepping=stepping, step=step, stop_time=stop_time)
 
 
@@ -410,7 +417,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fwmav_cosim.master import run_scenario
 from fwmav_cosim.scenario import load_scenario
-sc = load_scenario("speed_profile", fmu_dir={fmus!r})
+sc = load_scenario("speed_profile", fmu_dir={fmus!r}, fmu_kind="python")
 run_scenario(sc)
 runs = []
 for _ in range({repeat}):
@@ -559,11 +566,65 @@ def bench_native(repeat):
                 print("            " + line, flush=True)
 
 
+def bench_portable(repeat):
+    """The portable FMUs (docs/portable.md) against the Python FMUs: sizes, the build time
+    they add, warm runs side by side (alternated), whole commands."""
+    from fwmav_cosim.master import run_scenario
+    from fwmav_fmu.slaves.native.portable import build_portable_fmus
+    portable = ROOT / "fmus" / "portable"
+    if not (portable / "FwmavPlant.fmu").exists():
+        sys.exit("bench: fmus/portable missing: run `python build.py` first")
+    sizes = {f.relative_to(portable).as_posix(): f.stat().st_size for f in portable.rglob("*.fmu")}
+    biggest = max(sizes, key=sizes.get)
+    row("portable", "largest portable FMU", sizes[biggest] / 1e6, "MB", f"{biggest}; limit 2 MB")
+    row("portable", "all portable FMUs (both versions)", sum(sizes.values()) / 1e6, "MB",
+        f"{len(sizes)} FMUs")
+    builds = []
+    for _ in range(max(1, repeat // 3)):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            for folder, dest in ((ROOT / "fmus", Path(tmp)), (ROOT / "fmus" / "fmi3", Path(tmp) / "fmi3")):
+                build_portable_fmus(sorted(folder.glob("*.fmu")), dest)
+            builds.append(time.perf_counter() - t0)
+    row("portable", "build time added (14 portable FMUs, linux64 + win64)", statistics.median(builds), "s")
+    for label, stepping, step in (("events", "events", 0.05), ("fixed 1 ms", "fixed", 1e-3)):
+        scenarios = {kind: _fmu_scenario(stepping=stepping, step=step, kind=kind)
+                     for kind in ("python", "portable")}
+        times = {kind: [] for kind in scenarios}
+        for sc in scenarios.values():
+            run_scenario(sc)
+        for _ in range(repeat if stepping == "events" else max(1, repeat // 3)):
+            for kind, sc in scenarios.items():
+                t0 = time.perf_counter()
+                run_scenario(sc)
+                times[kind].append(time.perf_counter() - t0)
+        med = {k: statistics.median(v) for k, v in times.items()}
+        for kind in scenarios:
+            row("portable", f"speed_profile warm, {label}, {kind} FMUs", med[kind], "s",
+                f"RTF {STOP / med[kind]:.0f}")
+        row("portable", f"  portable / python, {label}", med["portable"] / med["python"], "x")
+        if stepping == "events" and "inprocess_events" in _REFERENCE:
+            row("portable", "  FMI cost: portable FMU run / in-process run",
+                med["portable"] / _REFERENCE["inprocess_events"], "x")
+    commands = {kind: [sys.executable, "-m", "fwmav_cosim", "run", "speed_profile", "--no-plots",
+                       "--quiet", "--fmu-kind", kind] for kind in ("python", "portable")}
+    whole = {kind: [] for kind in commands}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(max(3, repeat // 2)):
+            for kind, cmd in commands.items():
+                t0 = time.perf_counter()
+                subprocess.run(cmd + ["--out", tmp], cwd=ROOT, check=True, capture_output=True)
+                whole[kind].append(time.perf_counter() - t0)
+    for kind, ts in whole.items():
+        row("portable", f"`fwmav-cosim run speed_profile --no-plots`, {kind} FMUs",
+            statistics.median(ts), "s", "whole command, fresh process")
+
+
 SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_nodes,
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
             "profile": bench_profile, "montecarlo": bench_montecarlo,
             "sensitivity": bench_sensitivity, "export": bench_export,
-            "native": bench_native}
+            "native": bench_native, "portable": bench_portable}
 
 
 def main(argv=None):

@@ -23,6 +23,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 import uuid
 import zipfile
 from pathlib import Path
@@ -224,23 +225,70 @@ def source_files(identifier: str, fmi_version: int) -> list[Path]:
             *(CMODEL / name for name in glue)]
 
 
-def compile_command(platform: str, sources, include: Path, target: Path) -> list:
-    """The compiler command that builds ``target`` for ``platform`` (warnings on)."""
-    *_, compiler, flags, link = PLATFORMS[platform]
-    return [compiler, "-shared", "-O2", "-std=gnu11", "-ffp-contract=off", "-Wall", "-Wextra", *flags,
-            f"-I{fmi_headers()}", f"-I{include}", "-o", str(target), *map(str, sources), *link]
+def compile_command(platform: str, sources, include: Path, target: Path, link=True) -> list:
+    """The compiler command that builds ``target`` for ``platform`` from ``sources`` (warnings
+    on; ``link`` False: one object file). No fused multiply-add (plant_core.c and laws.c
+    say so too): the C model rounds as the Python one does."""
+    *_, compiler, flags, libraries = PLATFORMS[platform]
+    return [compiler, "-shared" if link else "-c", "-O2", "-std=gnu11", "-ffp-contract=off",
+            "-Wall", "-Wextra", *flags, f"-I{fmi_headers()}", f"-I{include}", f"-I{HERE}",
+            f"-I{CMODEL}", "-o", str(target), *map(str, sources), *(libraries if link else ())]
 
 
 def compilers_missing(platforms=tuple(PLATFORMS)) -> list:
     return [PLATFORMS[p][3] for p in platforms if shutil.which(PLATFORMS[p][3]) is None]
 
 
-def _compile(platform, sources, include, target):
-    command = compile_command(platform, sources, include, target)
+def _run(command, what):
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
-        raise PortableError(f"compiling the portable FMU for {platform} failed:\n  "
-                            f"{' '.join(command)}\n{done.stderr.strip()}")
+        raise PortableError(f"{what} failed:\n  {' '.join(command)}\n{done.stderr.strip()}")
+
+
+class ObjectCache:
+    """The shared sources compiled once per platform for a whole build (each FMU then
+    compiles only its fwmav_data.c and links): a build of the 14 FMUs compiles 11 files per
+    platform instead of 14 times 8. The flags are :func:`compile_command`'s."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self._lock = threading.Lock()
+        self._objects = {}
+
+    def object(self, platform: str, source: Path) -> Path:
+        key = (platform, source)
+        with self._lock:
+            event = self._objects.get(key)
+            owner = event is None
+            if owner:
+                event = self._objects[key] = threading.Event()
+        target = self.folder / platform / (source.stem + ".o")
+        if owner:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                _run(compile_command(platform, [source], CMODEL, target, link=False),
+                     f"compiling {source.name} for {platform}")
+            finally:
+                event.set()
+        event.wait()
+        if not target.exists():
+            raise PortableError(f"compiling {source.name} for {platform} failed (see above)")
+        return target
+
+
+def _compile(platform, sources, include, target, objects=None):
+    """The binary of ``sources`` for ``platform`` (the shared ones from ``objects`` if given)."""
+    if objects is None:
+        _run(compile_command(platform, sources, include, target), f"compiling the portable FMU for {platform}")
+        return target.read_bytes()
+    *shared, data = sources
+    data_object = target.with_suffix(".data.o")
+    _run(compile_command(platform, [data], include, data_object, link=False),
+         f"compiling {data.name} for {platform}")
+    *_, compiler, flags, link = PLATFORMS[platform]
+    _run([compiler, "-shared", *flags, "-o", str(target), str(data_object),
+          *(str(objects.object(platform, s)) for s in shared), *link],
+         f"linking the portable FMU for {platform}")
     return target.read_bytes()
 
 
@@ -276,8 +324,10 @@ with `fwmav-cosim build --vehicle ... --coefficients ...` instead. docs/portable
 """
 
 
-def make_portable(python_fmu: Path, dest: Path, platforms=tuple(PLATFORMS)) -> Path:
-    """The portable FMU of ``python_fmu`` (one of :data:`KINDS`), written into ``dest``."""
+def make_portable(python_fmu: Path, dest: Path, platforms=tuple(PLATFORMS),
+                  objects: ObjectCache | None = None) -> Path:
+    """The portable FMU of ``python_fmu`` (one of :data:`KINDS`), written into ``dest``
+    (the shared sources compiled through ``objects`` if given, else with the FMU's)."""
     python_fmu = Path(python_fmu)
     with zipfile.ZipFile(python_fmu) as zin:
         entries = {info.filename: zin.read(info.filename) for info in zin.infolist()}
@@ -316,7 +366,7 @@ def make_portable(python_fmu: Path, dest: Path, platforms=tuple(PLATFORMS)) -> P
                 target = tmp / f"{platform}{suffix}"
                 folder = folder3 if version == 3 else folder2
                 jobs[f"binaries/{folder}/{identifier}{suffix}"] = pool.submit(
-                    _compile, platform, all_sources, tmp, target)
+                    _compile, platform, all_sources, tmp, target, objects)
             for name, job in jobs.items():
                 out[name] = job.result()
         for path in [*sources, *_HEADERS]:
@@ -357,5 +407,9 @@ def build_portable_fmus(python_fmus, dest: Path, platforms=None) -> list[Path]:
     """The portable FMUs of those ``python_fmus`` that have a C model, into ``dest``
     (``platforms`` None: :func:`available_platforms`)."""
     platforms = available_platforms() if platforms is None else tuple(platforms)
-    return [make_portable(fmu, dest, platforms) for fmu in python_fmus
-            if Path(fmu).stem in KINDS]
+    fmus = [Path(fmu) for fmu in python_fmus if Path(fmu).stem in KINDS]
+    with tempfile.TemporaryDirectory(prefix="fwmav_portable_objects_") as tmp:
+        objects = ObjectCache(Path(tmp))
+        workers = max(1, (os.cpu_count() or 2) // len(platforms))
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            return list(pool.map(lambda fmu: make_portable(fmu, dest, platforms, objects), fmus))
