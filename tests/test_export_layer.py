@@ -2,7 +2,9 @@
 what its value cache answers, what a failed reset leaves, what a slave's odd status becomes,
 how messages are escaped, what start values read back, and that its C compiles with every
 warning on. The C-host side (threads, illegal calls, reloads, odd paths) is in
-tests/test_native_layer.py.
+tests/test_native_layer.py. The tests that take ``kind`` run on the Python FMUs (fmus/) and
+on the portable ones (fmus/portable/: the same API file over the C back end); the others are
+about the Python bridge.
 """
 import subprocess
 import sys
@@ -16,6 +18,7 @@ from fwmav_fmu.slaves import native
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "fmus"
+FMU_DIRS = {"python": FMU_DIR, "portable": FMU_DIR / "portable"}
 NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
          "FwmavSampledLQR", "SpeedReference", "GustWind")
 
@@ -26,11 +29,12 @@ def test_the_library_compiles_with_every_warning_an_error(tmp_path):
     assert run.returncode == 0, run.stderr
 
 
+@pytest.mark.parametrize("kind", FMU_DIRS)
 @pytest.mark.parametrize("name", [n for n in NAMES if n != "SpeedReference"])  # it has no Real
-def test_start_values_of_the_model_description_are_the_fmus_own_to_the_last_bit(name):
+def test_start_values_of_the_model_description_are_the_fmus_own_to_the_last_bit(name, kind):
     """A host that applies the XML start values must run the same trajectory as one that
     leaves the defaults: each start attribute parses to exactly the value the FMU holds."""
-    path = FMU_DIR / f"{name}.fmu"
+    path = FMU_DIRS[kind] / f"{name}.fmu"
     if not path.is_file():
         pytest.skip(f"{path} not built (run build.py)")
     inst = open_fmu(path)
@@ -45,10 +49,14 @@ def test_start_values_of_the_model_description_are_the_fmus_own_to_the_last_bit(
         inst.close()
 
 
-def test_a_hash_in_a_message_is_doubled_as_fmi_2_0_says():
+@pytest.mark.parametrize("kind", FMU_DIRS)
+def test_a_hash_in_a_message_is_doubled_as_fmi_2_0_says(kind):
     """FMI 2.0 section 2.1.5: '#' starts a value reference in a log message; the FMU's own
     text (here a bad profile echoed back) must carry '##'."""
-    inst = open_fmu(FMU_DIR / "SpeedReference.fmu", start={"profile": "0:0, 1:#5"})
+    path = FMU_DIRS[kind] / "SpeedReference.fmu"
+    if not path.is_file():
+        pytest.skip(f"{path} not built (run build.py)")
+    inst = open_fmu(path, start={"profile": "0:0, 1:#5"})
     try:
         with pytest.raises(Exception):
             inst.call("exitInitializationMode")
@@ -251,11 +259,15 @@ TWO_THREADS = """if True:
 """
 
 
-def test_two_python_threads_instantiate_and_fly_one_fmu_at_once():
+@pytest.mark.parametrize("kind", FMU_DIRS)
+def test_two_python_threads_instantiate_and_fly_one_fmu_at_once(kind):
     """The first load of one FMU from two Python threads at once (it deadlocked 1 in 6 runs:
     a lock of ours was waited for with the GIL held). Six fresh processes."""
+    path = FMU_DIRS[kind] / "FwmavPlant.fmu"
+    if not path.is_file():
+        pytest.skip(f"{path} not built (run build.py)")
     for _ in range(6):
-        run = subprocess.run([sys.executable, "-c", TWO_THREADS, str(FMU_DIR / "FwmavPlant.fmu")],
+        run = subprocess.run([sys.executable, "-c", TWO_THREADS, str(path)],
                              capture_output=True, text=True, timeout=120)   # a run takes ~2 s
         assert run.returncode == 0, run.stderr[-3000:]
         first, second = map(float, run.stdout.split())

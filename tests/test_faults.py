@@ -320,7 +320,7 @@ def test_plant_failing_mid_run_is_reported_with_partial_results(tmp_path):
 
 
 def test_same_scenario_twice_is_bit_identical():
-    sc = with_overrides(load_scenario("gust_cosine_hover", fmu_dir=FMU_DIR), stop_time=4.5)
+    sc = with_overrides(load_scenario("gust_cosine_hover", fmu_dir=FMU_DIR, fmu_kind="python"), stop_time=4.5)
     a, b = run_scenario(sc), run_scenario(sc)
     assert a.status == b.status == "completed"
     assert a.columns == b.columns
@@ -429,7 +429,7 @@ def test_random_scenario_files_load_or_raise_scenario_error(tmp_path, doc, garba
     text = _toml(doc) + garbage
     path.write_text(text, encoding="utf-8", errors="surrogatepass")
     try:
-        sc = load_scenario(path, fmu_dir=FMU_DIR)
+        sc = load_scenario(path, fmu_dir=FMU_DIR, fmu_kind="python")
     except ScenarioError as exc:
         assert str(exc).startswith("random.toml: ") or "not found" in str(exc), str(exc)
         return

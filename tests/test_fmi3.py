@@ -2,7 +2,9 @@
 plant's half-wingbeat crossings as early returns and events, and the FMI 3.0 layer
 (fmi3_functions.c over the shared core) checked the way integrators break it: calls in the
 wrong order, NULL and wrong-sized arrays, the wrong token or API version, several threads,
-unload and reload. The C host with early return is tests/test_fmi3_host.py.
+unload and reload. The C host with early return is tests/test_fmi3_host.py. The tests that
+take ``folder3`` run on the Python FMUs (fmus/fmi3/) and on the portable ones
+(fmus/portable/fmi3/: the same API file over the C back end, no Python).
 """
 import ctypes
 import json
@@ -20,13 +22,20 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 FMU2 = ROOT / "fmus"
 FMU3 = ROOT / "fmus" / "fmi3"
+FMU3_DIRS = {"python": FMU3, "portable": ROOT / "fmus" / "portable" / "fmi3"}
 NAMES = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
          "FwmavSampledLQR", "SpeedReference", "GustWind")
 OK, ERROR = 0, 3
 
 
-def fmu3(name):
-    path = FMU3 / f"{name}.fmu"
+@pytest.fixture(params=list(FMU3_DIRS))
+def folder3(request):
+    """The FMI 3.0 FMUs of one kind (ids python, portable)."""
+    return FMU3_DIRS[request.param]
+
+
+def fmu3(name, folder=FMU3):
+    path = Path(folder) / f"{name}.fmu"
     if not path.is_file():
         pytest.skip(f"{path} not built (python build.py)")
     return path
@@ -80,18 +89,18 @@ class Fmu3:
 # ---- the model descriptions ------------------------------------------------------------
 
 @pytest.mark.parametrize("name", NAMES)
-def test_fmpy_validates_every_fmi3_fmu_clean(name):
+def test_fmpy_validates_every_fmi3_fmu_clean(name, folder3):
     from fmpy.validation import validate_fmu
-    assert validate_fmu(str(fmu3(name))) == []
+    assert validate_fmu(str(fmu3(name, folder3))) == []
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_fmi3_fmu_has_the_fmi2_fmus_variables_units_and_ranges(name):
+def test_fmi3_fmu_has_the_fmi2_fmus_variables_units_and_ranges(name, folder3):
     """Same model names and variables: value references, causality, units, min/max and
     start values carry over; FMI 3.0 adds only the independent variable time."""
     from fmpy import read_model_description
-    md3 = read_model_description(str(fmu3(name)))
-    path2 = FMU2 / f"{name}.fmu"
+    md3 = read_model_description(str(fmu3(name, folder3)))
+    path2 = folder3.parent / f"{name}.fmu"
     if not path2.is_file():
         pytest.skip(f"{path2} not built")
     md2 = read_model_description(str(path2))
@@ -114,11 +123,11 @@ def test_fmi3_fmu_has_the_fmi2_fmus_variables_units_and_ranges(name):
 
 # ---- early return and Event Mode --------------------------------------------------------
 
-def test_plant_returns_early_at_every_half_wingbeat_crossing_in_fmpy():
+def test_plant_returns_early_at_every_half_wingbeat_crossing_in_fmpy(folder3):
     """fmpy's simulate_fmu(early_return_allowed=True): besides its output grid, a row at
     every crossing psi = k pi (two a wingbeat), each at psi = k pi to the grid's 1e-12."""
     from fmpy import simulate_fmu
-    path = fmu3("FwmavPlant")
+    path = fmu3("FwmavPlant", folder3)
     r = simulate_fmu(str(path), stop_time=0.3, output_interval=0.05, early_return_allowed=True,
                      output=["psi", "vx"])
     psi = r["psi"] / math.pi
@@ -131,11 +140,11 @@ def test_plant_returns_early_at_every_half_wingbeat_crossing_in_fmpy():
     assert len(plain) == 7                                      # no early return: the grid
 
 
-def test_event_mode_in_fmpy_gives_the_same_plant_as_plain_steps():
+def test_event_mode_in_fmpy_gives_the_same_plant_as_plain_steps(folder3):
     """use_event_mode=True with early return: the events change nothing in the plant alone
     (its inputs are held): psi and vx on the output grid equal a plain run's to 1e-12."""
     from fmpy import simulate_fmu
-    path = fmu3("FwmavPlant")
+    path = fmu3("FwmavPlant", folder3)
     ev = simulate_fmu(str(path), stop_time=0.2, output_interval=0.05, early_return_allowed=True,
                       use_event_mode=True, output=["psi", "vx"])
     plain = simulate_fmu(str(path), stop_time=0.2, output_interval=0.05, output=["psi", "vx"])
@@ -147,8 +156,8 @@ def test_event_mode_in_fmpy_gives_the_same_plant_as_plain_steps():
     assert np.allclose(rows["psi"], plain["psi"], rtol=1e-14)
 
 
-def test_step_without_early_return_runs_to_its_end_past_crossings():
-    inst = Fmu3(fmu3("FwmavPlant"))
+def test_step_without_early_return_runs_to_its_end_past_crossings(folder3):
+    inst = Fmu3(fmu3("FwmavPlant", folder3))
     try:
         inst.init()
         status, event, early, last = inst.step(0.0, 0.05)
@@ -158,8 +167,8 @@ def test_step_without_early_return_runs_to_its_end_past_crossings():
         inst.close()
 
 
-def test_with_events_the_step_stops_at_the_crossing_and_asks_for_event_handling():
-    inst = Fmu3(fmu3("FwmavPlant"), events=True)
+def test_with_events_the_step_stops_at_the_crossing_and_asks_for_event_handling(folder3):
+    inst = Fmu3(fmu3("FwmavPlant", folder3), events=True)
     try:
         inst.init()
         assert inst.raw("fmi3EnterStepMode") == OK              # from Event Mode
@@ -184,8 +193,8 @@ def test_with_events_the_step_stops_at_the_crossing_and_asks_for_event_handling(
 
 # ---- the state machine and the arguments ------------------------------------------------
 
-def test_calls_in_the_wrong_order_are_refused_naming_the_state():
-    inst = Fmu3(fmu3("FwmavPlant"))
+def test_calls_in_the_wrong_order_are_refused_naming_the_state(folder3):
+    inst = Fmu3(fmu3("FwmavPlant", folder3))
     try:
         status, *_ = inst.step(0.0, 0.01)
         assert status == ERROR and "fmi3DoStep: not allowed in state 'instantiated'" in inst.errors()[-1]
@@ -205,8 +214,8 @@ def test_calls_in_the_wrong_order_are_refused_naming_the_state():
         inst.close()
 
 
-def test_bad_arguments_are_refused_and_leave_the_instance_working():
-    inst = Fmu3(fmu3("FwmavPlant"))
+def test_bad_arguments_are_refused_and_leave_the_instance_working(folder3):
+    inst = Fmu3(fmu3("FwmavPlant", folder3))
     vr = (c_uint32 * 1)(inst.vr["u"])
     value = (c_double * 1)(1.0)
     try:
@@ -247,9 +256,9 @@ def test_bad_arguments_are_refused_and_leave_the_instance_working():
         inst.close()
 
 
-def test_instantiation_checks_the_token_the_interface_and_the_version():
+def test_instantiation_checks_the_token_the_interface_and_the_version(folder3):
     from fmpy import extract, read_model_description
-    path = fmu3("FwmavPlant")
+    path = fmu3("FwmavPlant", folder3)
     with pytest.raises(Exception, match="Failed to instantiate"):
         Fmu3(path, token="{not-this-fmu}")
     md = read_model_description(str(path))
@@ -267,6 +276,9 @@ def test_instantiation_checks_the_token_the_interface_and_the_version():
     assert not lib.fmi3InstantiateCoSimulation(b"cs", md.guid.encode(), None, False, True,
                                                False, False, None, 0, None, log, None)
     assert "resourcePath is NULL" in logged[-1]
+    if folder3 != FMU3:                 # the portable binary has its version's API only
+        assert not hasattr(lib, "fmi2Instantiate")
+        return
     # the FMI 2.0 entry points of the same binary refuse an FMI 3.0 FMU
     lib.fmi2Instantiate.restype = c_void_p
     assert not lib.fmi2Instantiate(b"v2", 1, md.guid.encode(), b"file://" + resources, None,
@@ -313,10 +325,10 @@ def _fly(path, steps, results, key):
         inst.close()
 
 
-def test_instances_stepping_in_four_threads_at_once_fly_as_one_alone():
+def test_instances_stepping_in_four_threads_at_once_fly_as_one_alone(folder3):
     """ctypes releases the GIL in each call: the layer's entry queue, thread states and
     per-instance caches carry four threads at once; each flies the same as a lone run."""
-    path = fmu3("FwmavPlant")
+    path = fmu3("FwmavPlant", folder3)
     alone = {}
     _fly(path, 60, alone, 0)
     results = {}
@@ -330,10 +342,10 @@ def test_instances_stepping_in_four_threads_at_once_fly_as_one_alone():
         assert np.array_equal(rows, alone[0])
 
 
-def test_instantiate_and_free_twenty_times_leaves_the_interpreter_as_it_was():
+def test_instantiate_and_free_twenty_times_leaves_the_interpreter_as_it_was(folder3):
     """Each free of the last instance releases what the FMU loaded (bridge, slave module,
     its sys.path entry); a fresh extraction each time (a new binary copy)."""
-    path = fmu3("SpeedReference")
+    path = fmu3("SpeedReference", folder3)
     path_before = list(sys.path)
     for k in range(20):
         inst = Fmu3(path, name=f"r{k}")
@@ -365,7 +377,7 @@ def _metrics(fmi_version, slack=None, stop=None):
     from fwmav_cosim.master import run_scenario
     from fwmav_cosim.metrics import tracking_metrics
     from fwmav_cosim.scenario import load_scenario, with_overrides
-    sc = with_overrides(load_scenario("speed_profile"), fmi_version=fmi_version,
+    sc = with_overrides(load_scenario("speed_profile", fmu_kind="python"), fmi_version=fmi_version,
                         event_slack=slack, stop_time=stop)
     result = run_scenario(sc)
     assert result.status == "completed", result.message
@@ -405,11 +417,11 @@ def _first_crossing_time(path):
         inst.close()
 
 
-def test_an_early_return_is_reported_when_the_host_is_a_little_ahead_of_the_fmu():
+def test_an_early_return_is_reported_when_the_host_is_a_little_ahead_of_the_fmu(folder3):
     """A host whose communication point is within the tolerance ahead of the FMU's time
     (here 9e-10 s) with the crossing in between: the step returns early at the crossing, not
     as a full step whose outputs would be the crossing's."""
-    path = fmu3("FwmavPlant")
+    path = fmu3("FwmavPlant", folder3)
     tc = _first_crossing_time(path)
     inst = Fmu3(path, events=True)
     try:
@@ -425,12 +437,12 @@ def test_an_early_return_is_reported_when_the_host_is_a_little_ahead_of_the_fmu(
         inst.close()
 
 
-def test_a_step_ending_within_the_grid_tolerance_below_a_crossing_counts_it_for_plant_and_controller():
+def test_a_step_ending_within_the_grid_tolerance_below_a_crossing_counts_it_for_plant_and_controller(folder3):
     """A step that ends 4e-13 s before psi = pi is on the grid point (the plant's tolerance):
     the plant counts the crossing and hands over psi on it, and the controllers' clock sees
     the crossing too (one half wingbeat, not none)."""
     from fwmav_fmu.control_law import HalfWingbeatClock
-    path = fmu3("FwmavPlant")
+    path = fmu3("FwmavPlant", folder3)
     tc = _first_crossing_time(path)
     inst = Fmu3(path, events=True)
     try:
@@ -525,7 +537,7 @@ def test_a_users_fmi3_controller_is_packaged_with_our_layer_and_acts_in_event_mo
     assert "binaries/x86_64-linux/HoldTrim3.so" in names and not any(n.startswith("sources/") for n in names)
     assert not [p for p in check_fmu(fmu, "controller") if p.severity == "error"]
     import dataclasses
-    sc = with_overrides(load_scenario("hover_disturbed", fmu={"controller": str(fmu)}),
+    sc = with_overrides(load_scenario("hover_disturbed", fmu={"controller": str(fmu)}, fmu_kind="python"),
                         fmi_version=3, stop_time=1.0)
     sc = dataclasses.replace(sc, outputs=["plant.psi", "controller.updates"])
     result = run_scenario(sc)
@@ -547,7 +559,7 @@ def test_a_users_fmi3_controller_without_event_mode_is_refused_for_event_steppin
     fmu3("FwmavPlant")
     fmu = _package_user_controller(tmp_path, with_events=False)
     assert not read_model_description(str(fmu)).coSimulation.hasEventMode
-    sc = with_overrides(load_scenario("hover_disturbed", fmu={"controller": str(fmu)}),
+    sc = with_overrides(load_scenario("hover_disturbed", fmu={"controller": str(fmu)}, fmu_kind="python"),
                         fmi_version=3, stop_time=0.2)
     with pytest.raises(ScenarioError, match="has no Event Mode"):
         prepare(sc)
@@ -584,10 +596,10 @@ print([m.decode() for s, m in logged if s == 1])
         run.stdout[-2000:]
 
 
-def test_a_warning_at_an_event_goes_to_the_fmi_log():
+def test_a_warning_at_an_event_goes_to_the_fmi_log(folder3):
     """The controller acting in Event Mode on a reference outside its schedule logs the
     physics' warning once, with status warning, naming the event (fwmav_fmu.diagnostics)."""
-    ctl = Fmu3(fmu3("FwmavController"), events=True)
+    ctl = Fmu3(fmu3("FwmavController", folder3), events=True)
     try:
         ctl.init(stop=1.0)
         ctl.raw("fmi3EnterStepMode")

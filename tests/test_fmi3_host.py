@@ -46,7 +46,8 @@ def fmi3_host(tmp_path_factory):
 
 def _scenario(**overrides):
     from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
-    return with_overrides(load_scenario(resolve_scenario_path("speed_profile")), **overrides)
+    scenario = load_scenario(resolve_scenario_path("speed_profile"), fmu_kind="python")
+    return with_overrides(scenario, **overrides)
 
 
 @pytest.fixture(scope="module")

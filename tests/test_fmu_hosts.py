@@ -131,7 +131,8 @@ def _wiring(scenario, folder):
 def test_native_host_closed_loop_equals_the_orchestrators_jacobi_run(native_host, tmp_path):
     from fwmav_cosim.master import run_scenario
     from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
-    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
+    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR,
+                                            fmu_kind="python"),
                               algorithm="jacobi", step=1e-3, stop_time=3.0, stepping="fixed")
     wiring = _wiring(scenario, tmp_path)
     run = subprocess.run([str(native_host), str(wiring)], env=BARE_ENV, capture_output=True,
@@ -246,7 +247,8 @@ def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path, fmi_versio
     # equal to 1e-9 to it, 3.2e-4 m/s from the Jacobi one)
     from fwmav_cosim.master import run_scenario
     from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
-    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR),
+    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"), fmu_dir=FMU_DIR,
+                                            fmu_kind="python"),
                               algorithm="jacobi" if fmi_version == 2 else "gauss-seidel",
                               step=1e-3, stepping="fixed", fmi_version=fmi_version)
     reference = run_scenario(scenario)

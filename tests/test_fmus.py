@@ -90,7 +90,7 @@ path = '{(fmu_dir / "SpeedReference.fmu").as_posix()}'
 [fmus.reference.start]
 profile = "{PROFILE}"
 """)
-    return load_scenario(path)
+    return load_scenario(path, fmu_kind="python")
 
 
 def test_state_round_trip_reproduces_the_trajectory_bit_for_bit(fmu_dir, tmp_path):

@@ -18,7 +18,10 @@ a timeout, so that a crash is a signal and a hang a failure, never a stuck suite
 
 The FMUs are taken from ``$FWMAV_TEST_FMU_DIR`` (default: fmus/), so the same tests run
 against another build (``FWMAV_TEST_FMU_DIR=/tmp/fmus_before python -m pytest
-tests/test_native_layer.py``). Value references come from each modelDescription.xml.
+tests/test_native_layer.py``), and from its ``portable/`` (the portable FMUs: the same FMI
+API file over the C back end, no Python): every test that takes the ``fmus`` fixture runs on
+both (ids ``python``, ``portable``; a kind that is not built is skipped). Value references
+come from each modelDescription.xml.
 """
 import json
 import os
@@ -140,12 +143,20 @@ def host(compiled):
     return compiled["layer_host"][0]
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
+FMU_DIRS = {"python": FMU_DIR, "portable": FMU_DIR / "portable"}
+
+
+@pytest.fixture(scope="session", params=list(FMU_DIRS))
+def fmus(request, tmp_path_factory):
     from fmpy import extract, read_model_description
-    out = tmp_path_factory.mktemp("fmus")
-    return {name: Fmu(Path(extract(str(FMU_DIR / f"{name}.fmu"), unzipdir=str(out / name))),
-                      read_model_description(str(FMU_DIR / f"{name}.fmu")))
+    folder = FMU_DIRS[request.param]
+    absent = [n for n in (PLANT, REFERENCE) if not (folder / f"{n}.fmu").is_file()]
+    if absent:
+        pytest.skip(f"no {request.param} FMUs in {folder} (missing: {', '.join(absent)}); "
+                    "run build.py")
+    out = tmp_path_factory.mktemp(f"fmus_{request.param}")
+    return {name: Fmu(Path(extract(str(folder / f"{name}.fmu"), unzipdir=str(out / name))),
+                      read_model_description(str(folder / f"{name}.fmu")))
             for name in (PLANT, REFERENCE)}
 
 

@@ -15,8 +15,21 @@
  * values, enterInitializationMode, propagate the connections once per FMU, exit
  * initialisation, propagate once more; then per step: doStep every FMU from the values of
  * the step's start, then read all outputs, then write all inputs.
+ *
+ * Portable: on Linux (and other POSIX systems) it dlopen()s binaries/linux64/<id>.so; built
+ * for Windows (e.g. x86_64-w64-mingw32-gcc, also run under wine) it LoadLibrary()s
+ * binaries/win64/<id>.dll, and <unzipdir> is a Windows path (Z:\tmp\... under wine). The
+ * resource location is the file URI of <unzipdir>/resources either way (file:///tmp/x/...,
+ * file:///Z:/tmp/x/...), its characters other than [A-Za-z0-9-._~/:] percent-encoded.
  */
+#ifdef _WIN32
+#define __USE_MINGW_ANSI_STDIO 1    /* C99 printf ("%.17g" as on Linux) with mingw-w64 */
+#include <fcntl.h>
+#include <io.h>
+#include <windows.h>
+#else
 #include <dlfcn.h>
+#endif
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -24,11 +37,49 @@
 
 #include "fmi2Functions.h"
 
+#ifdef _WIN32
+#define PLATFORM_FOLDER "win64"
+#define LIBRARY_SUFFIX ".dll"
+typedef HMODULE Library;
+static Library library_open(const char *path) { return LoadLibraryA(path); }
+static void *library_symbol(Library lib, const char *sym)
+{
+    FARPROC f = GetProcAddress(lib, sym);
+    void *p;
+    memcpy(&p, &f, sizeof p);                 /* a function pointer, as dlsym returns it */
+    return p;
+}
+static void library_close(Library lib) { FreeLibrary(lib); }
+static const char *library_error(void)
+{
+    static char text[512];
+    DWORD code = GetLastError();
+    int n = snprintf(text, sizeof text, "error %lu: ", (unsigned long)code);
+    if (!FormatMessageA(FORMAT_MESSAGE_FROM_SYSTEM | FORMAT_MESSAGE_IGNORE_INSERTS, NULL, code,
+                        0, text + n, (DWORD)(sizeof text - n), NULL))
+        text[n - 2] = 0;
+    text[strcspn(text, "\r\n")] = 0;
+    return text;
+}
+#else
+#define PLATFORM_FOLDER "linux64"
+#define LIBRARY_SUFFIX ".so"
+typedef void *Library;
+static Library library_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *library_symbol(Library lib, const char *sym) { return dlsym(lib, sym); }
+static void library_close(Library lib) { dlclose(lib); }
+static const char *library_error(void)
+{
+    const char *e = dlerror();
+    return e ? e : "unknown error";
+}
+#endif
+
 #define MAX_FMUS 8
 #define MAX_ITEMS 256
 
 typedef struct {
-    void *lib;
+    Library lib;
     fmi2Component c;
     char dir[2048], id[256], guid[256], name[256];
     fmi2InstantiateTYPE *instantiate;
@@ -64,14 +115,33 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
     va_end(ap);
 }
 
-static void *need(void *lib, const char *sym)
+static void *need(Library lib, const char *sym)
 {
-    void *f = dlsym(lib, sym);
+    void *f = library_symbol(lib, sym);
     if (!f) {
-        fprintf(stderr, "host: missing %s: %s\n", sym, dlerror());
+        fprintf(stderr, "host: missing %s: %s\n", sym, library_error());
         exit(3);
     }
     return f;
+}
+
+/* The file URI of the folder dir + "/resources" (a POSIX or a Windows absolute path). */
+static void resource_uri(char *out, size_t size, const char *dir)
+{
+    static const char keep[] = "-._~/:";
+    size_t j = (size_t)snprintf(out, size, dir[0] == '/' ? "file://" : "file:///");
+    char path[2200];
+    snprintf(path, sizeof path, "%s/resources", dir);
+    for (const char *s = path; *s && j + 4 < size; s++) {
+        unsigned char c = (unsigned char)*s;
+        if (c == '\\') c = '/';
+        if ((c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') ||
+            (c && strchr(keep, c)))
+            out[j++] = (char)c;
+        else
+            j += (size_t)snprintf(out + j, size - j, "%%%02X", c);
+    }
+    out[j] = 0;
 }
 
 static void check(fmi2Status s, const char *what, Fmu *f)
@@ -110,6 +180,9 @@ int main(int argc, char **argv)
         fprintf(stderr, "usage: %s WIRING_FILE\n", argv[0]);
         return 2;
     }
+#ifdef _WIN32
+    _setmode(_fileno(stdout), _O_BINARY);     /* "\n" rows, as on Linux */
+#endif
     FILE *in = fopen(argv[1], "r");
     if (!in) {
         perror(argv[1]);
@@ -145,10 +218,15 @@ int main(int argc, char **argv)
     for (int i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
         char path[4096], uri[4200];
-        snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", f->dir, f->id);
-        f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+        snprintf(path, sizeof path, "%s/binaries/" PLATFORM_FOLDER "/%s" LIBRARY_SUFFIX, f->dir,
+                 f->id);
+#ifdef _WIN32
+        for (char *p = path; *p; p++)
+            if (*p == '/') *p = '\\';
+#endif
+        f->lib = library_open(path);
         if (!f->lib) {
-            fprintf(stderr, "host: cannot load %s: %s\n", path, dlerror());
+            fprintf(stderr, "host: cannot load %s: %s\n", path, library_error());
             return 3;
         }
         f->instantiate = need(f->lib, "fmi2Instantiate");
@@ -161,7 +239,7 @@ int main(int argc, char **argv)
         f->get_real = need(f->lib, "fmi2GetReal");
         f->set_real = need(f->lib, "fmi2SetReal");
         f->set_string = need(f->lib, "fmi2SetString");
-        snprintf(uri, sizeof uri, "file://%s/resources", f->dir);
+        resource_uri(uri, sizeof uri, f->dir);
         f->c = f->instantiate(f->name, fmi2CoSimulation, f->guid, uri, &callbacks, fmi2False, fmi2False);
         if (!f->c) {
             fprintf(stderr, "host: fmi2Instantiate of %s returned NULL\n", f->name);
@@ -200,7 +278,7 @@ int main(int argc, char **argv)
     for (int i = 0; i < n_fmus; i++) {
         check(fmus[i].terminate(fmus[i].c), "fmi2Terminate", &fmus[i]);
         fmus[i].free_instance(fmus[i].c);
-        dlclose(fmus[i].lib);
+        library_close(fmus[i].lib);
     }
     return 0;
 }

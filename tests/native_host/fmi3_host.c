@@ -28,15 +28,80 @@
  * Exit codes: 0 done; 2 usage or wiring file; 3 a binary or symbol missing; 4 an FMI call
  * returned fmi3Error or worse; 5 fmi3InstantiateCoSimulation returned NULL; 6 the FMU asked
  * to terminate, made no progress or returned early where it may not.
+ *
+ * Portable: on Linux it dlopen()s binaries/x86_64-linux/<id>.so; built for Windows (e.g.
+ * x86_64-w64-mingw32-gcc, also run under wine) it LoadLibrary()s
+ * binaries/x86_64-windows/<id>.dll, <unzipdir> being a Windows path (Z:\tmp\... under
+ * wine); the resource path is the native path of <unzipdir>/resources/ either way.
  */
+#ifdef _WIN32
+#define __USE_MINGW_ANSI_STDIO 1    /* C99 printf ("%.17g" as on Linux) with mingw-w64 */
+#include <fcntl.h>
+#include <io.h>
+#include <windows.h>
+#else
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
+#include <time.h>
+#endif
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <time.h>
 
 #include "fmi3Functions.h"
+
+#ifdef _WIN32
+#define PLATFORM_FOLDER "x86_64-windows"
+#define LIBRARY_SUFFIX ".dll"
+#define SEPARATOR "\\"
+typedef HMODULE Library;
+static Library library_open(const char *path) { return LoadLibraryA(path); }
+static void *library_symbol(Library lib, const char *sym)
+{
+    FARPROC f = GetProcAddress(lib, sym);
+    void *p;
+    memcpy(&p, &f, sizeof p);                 /* a function pointer, as dlsym returns it */
+    return p;
+}
+static void library_close(Library lib) { FreeLibrary(lib); }
+static const char *library_error(void)
+{
+    static char text[512];
+    DWORD code = GetLastError();
+    int n = snprintf(text, sizeof text, "error %lu: ", (unsigned long)code);
+    if (!FormatMessageA(FORMAT_MESSAGE_FROM_SYSTEM | FORMAT_MESSAGE_IGNORE_INSERTS, NULL, code,
+                        0, text + n, (DWORD)(sizeof text - n), NULL))
+        text[n - 2] = 0;
+    text[strcspn(text, "\r\n")] = 0;
+    return text;
+}
+static double wall_seconds(void)
+{
+    LARGE_INTEGER now, frequency;
+    QueryPerformanceCounter(&now);
+    QueryPerformanceFrequency(&frequency);
+    return (double)now.QuadPart / (double)frequency.QuadPart;
+}
+#else
+#define PLATFORM_FOLDER "x86_64-linux"
+#define LIBRARY_SUFFIX ".so"
+#define SEPARATOR "/"
+typedef void *Library;
+static Library library_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *library_symbol(Library lib, const char *sym) { return dlsym(lib, sym); }
+static void library_close(Library lib) { dlclose(lib); }
+static const char *library_error(void)
+{
+    const char *e = dlerror();
+    return e ? e : "unknown error";
+}
+static double wall_seconds(void)
+{
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (double)now.tv_sec + 1e-9 * (double)now.tv_nsec;
+}
+#endif
 
 #define MAX_FMUS 8
 #define MAX_ITEMS 256
@@ -44,7 +109,7 @@
 #define STOP_MARGIN 1e-9    /* a step ending this close to the stop time ends at it (event_margin) */
 
 typedef struct {
-    void *lib;
+    Library lib;
     fmi3Instance c;
     char dir[2048], id[256], token[256], name[256];
     fmi3InstantiateCoSimulationTYPE *instantiate;
@@ -87,9 +152,9 @@ static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String ca
             category ? category : "", (int)status, message ? message : "");
 }
 
-static void *need(void *lib, const char *sym)
+static void *need(Library lib, const char *sym)
 {
-    void *f = dlsym(lib, sym);
+    void *f = library_symbol(lib, sym);
     if (!f) fail("missing symbol %s", sym, 3);
     return f;
 }
@@ -189,9 +254,17 @@ static void set_start(int i)
 static void load(Fmu *f, int events)
 {
     char path[4200], resources[2100];
-    snprintf(path, sizeof path, "%s/binaries/x86_64-linux/%s.so", f->dir, f->id);
-    f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!f->lib) fail("cannot load %s", dlerror(), 3);
+    snprintf(path, sizeof path, "%s/binaries/" PLATFORM_FOLDER "/%s" LIBRARY_SUFFIX, f->dir, f->id);
+#ifdef _WIN32
+    for (char *p = path; *p; p++)
+        if (*p == '/') *p = '\\';
+#endif
+    f->lib = library_open(path);
+    if (!f->lib) {
+        char why[4800];
+        snprintf(why, sizeof why, "%s: %s", path, library_error());
+        fail("cannot load %s", why, 3);
+    }
     f->instantiate = need(f->lib, "fmi3InstantiateCoSimulation");
     f->free_instance = need(f->lib, "fmi3FreeInstance");
     f->enter_init = need(f->lib, "fmi3EnterInitializationMode");
@@ -206,7 +279,7 @@ static void load(Fmu *f, int events)
     f->set_int32 = need(f->lib, "fmi3SetInt32");
     f->set_boolean = need(f->lib, "fmi3SetBoolean");
     f->set_string = need(f->lib, "fmi3SetString");
-    snprintf(resources, sizeof resources, "%s/resources/", f->dir);
+    snprintf(resources, sizeof resources, "%s" SEPARATOR "resources" SEPARATOR, f->dir);
     f->c = f->instantiate(f->name, f->token, resources, fmi3False, fmi3False, events, events,
                           NULL, 0, f, logger, NULL);
     if (!f->c) fail("fmi3InstantiateCoSimulation of %s returned NULL", f->name, 5);
@@ -273,6 +346,9 @@ int main(int argc, char **argv)
     }
     double t0 = 0, t_stop = 0, step = 0;
     int events = 1, plant_index = 0;
+#ifdef _WIN32
+    _setmode(_fileno(stdout), _O_BINARY);     /* "\n" rows, as on Linux */
+#endif
     read_wiring(argv[1], &t0, &t_stop, &step, &events, &plant_index);
 
     for (int i = 0; i < n_fmus; i++) load(&fmus[i], events);
@@ -292,8 +368,7 @@ int main(int argc, char **argv)
     printf("\n");
     record(t0);
 
-    struct timespec w0, w1;
-    clock_gettime(CLOCK_MONOTONIC, &w0);
+    double w0 = wall_seconds();
     long points = 1;
     double t = t0;
     if (events) {
@@ -338,16 +413,16 @@ int main(int argc, char **argv)
             points++;
         }
     }
-    clock_gettime(CLOCK_MONOTONIC, &w1);
+    double w1 = wall_seconds();
     fflush(stdout);
     fprintf(stderr, "fmi3_host: mode=%s communication_points=%ld loop_wall_s=%.6f\n",
             events ? "events" : "fixed", points,
-            (double)(w1.tv_sec - w0.tv_sec) + 1e-9 * (double)(w1.tv_nsec - w0.tv_nsec));
+            w1 - w0);
 
     for (int i = 0; i < n_fmus; i++) {
         check(fmus[i].terminate(fmus[i].c), "fmi3Terminate", &fmus[i]);
         fmus[i].free_instance(fmus[i].c);
-        dlclose(fmus[i].lib);
+        library_close(fmus[i].lib);
     }
     return 0;
 }

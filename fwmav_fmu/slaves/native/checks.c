@@ -168,6 +168,9 @@ char *fw_resources_path(const char *location, char *why, size_t nwhy)
     } else if (uri) {
         s += 5;
     }
+#ifdef _WIN32
+    if (uri && s[0] == '/' && absolute_windows_path(s + 1)) s++; /* file:///C:/x is C:/x (RFC 8089) */
+#endif
     if (s[0] != '/' && !absolute_windows_path(s)) {
         snprintf(why, nwhy, "fmuResourceLocation '%s' is neither an absolute file URI nor an "
                  "absolute path", location);
