@@ -66,15 +66,18 @@ def test_open_loop_diverges():
     assert run.status == "diverged", run.message
 
 
-def test_real_ssp_runs_in_libcosim_like_jacobi(tmp_path):
+@pytest.mark.parametrize("kind", ["python", "portable"])
+def test_real_ssp_runs_in_libcosim_like_jacobi(tmp_path, kind):
+    """The SSP of either kind of FMU (docs/portable.md) in libcosim: our Jacobi run's vx."""
     pytest.importorskip("libcosimpy")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
     from fwmav_cosim.ssp import export_ssp
-    sc = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR), stop_time=0.1,
-                        algorithm="jacobi", stepping="fixed", step=1e-3)
+    sc = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR, fmu_kind=kind),
+                        stop_time=0.1, algorithm="jacobi", stepping="fixed", step=1e-3)
+    assert all(("portable" in spec.path.parts) == (kind == "portable") for spec in sc.fmus.values())
     ssp = export_ssp(sc, tmp_path / "speed_profile.ssp")
     log_output_level(CosimLogLevel.ERROR)
     execution = CosimExecution.from_ssp_file(str(ssp), step_size=1_000_000)

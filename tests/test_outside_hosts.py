@@ -110,11 +110,14 @@ def _read_ecos_csv(path):
     return {name.split("[")[0]: data[:, i] for i, name in enumerate(rows[0])}
 
 
+@pytest.mark.parametrize("kind", ["python", "portable"])
 @pytest.mark.parametrize("fmi_version", [2, 3])
 def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_does(
-        ecos, tmp_path, fmi_version):
+        ecos, tmp_path, fmi_version, kind):
     """Both builds: ecos loads FMI 3.0 FMUs too (fmus/fmi3/, at the fixed step: it neither
-    allows early return nor uses Event Mode, so the plant steps as the FMI 2.0 one)."""
+    allows early return nor uses Event Mode, so the plant steps as the FMI 2.0 one); both
+    kinds: the Python FMUs and the portable ones (docs/portable.md), each SSP against our
+    master's run of the same FMUs."""
     from fwmav_cosim.cli import main
     from fwmav_cosim.master import run_scenario
     from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
@@ -122,7 +125,8 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
         pytest.skip(f"FMI 3.0 FMUs not built in {FMU_DIR / 'fmi3'}")
     ssp = tmp_path / "speed_profile.ssp"
     assert main(["export-ssp", "speed_profile", str(ssp), "--fmu-dir", str(FMU_DIR),
-                 "--step", str(STEP), "--fmi-version", str(fmi_version)]) == 0
+                 "--step", str(STEP), "--fmi-version", str(fmi_version),
+                 "--fmu-kind", kind]) == 0
     config = tmp_path / "csv.xml"
     config.write_text(CSV_CONFIG.format(plant="\n".join(
         f'      <ecos:variable name="{v}"/>' for v in PLANT_RECORDED)))
@@ -153,7 +157,7 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
     # 300 times tighter than the Gauss-Seidel/Jacobi difference of the same run
     # (3.2e-4 m/s in vx_mean, 1.2e-3 rad in chi_mean).
     scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"),
-                                            fmu_dir=FMU_DIR),
+                                            fmu_dir=FMU_DIR, fmu_kind=kind),
                               algorithm="jacobi", step=STEP, stepping="fixed",
                               fmi_version=fmi_version)
     reference = run_scenario(scenario)
