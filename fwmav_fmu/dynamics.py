@@ -22,7 +22,7 @@ from ._jit import njit
 from .aero import wing_loads
 from .params import P_G, P_IYY, P_MASS
 
-__all__ = ["N_STATE", "STATE_NAMES", "MEAN_NAMES", "N_CROSSING_COLUMNS", "rhs", "advance",
+__all__ = ["N_STATE", "STATE_NAMES", "MEAN_NAMES", "N_CROSSING_COLUMNS", "GRID_STALLED", "rhs", "advance",
            "cycle_mean_loads", "global_velocity"]
 
 N_STATE = 13
@@ -33,6 +33,7 @@ I_INTEGRALS = 7
 # a crossing record: t, psi, then the six integrals at that instant
 N_CROSSING_COLUMNS = 8
 GRID_TOLERANCE = 1e-9        # in grid steps: a phase this close below a grid point is on it
+GRID_STALLED = -2            # advance's answer when the phase grid stalls (far from psi = 0)
 
 
 @njit
@@ -90,7 +91,11 @@ def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
 
     Each time the phase passes a multiple of pi the row (t, psi, integrals) is written into
     ``crossings`` (rows needed: (t_end - t) 2 f + 2). The aerodynamic X, Z, M and J at the
-    final state go into ``loads`` (4,). Returns the number of crossing rows written.
+    final state go into ``loads`` (4,). Returns the number of crossing rows written, or
+    GRID_STALLED if the grid stalls: beyond about 2^24 grid steps of phase the rounding of
+    k h_grid can exceed GRID_TOLERANCE, and the next grid point computed is k again (the
+    same empty step, for ever, before this check: psi = 16445 rad with 10000 steps a
+    wingbeat, 44 s of flight at 60 Hz).
     """
     k1 = np.empty(N_STATE)
     k2 = np.empty(N_STATE)
@@ -103,9 +108,13 @@ def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
     psi_start = y[I_PSI]
     psi_end = psi_start + omega * (t_end - t)
     n_cross = 0
+    k_previous = -(2 ** 62)
     while True:
         psi = y[I_PSI]
         k = math.floor(psi / h_grid + GRID_TOLERANCE) + 1
+        if k <= k_previous:
+            return GRID_STALLED
+        k_previous = k
         target = k * h_grid
         last = target >= psi_end
         if last:

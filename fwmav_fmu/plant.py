@@ -14,8 +14,8 @@ import numpy as np
 
 from . import diagnostics
 from .aero import wing_loads
-from .dynamics import (GRID_TOLERANCE, MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE, advance,
-                       global_velocity)
+from .dynamics import (GRID_STALLED, GRID_TOLERANCE, MEAN_NAMES, N_CROSSING_COLUMNS, N_STATE,
+                       advance, global_velocity)
 from .errors import FwmavError
 from .params import Model
 
@@ -156,6 +156,12 @@ class Plant:
             self._crossings = np.zeros((int(2 * f * dt) + 3, N_CROSSING_COLUMNS))
         n = advance(self.y, self.time, t_end, f, phi0, alpha0, wind_x, wind_z,
                     self.steps_per_beat, *self.arrays, self._crossings, self._loads)
+        if n == GRID_STALLED:
+            raise FwmavError(
+                f"the RK4 phase grid stalls at psi = {float(self.y[6])!r} rad (a step from t = "
+                f"{self.time:g} s): so far from psi = 0 the rounding of the grid points exceeds "
+                f"the grid tolerance with steps_per_beat = {self.steps_per_beat} (fewer steps a "
+                "wingbeat, or a reset of psi, help)")
         self._loads_valid = True
         self.time = float(t_end)
         if n:

@@ -685,11 +685,12 @@ def test_errors_equal(lib):
             [(status, text)] = log.take()
             assert status == 3 and "wing phase cannot be integrated" in text, text
 
-    # C only: where Python's kernel loops forever the C reports it. A stalled grid: beyond
-    # 2^24 grid steps the rounding of k h_grid can exceed GRID_TOLERANCE, and at such a grid
-    # point k, floor(fl(k h_grid) / h_grid + GRID_TOLERANCE) + 1 is k again: dynamics.advance
-    # repeats the same empty step forever (psi = 16444.6 rad with 10000 steps a wingbeat:
-    # 2617 wingbeats, 44 s of flight at 60 Hz). And a phase that is not finite.
+    # A stalled grid: beyond 2^24 grid steps the rounding of k h_grid can exceed
+    # GRID_TOLERANCE, and at such a grid point k, floor(fl(k h_grid) / h_grid +
+    # GRID_TOLERANCE) + 1 is k again: dynamics.advance repeated the same empty step forever
+    # (psi = 16444.6 rad with 10000 steps a wingbeat: 2617 wingbeats, 44 s of flight at
+    # 60 Hz); both now stop there with the same message. And (C only) a phase that is not
+    # finite, where Python's math.floor raises.
     steps = 10000
     h_grid = 2 * math.pi / steps
     k = int(1.56 * 2 ** 24)
@@ -703,6 +704,11 @@ def test_errors_equal(lib):
     assert lib.fw_plant_advance(ctypes.byref(c), cm, t_end, log.ref) == 0
     [(status, text)] = log.take()
     assert status == 3 and "grid stalls" in text, text
+    python = Plant(BASE, steps)
+    python.reset([0, 0, 0, 1.2, 0, 0, (k - 3) * h_grid], 0.0)
+    with pytest.raises(FwmavError) as raised:
+        python.advance(t_end)
+    assert str(raised.value) == text
     y = [0.0] * N_STATE
     for psi, steps, expected in ((math.nan, 64, ADVANCE_BAD_PHASE),
                                  (math.inf, 64, ADVANCE_BAD_PHASE),
