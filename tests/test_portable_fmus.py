@@ -12,15 +12,19 @@ made from, model by model and for both FMI versions:
   test_fmi3.py run on both kinds where they apply; here what they do not cover): the state
   machine's refusals, call by call and state by state, answered as the Python FMU answers
   them; NULL arrays, unknown value references, wrong types, out-of-range and NaN values,
-  communication points off the instance's time; eight threads flying their own closed loops
-  at once; instantiate / free cycles that unload and reload the binary; FMU-state round
-  trips (also across fmi2Reset); reset and re-run; a bad parameter at initialisation;
+  communication points off the instance's time; a bad parameter at initialisation; the
+  physics' warnings; FMI 3.0 early return and event flags; eight threads flying their own
+  closed loops at once; instantiate / free cycles that unload and reload the binary;
+  FMU-state round trips (also across fmi2Reset); reset and re-run;
 - the orchestrator flies the same numbers with ``fmu_kind="portable"`` as with ``"python"``.
 
-Skipped if the FMUs are not built (``python build.py fmus``).
+The FMUs are taken from ``$FWMAV_TEST_FMU_DIR`` (default: fmus/; the portable ones from its
+``portable/``), as in tests/test_native_layer.py; skipped if they are not built
+(``python build.py fmus``).
 """
 import ctypes
 import math
+import os
 import re
 import threading
 import zipfile
@@ -37,7 +41,7 @@ from fwmav_cosim.fmu import FmuInstance, read_description
 from fwmav_cosim.scenario import FmuSpec
 
 ROOT = Path(__file__).resolve().parent.parent
-FMU_DIR = ROOT / "fmus"
+FMU_DIR = Path(os.environ.get("FWMAV_TEST_FMU_DIR", ROOT / "fmus")).resolve()
 PORTABLE_DIR = FMU_DIR / "portable"
 MODELS = ("FwmavPlant", "FwmavController", "TrimController", "FixedGainController",
           "FwmavSampledLQR", "SpeedReference", "GustWind")
@@ -153,7 +157,8 @@ def test_the_source_files_listed_are_shipped_with_the_binaries(version, model):
         else:
             listed = [e.get("name") for e in _md_root(path).iter("File")]
     assert listed and "fwmav_data.c" in listed and len(set(listed)) == len(listed)
-    shipped_c = {n[len("sources/"):] for n in names if n.startswith("sources/") and n.endswith(".c")}
+    shipped_c = {n[len("sources/"):] for n in names
+                 if n.startswith("sources/") and n.endswith(".c")}
     assert set(listed) == shipped_c
     for header in ("fwmav_export.h", "cmodel.h", "glue.h", "plant_core.h", "laws.h"):
         assert f"sources/{header}" in names
@@ -185,8 +190,7 @@ def layout(tmp_path_factory):
 
 
 @pytest.mark.parametrize("version,model", XC_CASES, ids=[f"fmi{v}-{m}" for v, m in XC_CASES])
-def test_fmpy_flying_the_portable_fmu_reproduces_the_reference(layout, tmp_path, version, model,
-                                                               record_property):
+def test_fmpy_flying_the_portable_fmu_reproduces_the_reference(layout, tmp_path, version, model):
     """fmpy's simulate_fmu with the layout's settings (its ReadMe's command), the portable FMU
     in place of the folder's (Python) FMU: every column within 1e-10 of its largest
     magnitude (cross_check.compare_result with rtol 1e-10, atol 0), on the same times.
@@ -206,7 +210,8 @@ def test_fmpy_flying_the_portable_fmu_reproduces_the_reference(layout, tmp_path,
     write_csv(str(out), result)
     comparison = cross_check.compare_result(out, folder, rtol=XC_RTOL, atol=0.0)
     worst = max(comparison.columns, key=lambda c: c.rel)
-    record_property("max_rel_error", worst.rel)
+    print(f"{model} FMI {version}.0: largest error {worst.rel:.3g} of its column's largest "
+          f"magnitude, in {worst.name}")                      # pytest -rP shows it
     assert not comparison.interpolated and comparison.coverage_problem is None
     assert comparison.ok, "\n".join(cross_check.comparison_report(comparison, out, folder))
     outputs = [v.name for v in read_description(folder / f"{model}.fmu").modelVariables
@@ -243,7 +248,7 @@ class Session:
         self.dll, self.c = self.inst.slave.dll, self.inst.slave.component
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.vr = {n: v.valueReference for n, v in self.vars.items()}
-        self.last = []
+        self.last, self.warned = [], []
         self.start = dict(start or {})
 
     def fn(self, name):
@@ -254,13 +259,15 @@ class Session:
         self.inst.log.clear()
         status = self.fn(name)(self.c, *args)
         self.last = self.errors()
+        self.warned += self.errors(WARNING)
         return status
 
-    def errors(self):
-        """Error messages of the log (the master's label and this instance's name taken out,
-        so that two sessions' messages compare)."""
+    def errors(self, status=ERROR):
+        """Error (or warning) messages of the log (the master's label and this instance's
+        name taken out, so that two sessions' messages compare)."""
         return [re.sub(r"^\[[A-Z]+\] ", "", text).replace(self.name, "<instance>")
-                for status, text in self.inst.log if status >= ERROR]
+                for level, text in self.inst.log
+                if (level >= ERROR if status == ERROR else level == status)]
 
     # the legal sequence
     def enter_init(self, start_time=0.0):
@@ -384,8 +391,8 @@ def fly(session, first, n, h=STEP):
 STATES = {2: ("instantiated", "initialization mode", "step complete", "terminated", "error"),
           3: ("instantiated", "initialization mode", "event mode", "step mode", "terminated",
               "error")}
-FMU_STATE_CALLS = {"GetFMUstate", "SetFMUstate", "FreeFMUstate", "SetDebugLogging"}
-ALWAYS = {"Reset"} | FMU_STATE_CALLS
+ALWAYS = {"Reset", "SetDebugLogging", "GetFMUstate", "SetFMUstate", "FreeFMUstate"}
+"""Allowed in every state (the FMU-state calls keep FMI 2.0's names here for both versions)."""
 # FMI 2.0 section 4.2.4 (Co-Simulation): where each call is allowed; fmi2CancelStep only while
 # an asynchronous step is in progress, which these FMUs never have. (The getters, reset and
 # the FMU-state calls also in the error state, for diagnostics.)
@@ -553,12 +560,13 @@ def _odd_calls(s):
         out.append((label, fn, refused))
 
     def get_real(refs, n, values, n_values=None):
-        return (lambda: s.call("GetFloat64", refs, n, values, n if n_values is None else n_values)) \
-            if v3 else (lambda: s.call("GetReal", refs, n, values))
+        n_values = n if n_values is None else n_values
+        return (lambda: s.call("GetFloat64", refs, n, values, n_values)) if v3 else \
+            (lambda: s.call("GetReal", refs, n, values))
 
-    def set_real(refs, n, values, n_values=None):
-        return (lambda: s.call("SetFloat64", refs, n, values, n if n_values is None else n_values)) \
-            if v3 else (lambda: s.call("SetReal", refs, n, values))
+    def set_real(refs, n, values):
+        return (lambda: s.call("SetFloat64", refs, n, values, n)) if v3 else \
+            (lambda: s.call("SetReal", refs, n, values))
 
     one = reals(0.0)
     add("get real: NULL value references", get_real(None, 1, one))
@@ -714,10 +722,12 @@ def test_values_at_the_bounds_are_taken_and_the_next_double_outside_refused(vers
 @pytest.mark.parametrize("version", VERSIONS)
 def test_nan_passes_the_range_check_but_never_reaches_an_output(version):
     """The known open issue: a NaN set is not refused by the min/max check (NaN compares
-    false both ways, checks.c fw_out_of_range), in the portable FMUs as in the Python ones.
-    The models catch it: set in initialization mode, fmiXExitInitializationMode fails naming
-    the variable; set in step mode (an input), the next step fails naming it; no output
-    is ever NaN. Every Real input and parameter of every model with one, as the Python FMU."""
+    false both ways, checks.c fw_out_of_range), in the portable FMUs as in the Python ones
+    (the set returns fmiXOK, even for a parameter with a range). The models catch it: set in
+    initialization mode, fmiXExitInitializationMode fails naming the variable; set in step
+    mode (an input), the next step fails naming it; no output is ever NaN or infinite.
+    Every Real input and parameter of every model that has one, answered as the Python FMU
+    answers (should the set be refused one day, it must name the variable)."""
     nan = math.nan
     for model in ("FwmavPlant", *CONTROLLERS, "GustWind"):
         for when in ("initialization", "step"):
@@ -732,22 +742,24 @@ def test_nan_passes_the_range_check_but_never_reaches_an_output(version):
                     s = Session(kind, version, model)
                     if when == "step":
                         s.init()
-                        accepted = s.set_reals({name: nan})
+                        accepted, set_logged = s.set_reals({name: nan}), s.last
                         failed = s.step(0.0, STEP)
                     else:
                         s.enter_init()
-                        accepted = s.set_reals({name: nan})
+                        accepted, set_logged = s.set_reals({name: nan}), s.last
                         failed = s.exit_init()
                     logged = s.last
                     outputs = s.get_reals(s.names())
-                    assert not any(map(math.isnan, outputs)), (kind, model, name, outputs)
-                    rows.append((name, accepted, failed, _plain(logged)))
+                    assert all(map(math.isfinite, outputs)), (kind, model, name, outputs)
+                    rows.append((name, accepted, set_logged, failed, _plain(logged)))
                     s.close()
                 answers[kind] = rows
             assert answers["portable"] == answers["python"], (model, when)
-            for name, accepted, failed, logged in answers["portable"]:
-                assert accepted == OK                      # the open issue: NaN passes min/max
-                assert failed == ERROR and len(logged) == 1 and f"{name} = nan" in logged[0]
+            for name, accepted, set_logged, failed, logged in answers["portable"]:
+                if accepted == OK:     # today, every one: the open issue (NaN passes min/max)
+                    assert failed == ERROR and len(logged) == 1 and f"{name} = nan" in logged[0]
+                else:                  # refused at the set (the issue fixed in checks.c)
+                    assert accepted == ERROR and f"{name} = nan" in set_logged[0]
 
 
 def _plain(messages):
@@ -780,9 +792,10 @@ BAD_PARAMETERS = [
 def test_a_bad_parameter_fails_initialization_with_an_error_naming_it(version, model, start,
                                                                       expected):
     """fmiXExitInitializationMode: fmiXError and one log line naming the variable and its
-    value, the Python FMU's line but for the "initialisation failed: " the portable core
-    puts before every initialisation error; then the error state (a step is refused, the
-    getters answer), and fmiXReset gives an instance that initialises with the defaults."""
+    value, the Python FMU's line (but for the "initialisation failed: " the portable core
+    puts before every initialisation error, where the Python slave has it only for an
+    unexpected exception: _plain); then the error state (a step is refused, the getters
+    answer), and fmiXReset gives an instance that initialises with the defaults."""
     logged = {}
     for kind in KINDS:
         s = Session(kind, version, model, start=start)
@@ -796,15 +809,46 @@ def test_a_bad_parameter_fails_initialization_with_an_error_naming_it(version, m
         assert s.step(0.0, STEP) == OK, s.last
         s.close()
     assert len(logged["portable"]) == 1 and expected in logged["portable"][0], logged
-    assert logged["portable"][0] == logged["python"][0].replace(
-        "<instance>: ", "<instance>: initialisation failed: ", 1)
+    assert _plain(logged["portable"]) == _plain(logged["python"])
+
+
+WARNED = [("FwmavController", {"vx_ref": 2.5}), ("FwmavSampledLQR", {"vx_ref": -0.7}),
+          ("FwmavPlant", {"wind_x": 30.0})]
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("model,inputs", WARNED, ids=[m for m, _ in WARNED])
+def test_the_physics_warnings_reach_the_log_as_the_python_fmus(version, model, inputs):
+    """A reference speed outside the schedule, an advance ratio outside the coefficient
+    table: once, with status warning, the Python FMU's line (the schedule named by its file
+    name: the Python FMU names the file it read, the portable one the data compiled in)."""
+    warned = {}
+    for kind in KINDS:
+        s = Session(kind, version, model)
+        s.init()
+        s.warned.clear()
+        statuses = []
+        for k in range(40):
+            values = dict(inputs)
+            if model != "FwmavPlant":
+                values["psi"] = 2 * math.pi * 24.0 * k * STEP
+            assert s.set_reals(values) == OK
+            statuses.append(s.step(k * STEP, STEP))
+        warned[kind] = statuses, [re.sub(r"\((?:\S*/)?(\w+\.json)(?: \(in the FMU\))?\)", r"(\1)", text)
+                        for text in s.warned if "this FMU was built from" not in text]
+        s.close()
+    assert warned["portable"] == warned["python"]
+    statuses, lines = warned["portable"]
+    assert set(statuses) <= {OK, WARNING}
+    assert len(lines) == 1 and lines[0].startswith("<instance>: warning: t = 0 s: "), lines
 
 
 # ---- FMI 3.0 steps: early return and events ----------------------------------------------------
 
 @pytest.mark.parametrize("event_mode,early_return", [(False, False), (False, True), (True, False),
                                                     (True, True)])
-def test_fmi3_plant_steps_return_and_flag_events_as_the_python_fmu(event_mode, early_return):
+def test_fmi3_plant_steps_return_and_flag_events_as_the_python_fmu(event_mode, early_return,
+                                                                   tmp_path):
     """eventModeUsed x earlyReturnAllowed: the same earlyReturn, eventHandlingNeeded and
     lastSuccessfulTime step after step (50 ms steps over 0.4 s, the host going on from where
     each step ended, Event Mode at each event), psi and time to 1e-12."""
@@ -814,7 +858,8 @@ def test_fmi3_plant_steps_return_and_flag_events_as_the_python_fmu(event_mode, e
         from fmpy.fmi3 import FMU3Slave
         path = fmu_path(kind, 3, "FwmavPlant")
         md = read_description(path)
-        slave = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+        slave = FMU3Slave(guid=md.guid,
+                          unzipDirectory=extract(str(path), unzipdir=str(tmp_path / kind)),
                           modelIdentifier="FwmavPlant", instanceName="plant")
         slave.instantiate(loggingOn=False, eventModeUsed=event_mode,
                           earlyReturnAllowed=early_return)
@@ -922,7 +967,7 @@ def test_reset_restores_the_start_values_and_a_rerun_is_the_first_run(version, m
     s.close()
 
 
-# ---- threads, reloads: fmpy's own binding, no log ---------------------------------------------------
+# ---- threads (a bare ctypes host) and reloads (fmpy's binding) ------------------------------
 
 def _slave(version, path, folder, name):
     from fmpy.fmi2 import FMU2Slave
@@ -1108,7 +1153,8 @@ def test_eight_threads_fly_fifty_closed_loops_each_as_one_alone(version, extract
 def _mapped(path):
     """Is the file at ``path`` mapped into this process (a loaded library)?"""
     real = str(Path(path).resolve())
-    return any(line.rstrip().endswith(real) for line in open("/proc/self/maps"))
+    return any(line.rstrip().endswith(real)
+               for line in Path("/proc/self/maps").read_text().splitlines())
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -1168,8 +1214,7 @@ def _run_id(run):
 
 
 @pytest.mark.parametrize("name,overrides", RUNS, ids=[_run_id(r) for r in RUNS])
-def test_the_orchestrator_flies_the_same_numbers_with_the_portable_fmus(name, overrides,
-                                                                        record_property):
+def test_the_orchestrator_flies_the_same_numbers_with_the_portable_fmus(name, overrides):
     """run_scenario with fmu_kind "portable" and "python": both complete, on the same
     communication points (event stepping: the plant's crossings, to 1e-12 s), every recorded
     column within 1e-9 of its largest magnitude (measured: 2e-12 at most, in event
@@ -1179,7 +1224,8 @@ def test_the_orchestrator_flies_the_same_numbers_with_the_portable_fmus(name, ov
     from fwmav_cosim.scenario import load_scenario, with_overrides
     results = {}
     for kind in KINDS:
-        scenario = with_overrides(load_scenario(name, fmu_kind=kind), **overrides)
+        scenario = with_overrides(load_scenario(name, fmu_dir=[FMU_DIR], fmu_kind=kind),
+                                  **overrides)
         paths = [Path(spec.path).resolve() for spec in scenario.fmus.values()]
         assert all((PORTABLE_DIR in p.parents) == (kind == "portable") for p in paths), paths
         results[kind] = run_scenario(scenario)
@@ -1192,7 +1238,8 @@ def test_the_orchestrator_flies_the_same_numbers_with_the_portable_fmus(name, ov
     error = np.max(np.abs(mine.data - theirs.data), axis=0)
     rel = np.where(scale > 0, error / np.where(scale > 0, scale, 1.0), error)
     worst = int(np.argmax(rel))
-    record_property("max_rel_error", float(rel[worst]))
+    print(f"{_run_id((name, overrides))}: largest error {rel[worst]:.3g} of its column's "
+          f"largest magnitude, in {mine.columns[worst]}")   # pytest -rP shows it
     assert rel[worst] <= ORCHESTRATOR_RTOL, (f"column {mine.columns[worst]}: {rel[worst]:.3g} "
                                              "of its largest magnitude")
     assert np.ptp(theirs.column("controller.f")) > 0.01          # it flew something
