@@ -498,7 +498,8 @@ def _cmd_run(args):
         if m.get("warning"):
             print(f"warning: {m['warning']}", file=sys.stderr)
         print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "
-              f"{result.n_steps} steps, {result.wall_time:.3g} s wall")
+              f"{result.n_steps} steps, {result.wall_time:.3g} s wall; "
+              f"{_results.fmu_kinds_line(result)}")
         if m.get("max_abs_vx_error") is not None:
             print(f"  max |vx - vx_ref| = {m['max_abs_vx_error']:.3g} m/s, max |vz| = "
                   f"{m['max_abs_vz']:.3g} m/s, max |chi - chi_ref| = "

@@ -77,6 +77,9 @@ class RunResult:
         Contract warnings and other notes.
     fmu_guids : dict of str to str
         GUID of each role's FMU.
+    fmu_needs_tool : dict of str to bool
+        Each role's FMU's ``needsExecutionTool``: True for the Python FMUs (they need a
+        Python), False for the portable ones (docs/portable.md).
     data_notes : list of str
         ``"<FMU file>: <its description>"`` of each FMU whose modelDescription says it runs
         on stand-in data (its description mentions "stand-in"): the figures carry it.
@@ -98,6 +101,7 @@ class RunResult:
     error: FmuStepError | None = None
     warnings: list = field(default_factory=list)
     fmu_guids: dict = field(default_factory=dict)
+    fmu_needs_tool: dict = field(default_factory=dict)
     data_notes: list = field(default_factory=list)
     events: np.ndarray | None = None
 
@@ -324,6 +328,8 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
                      time=np.array(times), data=data, status=status, message=message,
                      n_steps=n_steps, wall_time=_time.perf_counter() - wall0, error=error,
                      warnings=warnings, fmu_guids={r: md.guid for r, md in mds.items()},
+                     fmu_needs_tool={r: bool(md.coSimulation and md.coSimulation.needsExecutionTool)
+                                     for r, md in mds.items()},
                      data_notes=stand_in_notes(scenario, mds),
                      events=np.array(event_rows[:len(times)], dtype=bool))
 

@@ -12,6 +12,19 @@ from .metrics import disturbance_metrics, has_disturbance, tracking_metrics, tra
 __all__ = ["summary", "write_results", "plot_controls", "plot_tracking"]
 
 
+def fmu_kinds_line(result):
+    """What kind of FMU flew, in words: "portable FMUs" (no execution tool needed), "Python
+    FMUs" (needsExecutionTool: they need a Python), or each role's."""
+    needs = result.fmu_needs_tool
+    if not needs:
+        return ""
+    if not any(needs.values()):
+        return "portable FMUs (no Python needed)"
+    if all(needs.values()):
+        return "FMUs that need an execution tool (Python FMUs)"
+    return "FMUs: " + ", ".join(f"{r} {'needs a tool' if n else 'portable'}" for r, n in needs.items())
+
+
 def summary(result):
     """The ``summary.json`` content of a run, as a dict."""
     sc = result.scenario
@@ -25,7 +38,8 @@ def summary(result):
         n_steps=result.n_steps, n_samples=int(len(result.time)),
         wall_time_s=result.wall_time,
         real_time_factor=(simulated / result.wall_time) if result.wall_time > 0 else None,
-        fmus={r: dict(path=str(s.path), guid=result.fmu_guids.get(r))
+        fmus={r: dict(path=str(s.path), guid=result.fmu_guids.get(r),
+                      needs_execution_tool=result.fmu_needs_tool.get(r))
               for r, s in sc.fmus.items()},
         command_line={k: v for k, v in sc.command_line.items() if k in ("fmu", "set")},
         warnings=list(result.warnings),
