@@ -51,3 +51,55 @@ def rad(deg):
 
 def vec(*xs):
     return np.array(xs, float)
+
+
+COMMA_LOCALE = """LC_CTYPE
+copy "POSIX"
+END LC_CTYPE
+LC_NUMERIC
+decimal_point ","
+thousands_sep "."
+grouping 3;3
+END LC_NUMERIC
+"""
+
+
+@pytest.fixture
+def decimal_comma_locale(tmp_path):
+    """The process's C LC_NUMERIC set to a locale whose decimal point is ',' for the test (one
+    made with localedef in tmp_path, else an installed de_DE / fr_FR; skipped if neither),
+    restored after it. Checked: C's printf("%g", 1.5) does write "1,5" under it."""
+    import ctypes
+    import locale
+    import os
+    import shutil
+    import subprocess
+    old_locale, old_path = locale.setlocale(locale.LC_NUMERIC), os.environ.get("LOCPATH")
+    names = ["de_DE.UTF-8", "de_DE.utf8", "fr_FR.UTF-8", "fr_FR.utf8"]
+    localedef = shutil.which("localedef")
+    if localedef:
+        (tmp_path / "comma.src").write_text(COMMA_LOCALE)
+        subprocess.run([localedef, "-i", str(tmp_path / "comma.src"), "-f", "ANSI_X3.4-1968",
+                        str(tmp_path / "comma_locale")], capture_output=True)
+        if (tmp_path / "comma_locale").exists():
+            os.environ["LOCPATH"] = str(tmp_path)
+            names.insert(0, "comma_locale")
+    try:
+        for name in names:
+            try:
+                locale.setlocale(locale.LC_NUMERIC, name)
+                break
+            except locale.Error:
+                pass
+        else:
+            pytest.skip("no locale with a decimal comma (no localedef, no de_DE / fr_FR)")
+        buf = ctypes.create_string_buffer(32)
+        ctypes.CDLL(None).snprintf(buf, 32, b"%g", ctypes.c_double(1.5))
+        assert buf.value == b"1,5"      # the C library does write a comma now
+        yield name
+    finally:
+        locale.setlocale(locale.LC_NUMERIC, old_locale)
+        if old_path is None:
+            os.environ.pop("LOCPATH", None)
+        else:
+            os.environ["LOCPATH"] = old_path

@@ -1,7 +1,8 @@
 """The C laws (fwmav_fmu/slaves/native/cmodel/laws.c) against the Python they port.
 
-laws.c is compiled alone (it needs nothing of plant_core.c) into a shared library with the
-system C compiler and driven with ctypes beside the Python classes, from a seeded RNG:
+laws.c is compiled with pyformat.c (its messages' formats of numbers and strings) but without
+plant_core.c (it needs nothing of it) into a shared library with the system C compiler and
+driven with ctypes beside the Python classes, from a seeded RNG:
 
 1. the half-wingbeat clock (HalfWingbeatClock): due / dt / state, exactly;
 2. the schedules (GainSchedule.at, its restricted_to(0.0), SampledSchedule.at) inside and
@@ -134,7 +135,7 @@ def lib(tmp_path_factory):
     out = tmp / "liblaws.so"
     build = subprocess.run([cc, "-shared", "-fPIC", "-O2", "-std=c11", "-Wall", "-Wextra",
                             "-Werror", f"-I{CMODEL}", "-o", str(out), str(CMODEL / "laws.c"),
-                            str(tmp / "layout.c"), "-lm"], capture_output=True, text=True)
+                            str(CMODEL / "pyformat.c"), str(tmp / "layout.c"), "-lm"], capture_output=True, text=True)
     assert build.returncode == 0, build.stderr
     L = ctypes.CDLL(str(out))
     for name, res, args in [
@@ -800,56 +801,16 @@ def test_gust_edges(lib):
     assert lib.fw_gust_factor(None, 1.0) == 0.0
 
 
-COMMA_LOCALE = """LC_CTYPE
-copy "POSIX"
-END LC_CTYPE
-LC_NUMERIC
-decimal_point ","
-thousands_sep "."
-grouping 3;3
-END LC_NUMERIC
-"""
-
-
-def test_locale_independence(lib, tmp_path):
-    """Under a C locale whose decimal point is ',' (made with localedef in tmp_path, or an
-    installed de_DE / fr_FR), the C parses and writes numbers as Python does."""
-    import locale
-    old_locale, old_path = locale.setlocale(locale.LC_NUMERIC), os.environ.get("LOCPATH")
-    names = ["de_DE.UTF-8", "de_DE.utf8", "fr_FR.UTF-8", "fr_FR.utf8"]
-    localedef = shutil.which("localedef")
-    if localedef:
-        (tmp_path / "comma.src").write_text(COMMA_LOCALE)
-        subprocess.run([localedef, "-i", str(tmp_path / "comma.src"), "-f", "ANSI_X3.4-1968",
-                        str(tmp_path / "comma_locale")], capture_output=True)
-        if (tmp_path / "comma_locale").exists():
-            os.environ["LOCPATH"] = str(tmp_path)
-            names.insert(0, "comma_locale")
-    try:
-        for name in names:
-            try:
-                locale.setlocale(locale.LC_NUMERIC, name)
-                break
-            except locale.Error:
-                pass
-        else:
-            pytest.skip("no locale with a decimal comma (no localedef, no de_DE / fr_FR)")
-        buf = ctypes.create_string_buffer(32)
-        ctypes.CDLL(None).snprintf(buf, 32, b"%g", c_double(1.5))
-        assert buf.value == b"1,5"      # the C library does write a comma now
-        for text in VALID_PROFILES + ["0:1.5, 2.25:3e-1, 3:1_0.5"]:
-            assert_profile_valid(lib, text)
-        for text in INVALID_PROFILES + ["1.5:1, 0.5:2", "0:1,5"]:
-            assert_profile_invalid(lib, text)
-        for args in INVALID_GUSTS:
-            assert_gust_invalid(lib, args)
-        assert_warning_text(lib)
-    finally:
-        locale.setlocale(locale.LC_NUMERIC, old_locale)
-        if old_path is None:
-            os.environ.pop("LOCPATH", None)
-        else:
-            os.environ["LOCPATH"] = old_path
+def test_locale_independence(lib, decimal_comma_locale):
+    """Under a C locale whose decimal point is ',' (conftest.py decimal_comma_locale), the C
+    parses and writes numbers as Python does."""
+    for text in VALID_PROFILES + ["0:1.5, 2.25:3e-1, 3:1_0.5"]:
+        assert_profile_valid(lib, text)
+    for text in INVALID_PROFILES + ["1.5:1, 0.5:2", "0:1,5"]:
+        assert_profile_invalid(lib, text)
+    for args in INVALID_GUSTS:
+        assert_gust_invalid(lib, args)
+    assert_warning_text(lib)
 
 
 # ---------------------------------------------------------------- the report

@@ -1,12 +1,13 @@
 """The C plant (fwmav_fmu/slaves/native/cmodel/plant_core.c) against the Python model it ports.
 
-plant_core.c is compiled into a shared library with the system C compiler and driven through
-ctypes next to the Python model (the numba kernels of aero.py and dynamics.py, and
-plant.Plant), over random states, inputs and parameters across the whole envelope
-(slaves/interface.py PLANT_RANGES) and random coefficient tables. Every value must agree
-to TOLERANCE = 1e-13 relative; the port does the same floating-point operations in the same
-order, so in practice they agree to the last bit (the measured maxima are printed: run
-with ``-s``).
+plant_core.c (with pyformat.c, its messages' number formats) is compiled into a shared
+library with the system C compiler and driven through ctypes next to the Python model (the
+numba kernels of aero.py and dynamics.py, and plant.Plant), over random states, inputs and
+parameters across the whole envelope (slaves/interface.py PLANT_RANGES) and random
+coefficient tables. Every value must agree to TOLERANCE = 1e-13 relative; the port does
+the same floating-point operations in the same order, so in practice they agree to the last
+bit (the measured maxima are printed: run with ``-s``). The messages equal Python's, also
+under a C locale with a decimal comma.
 
 Relative differences are |c - py| / max(|py|, floor). The floor is 1e-300 (a guard against
 0/0 only, no absolute tolerance): every compared value is either bit-equal or must agree
@@ -100,7 +101,8 @@ def lib(tmp_path_factory):
     (out / "probe.c").write_text(_layout_probe())
     so = out / "libplant_core.so"
     subprocess.run([cc, "-shared", "-fPIC", "-O2", "-std=c11", "-Wall", "-Wextra", "-Werror",
-                    f"-I{CMODEL}", str(CMODEL / "plant_core.c"), str(out / "probe.c"),
+                    f"-I{CMODEL}", str(CMODEL / "plant_core.c"), str(CMODEL / "pyformat.c"),
+                    str(out / "probe.c"),
                     "-o", str(so), "-lm"], check=True, capture_output=True, text=True)
     lib = ctypes.CDLL(str(so))
     pm, pp, pl = ctypes.POINTER(FwPlantModel), ctypes.POINTER(FwPlant), ctypes.POINTER(FwLog)
@@ -753,11 +755,35 @@ def test_clamp_warning_once(lib):
     diff.report()
 
 
+def test_messages_do_not_depend_on_the_c_locale(lib, decimal_comma_locale):
+    """Under a C locale whose decimal point is ',' (conftest.py decimal_comma_locale; printf's
+    "%g" writes 1,5 there) the error and warning messages are still Python's, byte for byte:
+    repr() and format(x, 'g') / '.3g' of pyformat.c ask printf only for digits."""
+    test_errors_equal(lib)
+    test_clamp_warning_once(lib)
+    log = Log()
+    pair = Pair(lib, BASE, 64, MaxDiff("locale"))
+    for f in (-1.5, -0.1 - 0.2, -2.5e-7, -1.25e20):
+        pair.set_inputs(f, 0.0, 1.5, 0.0, 0.0)
+        assert pair.call("advance", 0.01) == \
+            f"f = {f!r} Hz: the stroke frequency must be finite and > 0"
+    c = FwPlant()
+    assert lib.fw_plant_init(ctypes.byref(c), c_model(BASE), 64, log.ref) == 1
+    lib.fw_plant_reset(ctypes.byref(c), darr([0, 0, 0, 1.2, 0, 0, 0.5]), 2.75)
+    c.controls[:] = (25.0, 0.0, 1.5)
+    assert lib.fw_plant_advance(ctypes.byref(c), c_model(BASE), math.inf, log.ref) == 0
+    [(status, text)] = log.take()
+    assert status == 3 and text == ("the wing phase cannot be integrated: psi = 0.5 rad at "
+                                    "t = 2.75 s, to psi = inf rad (it must be finite)"), text
+
+
 def test_compiles_for_windows():
-    """plant_core.c builds with mingw-w64 too (compile only) where that compiler exists."""
+    """plant_core.c and pyformat.c build with mingw-w64 too (compile only) where that compiler
+    exists."""
     mingw = shutil.which("x86_64-w64-mingw32-gcc")
     if mingw is None:
         pytest.skip("x86_64-w64-mingw32-gcc not installed")
-    subprocess.run([mingw, "-c", "-O2", "-std=c11", "-Wall", "-Wextra", "-Werror",
-                    f"-I{CMODEL}", str(CMODEL / "plant_core.c"), "-o", os.devnull],
-                   check=True, capture_output=True, text=True)
+    for source in ("plant_core.c", "pyformat.c"):
+        subprocess.run([mingw, "-c", "-O2", "-std=c11", "-Wall", "-Wextra", "-Werror",
+                        f"-I{CMODEL}", str(CMODEL / source), "-o", os.devnull],
+                       check=True, capture_output=True, text=True)

@@ -12,8 +12,9 @@ made from, model by model and for both FMI versions:
   test_fmi3.py run on both kinds where they apply; here what they do not cover): the state
   machine's refusals, call by call and state by state, answered as the Python FMU answers
   them; NULL arrays, unknown value references, wrong types, out-of-range and NaN values,
-  communication points off the instance's time; a bad parameter at initialisation; the
-  physics' warnings; FMI 3.0 early return and event flags; eight threads flying their own
+  communication points off the instance's time; a bad parameter at initialisation, a bad
+  input in a step or at an event, the physics' warnings (the messages equal to the Python
+  FMU's, but for the schedule's file name); FMI 3.0 early return and event flags; eight threads flying their own
   closed loops at once; instantiate / free cycles that unload and reload the binary;
   FMU-state round trips (also across fmi2Reset); reset and re-run;
 - the orchestrator flies the same numbers with ``fmu_kind="portable"`` as with ``"python"``.
@@ -751,7 +752,7 @@ def test_nan_passes_the_range_check_but_never_reaches_an_output(version):
                     logged = s.last
                     outputs = s.get_reals(s.names())
                     assert all(map(math.isfinite, outputs)), (kind, model, name, outputs)
-                    rows.append((name, accepted, set_logged, failed, _plain(logged)))
+                    rows.append((name, accepted, set_logged, failed, logged))
                     s.close()
                 answers[kind] = rows
             assert answers["portable"] == answers["python"], (model, when)
@@ -762,25 +763,29 @@ def test_nan_passes_the_range_check_but_never_reaches_an_output(version):
                     assert accepted == ERROR and f"{name} = nan" in set_logged[0]
 
 
-def _plain(messages):
-    """Model messages without the phase the portable core puts before them ("initialisation
-    failed: ", "t = 0 s: ") where the Python slaves word a SlaveError without it."""
-    return [re.sub(r"^<instance>: (initialisation failed: |t = [^:]* s: )", "<instance>: ", m)
-            for m in messages]
-
-
 BAD_PARAMETERS = [
     ("FwmavPlant", {"steps_per_beat": 3}, "steps_per_beat = 3: must be an even integer >= 2"),
     ("FwmavPlant", {"mass": math.nan}, "mass = nan: must be a finite number"),
     ("FwmavPlant", {"wind_x": math.inf}, "wind_x = inf: must be a finite number"),
     ("FwmavPlant", {"f": -1.5}, "f = -1.5 Hz: the stroke frequency must be > 0"),
+    ("FwmavPlant", {"f": -0.1 - 0.2}, "f = -0.30000000000000004 Hz: the stroke frequency"),
+    ("FwmavPlant", {"f": 0.0}, "f = 0.0 Hz: the stroke frequency must be > 0"),
+    # f > 0 that underflows the mean tip speed: Plant.loads' FwmavError, a physics error
+    ("FwmavPlant", {"f": 5e-324}, "initialisation failed: phi_amp = "),
     ("FwmavController", {"vx_ref": math.inf}, "vx_ref = inf: must be a finite number"),
     ("TrimController", {"u_mean": math.nan}, "u_mean = nan: must be a finite number"),
     ("FixedGainController", {"chi_mean": -math.inf}, "chi_mean = -inf: must be a finite number"),
     ("FwmavSampledLQR", {"psi": math.nan}, "psi = nan: must be a finite number"),
     ("SpeedReference", {"profile": "0:0, 1"}, "profile = '0:0, 1': breakpoint '1': expected"),
     ("SpeedReference", {"profile": "1:0, 0:1"}, "profile = '1:0, 0:1': breakpoint '0:1': time 0"),
+    ("SpeedReference", {"profile": "0:0, it's\n"},
+     "profile = \"0:0, it's\\n\": breakpoint \"it's\": expected 'time:value'"),
+    ("SpeedReference", {"profile": "0:0,\x01 2:x\u00e9\u2028"},
+     "profile = '0:0,\\x01 2:x\u00e9\\u2028': breakpoint '\\x01 2:x\u00e9': time and value"),
+    ("SpeedReference", {"profile": "0:0, 1:1, 1e-5:2"},
+     "profile = '0:0, 1:1, 1e-5:2': breakpoint '1e-5:2': time 1e-05 not after 1"),
     ("GustWind", {"shape": "triangle"}, "shape = 'triangle': must be one of"),
+    ("GustWind", {"shape": "it's \"x\"\t"}, "shape = 'it\\'s \"x\"\\t': must be one of"),
     ("GustWind", {"shape": "step", "duration": -1.0}, "duration = -1.0 s: for a 'step' gust"),
     ("GustWind", {"shape": "one_minus_cosine"}, "duration = 0.0 s: for a 'one_minus_cosine'"),
 ]
@@ -792,10 +797,10 @@ BAD_PARAMETERS = [
 def test_a_bad_parameter_fails_initialization_with_an_error_naming_it(version, model, start,
                                                                       expected):
     """fmiXExitInitializationMode: fmiXError and one log line naming the variable and its
-    value, the Python FMU's line (but for the "initialisation failed: " the portable core
-    puts before every initialisation error, where the Python slave has it only for an
-    unexpected exception: _plain); then the error state (a step is refused, the getters
-    answer), and fmiXReset gives an instance that initialises with the defaults."""
+    value, the Python FMU's line exactly (a check of the slave's own without a prefix, an
+    error of the physics after "initialisation failed: "; values as Python's repr); then the
+    error state (a step is refused, the getters answer), and fmiXReset gives an instance that
+    initialises with the defaults."""
     logged = {}
     for kind in KINDS:
         s = Session(kind, version, model, start=start)
@@ -809,7 +814,7 @@ def test_a_bad_parameter_fails_initialization_with_an_error_naming_it(version, m
         assert s.step(0.0, STEP) == OK, s.last
         s.close()
     assert len(logged["portable"]) == 1 and expected in logged["portable"][0], logged
-    assert _plain(logged["portable"]) == _plain(logged["python"])
+    assert logged["portable"] == logged["python"]
 
 
 WARNED = [("FwmavController", {"vx_ref": 2.5}), ("FwmavSampledLQR", {"vx_ref": -0.7}),
@@ -834,13 +839,83 @@ def test_the_physics_warnings_reach_the_log_as_the_python_fmus(version, model, i
                 values["psi"] = 2 * math.pi * 24.0 * k * STEP
             assert s.set_reals(values) == OK
             statuses.append(s.step(k * STEP, STEP))
-        warned[kind] = statuses, [re.sub(r"\((?:\S*/)?(\w+\.json)(?: \(in the FMU\))?\)", r"(\1)", text)
-                        for text in s.warned if "this FMU was built from" not in text]
+        warned[kind] = statuses, [_schedule_named_by_file(text) for text in s.warned
+                                  if "this FMU was built from" not in text]
         s.close()
     assert warned["portable"] == warned["python"]
     statuses, lines = warned["portable"]
     assert set(statuses) <= {OK, WARNING}
     assert len(lines) == 1 and lines[0].startswith("<instance>: warning: t = 0 s: "), lines
+
+
+def _schedule_named_by_file(text):
+    """The schedule named by its file name: the Python FMU names the file it read, the
+    portable one the data compiled in."""
+    return re.sub(r"\((?:\S*/)?(\w+\.json)(?: \(in the FMU\))?\)", r"(\1)", text)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("model,start", WARNED, ids=[m for m, _ in WARNED])
+def test_the_physics_warnings_at_initialisation_read_as_the_python_fmus(version, model, start):
+    """The same warnings given at fmiXExitInitializationMode (the values set before it):
+    once, "<instance>: warning: initialisation: ...", the Python FMU's line."""
+    warned = {}
+    for kind in KINDS:
+        s = Session(kind, version, model, start=start)
+        s.init()
+        warned[kind] = [_schedule_named_by_file(text) for text in s.warned
+                        if "this FMU was built from" not in text]
+        s.close()
+    assert warned["portable"] == warned["python"]
+    assert len(warned["portable"]) == 1, warned
+    assert warned["portable"][0].startswith("<instance>: warning: initialisation: "), warned
+
+
+STEP_ERRORS = [("FwmavPlant", {"f": 5e-324}, "<instance>: t = 0.014 s: phi_amp = "),
+               ("FwmavPlant", {"phi0": math.nan}, "<instance>: t = 0.014 s: phi0 = nan: must"),
+               ("FwmavPlant", {"f": -0.5}, "<instance>: t = 0.014 s: f = -0.5 Hz: the stroke"),
+               ("FwmavController", {"psi": math.inf}, "<instance>: psi = inf: must be a finite"),
+               ("FwmavSampledLQR", {"vx_mean": -math.inf}, "<instance>: vx_mean = -inf: must")]
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("model,inputs,expected", STEP_ERRORS,
+                         ids=[f"{m}-{next(iter(i))}" for m, i, _ in STEP_ERRORS])
+def test_a_step_error_reads_as_the_python_fmus(version, model, inputs, expected):
+    """A step refused after seven good ones (t = 0.014 s): fmiXError and the Python FMU's line
+    exactly: an error of the physics (Plant.advance's) after "t = <t:g> s: ", a check of the
+    slave's own (require_finite) without a prefix."""
+    logged = {}
+    for kind in KINDS:
+        s = Session(kind, version, model)
+        s.init()
+        for k in range(7):
+            assert s.step(k * STEP, STEP) == OK, s.last
+        assert s.set_reals(inputs) == OK, s.last
+        assert s.step(7 * STEP, STEP) == ERROR
+        logged[kind] = s.last
+        s.close()
+    assert logged["portable"] == logged["python"]
+    assert len(logged["portable"]) == 1 and logged["portable"][0].startswith(expected), logged
+
+
+def test_an_event_error_reads_as_the_python_fmus():
+    """FMI 3.0 Event Mode: a controller's input NaN at fmi3UpdateDiscreteStates is refused
+    with the Python FMU's line (require_finite's, no prefix)."""
+    logged = {}
+    for kind in KINDS:
+        s = Session(kind, 3, "FwmavController", events=True)
+        s.init()
+        for k in range(3):
+            assert s.step(k * STEP, STEP) == OK, s.last
+        assert s.call("EnterEventMode") == OK, s.last
+        assert s.set_reals({"psi": math.nan}) == OK, s.last
+        flags = [c_bool() for _ in range(5)] + [c_double()]
+        assert s.call("UpdateDiscreteStates", *[byref(x) for x in flags]) == ERROR
+        logged[kind] = s.last
+        s.close()
+    assert logged["portable"] == logged["python"] == ["<instance>: psi = nan: must be a finite "
+                                                      "number"]
 
 
 # ---- FMI 3.0 steps: early return and events ----------------------------------------------------

@@ -44,7 +44,7 @@ _GLUE = {"plant": ("model_plant.c", "plant_core.c"), "reference": ("model_refere
 _CONTROLLER = ("model_controller.c", "laws.c")
 _LAW = {"scheduled": 0, "trim": 1, "fixed_gain": 0, "sampled": 2}   # model_controller.c's enum
 _HEADERS = (HEADER, CMODEL / "cmodel.h", CMODEL / "glue.h", CMODEL / "plant_core.h",
-            CMODEL / "laws.h")
+            CMODEL / "laws.h", CMODEL / "pyformat.h")
 DATA_FILE = "fwmav_data.c"
 
 PLATFORMS = {
@@ -217,12 +217,14 @@ def generate_data(entries: dict, identifier: str) -> str:
 # ---- sources, compilation, the FMU -------------------------------------------------------------
 
 def source_files(identifier: str, fmi_version: int) -> list[Path]:
-    """The shared C files of a portable FMU (fwmav_data.c is generated beside them)."""
+    """The shared C files of a portable FMU (fwmav_data.c is generated beside them): the API,
+    the instance core, pyformat.c (Python's repr / format for every FMU's messages), the
+    model's glue and physics."""
     kind = KINDS[identifier]
     api = HERE / ("fmi3_functions.c" if fmi_version == 3 else "fmi2_functions.c")
     glue = _GLUE.get(kind, _CONTROLLER)
     return [api, HERE / "checks.c", HERE / "log.c", CMODEL / "c_instance.c",
-            *(CMODEL / name for name in glue)]
+            CMODEL / "pyformat.c", *(CMODEL / name for name in glue)]
 
 
 def compile_command(platform: str, sources, include: Path, target: Path, link=True) -> list:

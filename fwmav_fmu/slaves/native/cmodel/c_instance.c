@@ -9,8 +9,15 @@
  * model's data are constants of the binary (fw_model_acquire hands out the generated table;
  * a model's `load` builds its data per instance). Any number of instances on any threads.
  *
- * Messages read as the Python slaves' (fwmav_fmu/slaves/core.py): "<instance>: <text>" for
- * an error, "<instance>: warning: <text>" for a warning, a step's prefixed with its time.
+ * Messages read as the Python slaves' (fwmav_fmu/slaves/core.py), from two logs (cmodel.h):
+ * the glue's own checks as SlaveCore.fail / warn word them ("<instance>: <text>",
+ * "<instance>: warning: <text>"); the physics' errors as SlaveCore words an exception,
+ * prefixed with the phase ("<instance>: initialisation failed: <text>", "<instance>: t = 0.5
+ * s: <text>"), and their warnings as it relays them ("<instance>: warning: initialisation:
+ * <text>", "... warning: t = 0.5 s: <text>", "... warning: event at t = 0.5 s: <text>");
+ * times as Python's f"{t:g}", values as its repr (pyformat.c). At an event the Python slave
+ * has no physics error to word (it would be an exception out of update_discrete_states, and
+ * none of the C models reports one there): it is prefixed "event at t = ... s: " here.
  */
 #define _GNU_SOURCE
 #include <math.h>
@@ -46,7 +53,10 @@ struct Instance {
     const Model *model;
     int time_slot;        /* FMI 3.0's independent variable `time`, or -1 */
     CSlave slave;         /* what the model sees: the values below, its data and state */
-    char phase[64];       /* what the model is doing, to prefix its messages */
+    /* what the model is doing, before the physics' messages (the Python slaves' words):
+     * for an error ("initialisation failed: ", "t = 0.5 s: ") and for a warning
+     * ("initialisation: ", "t = 0.5 s: "); empty outside a call into the model */
+    char error_where[64], warning_where[64];
     SavedState *states;   /* FMU states not yet freed by the host (freed with us) */
 };
 
@@ -79,13 +89,39 @@ void fw_log(Instance *inst, int status, const char *fmt, ...)
     free(text);
 }
 
-/* The model's lines, as the Python slaves word them (core.py: fail, warn, do_step). */
-static void model_line(void *context, int status, const char *text)
+/* CSlave.log: the physics' lines, with the phase (core.py: exit_initialization_mode and
+ * do_step word an exception so, _relay a warning) */
+static void physics_line(void *context, int status, const char *text)
 {
     Instance *inst = context;
-    if (status >= ERROR) fw_log(inst, ERROR, "%s: %s%s", inst->name, inst->phase, text);
-    else fw_log(inst, status, "%s: warning: %s%s", inst->name, inst->phase, text);
+    if (status >= ERROR) fw_log(inst, ERROR, "%s: %s%s", inst->name, inst->error_where, text);
+    else fw_log(inst, status, "%s: warning: %s%s", inst->name, inst->warning_where, text);
 }
+
+/* CSlave.check_log: the glue's own lines, as they are (core.py: fail, warn) */
+static void check_line(void *context, int status, const char *text)
+{
+    Instance *inst = context;
+    if (status >= ERROR) fw_log(inst, ERROR, "%s: %s", inst->name, text);
+    else fw_log(inst, status, "%s: warning: %s", inst->name, text);
+}
+
+/* The phase before the physics' messages: for an error, for a warning */
+static void set_phase(Instance *inst, const char *error_where, const char *warning_where)
+{
+    snprintf(inst->error_where, sizeof inst->error_where, "%s", error_where);
+    snprintf(inst->warning_where, sizeof inst->warning_where, "%s", warning_where);
+}
+
+/* "<head>t = <t:g> s: " for both (core.py: f"t = {t:g} s: ", f"event at t = {t:g} s: ") */
+static void set_time_phase(Instance *inst, const char *head, double t)
+{
+    char g[FW_PY_DOUBLE_SIZE], where[64];
+    snprintf(where, sizeof where, "%st = %s s: ", head, fw_py_format_g(t, 6, g, sizeof g));
+    set_phase(inst, where, where);
+}
+
+static void clear_phase(Instance *inst) { inst->error_where[0] = inst->warning_where[0] = 0; }
 
 void fw_slave_log(CSlave *s, int status, const char *fmt, ...)
 {
@@ -93,7 +129,7 @@ void fw_slave_log(CSlave *s, int status, const char *fmt, ...)
     va_start(ap, fmt);
     char *text = fw_vformat(fmt, ap);
     va_end(ap);
-    if (s->log.emit) s->log.emit(s->log.context, status, text ? text : fmt);
+    if (s->check_log.emit) s->check_log.emit(s->check_log.context, status, text ? text : fmt);
     free(text);
 }
 
@@ -134,22 +170,26 @@ int fw_require_finite(CSlave *s, const int slots[], size_t n)
 {
     for (size_t i = 0; i < n; i++)
         if (!isfinite(s->r[slots[i]])) {
-            fw_slave_log(s, ERROR, "%s = %.17g: must be a finite number",
-                         real_name(s->model, slots[i]), s->r[slots[i]]);
+            char v[FW_PY_DOUBLE_SIZE];
+            fw_slave_log(s, ERROR, "%s = %s: must be a finite number",
+                         real_name(s->model, slots[i]),
+                         fw_py_repr_double(s->r[slots[i]], v, sizeof v));
             return 0;
         }
     return 1;
 }
 
-/* core.py check_outputs: the host must never receive NaN or inf */
+/* core.py check_outputs: the host must never receive NaN or inf (SlaveCore.fail's words) */
 static int check_outputs(Instance *inst)
 {
     const Model *m = inst->model;
     for (size_t i = 0; i < m->n_reals; i++) {
         const Variable *v = &m->vars[m->real_vrs[i]];
         if (v->causality == C_OUTPUT && !isfinite(inst->slave.r[i])) {
-            fw_log(inst, ERROR, "%s: output %s = %.17g is not finite: an input or parameter is "
-                   "out of the range the model can compute", inst->name, v->name, inst->slave.r[i]);
+            char value[FW_PY_DOUBLE_SIZE];
+            fw_slave_log(&inst->slave, ERROR, "output %s = %s is not finite: an input or "
+                         "parameter is out of the range the model can compute", v->name,
+                         fw_py_repr_double(inst->slave.r[i], value, sizeof value));
             return 0;
         }
     }
@@ -243,7 +283,8 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
         inst->slave.ints = calloc(model->n_vars ? model->n_vars : 1, sizeof(int));
         inst->slave.state = calloc(1, fw_c_model.state_size ? fw_c_model.state_size : 1);
         inst->slave.stop_at_events = inst->fmi3.early_return_allowed;
-        inst->slave.log = (FwLog){model_line, inst};
+        inst->slave.log = (FwLog){physics_line, inst};
+        inst->slave.check_log = (FwLog){check_line, inst};
         if (!inst->name || !inst->slave.r || !inst->slave.ints || !inst->slave.state ||
             !start_values(inst)) {
             free_memory(inst);
@@ -296,10 +337,10 @@ int fw_enter_initialization(Instance *inst)
 
 int fw_exit_initialization(Instance *inst)
 {
-    snprintf(inst->phase, sizeof inst->phase, "initialisation failed: ");
+    set_phase(inst, "initialisation failed: ", "initialisation: ");
     inst->slave.time = inst->time;
     int ok = fw_c_model.initialize(&inst->slave) && check_outputs(inst);
-    inst->phase[0] = 0;
+    clear_phase(inst);
     /* FMI 3.0: into Event Mode if the host uses it, else Step Mode */
     inst->state = !ok ? S_ERROR : inst->fmi3.event_mode_used ? S_EVENT : S_STEP_COMPLETE;
     return ok ? OK : ERROR;
@@ -308,10 +349,10 @@ int fw_exit_initialization(Instance *inst)
 int fw_update_discrete_states(Instance *inst)
 {
     if (!fw_c_model.event) return OK;
-    snprintf(inst->phase, sizeof inst->phase, "event at t = %g s: ", inst->time);
+    set_time_phase(inst, "event at ", inst->time);
     inst->slave.time = inst->time;
     int ok = fw_c_model.event(&inst->slave) && check_outputs(inst);
-    inst->phase[0] = 0;
+    clear_phase(inst);
     if (!ok) inst->state = S_ERROR;
     return ok ? OK : ERROR;
 }
@@ -341,12 +382,12 @@ int fw_reset(Instance *inst)
 static int step(Instance *inst, double t, double h, double *reached, int *event)
 {
     CSlave *s = &inst->slave;
-    snprintf(inst->phase, sizeof inst->phase, "t = %g s: ", t);
+    set_time_phase(inst, "", t);
     s->time = t;
     s->event_end = NAN;
     s->event_passed = 0;
     int ok = fw_c_model.step(s, t, h) && check_outputs(inst);
-    inst->phase[0] = 0;
+    clear_phase(inst);
     if (!ok) {
         inst->state = S_ERROR;
         return ERROR;

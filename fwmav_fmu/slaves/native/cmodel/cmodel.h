@@ -8,7 +8,8 @@
  *
  * A portable FMU's sources are these shared files, the model's glue (model_<kind>.c), the
  * physics it needs (plant_core.c, laws.c: ports of the Python model, kept equal to it by
- * tests/test_c_*_equivalence.py) and fwmav_data.c, generated at packaging from the Python
+ * tests/test_c_*_equivalence.py), pyformat.c (Python's repr / format for the messages) and
+ * fwmav_data.c, generated at packaging from the Python
  * FMU of the same model: the variable table and start values (from its modelDescription)
  * and the model's data (K(J) table, quadrature, schedule), as exact hexadecimal literals.
  */
@@ -19,6 +20,7 @@
 
 #include "fwmav_export.h"
 #include "plant_core.h"
+#include "pyformat.h"
 
 /* What a model's callbacks see of their instance. */
 typedef struct {
@@ -34,7 +36,17 @@ typedef struct {
     int stop_at_events;     /* FMI 3.0 early return: a step may end at the model's event */
     double event_end;       /* set by a step that stopped early (else left NaN) */
     int event_passed;       /* set by a step that reached or passed an event */
-    FwLog log;              /* warnings (1) and errors (3), to the instance's log */
+    /* Two logs, as the Python slaves word two kinds of message (fwmav_fmu/slaves/core.py):
+     * `log` for the physics (what plant_core.c and laws.c report: the counterpart of an
+     * exception or a diagnostics warning), logged with what the instance was doing:
+     * "<instance>: initialisation failed: <text>", "<instance>: t = 0.5 s: <text>" and
+     * "<instance>: warning: initialisation: <text>", "... warning: t = 0.5 s: <text>";
+     * `check_log` for the glue's own checks (fw_slave_log, fw_require_finite: the
+     * counterparts of SlaveCore.fail, require_finite and warn), logged as they are:
+     * "<instance>: <text>", "<instance>: warning: <text>". A physics error the Python
+     * adapter catches and fails with (an FwmavError of Plant()) goes to check_log. */
+    FwLog log;              /* the physics' warnings (1) and errors (3) */
+    FwLog check_log;        /* the glue's own: what fw_slave_log writes to */
 } CSlave;
 
 typedef struct {
@@ -68,9 +80,11 @@ extern const char *const fw_data_start_strings[]; /* by value reference (NULL wh
 int fw_real_slot(const Model *model, const char *name, char *why, size_t nwhy);
 /* The value reference of the Integer or String variable `name`, or -1 with why. */
 int fw_var_ref(const Model *model, const char *name, VarType type, char *why, size_t nwhy);
-/* 1 if every listed Real is finite, else 0 after "<name> = <value>: must be a finite number" */
+/* 1 if every listed Real is finite, else 0 after "<name> = <repr(value)>: must be a finite
+ * number" on check_log (SlaveCore.require_finite) */
 int fw_require_finite(CSlave *s, const int slots[], size_t n);
-/* Log one line through the slave's log (printf format). */
+/* Log one line of the glue's own on check_log (printf format; numbers and strings quoted as
+ * Python quotes them through pyformat.h, not with %g). */
 void fw_slave_log(CSlave *s, int status, const char *fmt, ...) FW_PRINTF(3, 4);
 
 #endif

@@ -14,10 +14,10 @@
  * behaviour is defined and documented at the function (never undefined behaviour).
  *
  * Messages (warnings to the FwLog with status 1, errors into `why`) have Python's wording,
- * with Python's formatting of numbers (format(x, 'g'), repr(float)) and of strings (repr).
- * Nothing depends on the C locale: numbers are checked character by character here, then
- * converted by strtod from a form without a decimal point; printf's digits are read back
- * skipping whatever decimal point the locale gives it.
+ * with Python's formatting of numbers (format(x, 'g'), repr(float)) and of strings (repr):
+ * pyformat.c's, locale-free. Nothing here depends on the C locale either: numbers are
+ * checked character by character, then converted by strtod from a form without a decimal
+ * point.
  *
  * What differs from Python, all at inputs Python refuses or raises on, or in messages:
  * - psi NaN, infinite or beyond +-2.9e19 rad (math.floor raises or gives a huge int):
@@ -27,10 +27,9 @@
  *   fw_schedule_at);
  * - 2 pi tau overflowing in a one_minus_cosine gust: NaN where math.cos raises
  *   (fw_gust_factor);
- * - float(): the Unicode spaces and digits of Unicode 14 (Python 3.11) (py_float); repr()
- *   of a str: unassigned code points unescaped, invalid UTF-8 bytes as \xNN (py_repr_str);
- *   repr() of a float: a tie at a power of two (py_repr_double); a duration quoted as a float
- *   where Python was given an int (fw_gust_make);
+ * - float(): the Unicode spaces and digits of Unicode 14 (Python 3.11) (py_float); the
+ *   repr() of strings and floats as pyformat.c says; a duration quoted as a float where
+ *   Python was given an int (fw_gust_make);
  * - the one clamp warning is per controller (its `warned`), Python's per schedule object;
  * - numpy's floating-point errors (overflow, invalid), which an FMU's Python logs as warnings
  *   under diagnostics.collecting, are not reported: the values are IEEE's all the same.
@@ -44,6 +43,7 @@
 #endif
 
 #include "laws.h"
+#include "pyformat.h"
 
 #include <limits.h>
 #include <math.h>
@@ -66,200 +66,14 @@
 #define FW_CHI_SLOPE (20.0 * (FW_PI / 180.0)) /* reference.CHI_SLOPE = math.radians(20.0) */
 #define FW_NAN ((double)NAN)
 
-/* ------------------------------------------------------------------ bounded text */
-/* A message being written into the caller's buffer: truncated at a whole piece (never in the
- * middle of a UTF-8 character), always NUL-terminated; nothing is written after a truncation. */
-typedef struct {
-    char *buf;
-    size_t cap, len;
-    int full;
-} FwText;
-
-static void text_init(FwText *t, char *buf, size_t cap)
-{
-    t->buf = buf;
-    t->cap = buf ? cap : 0;
-    t->len = 0;
-    t->full = 0;
-    if (t->cap)
-        buf[0] = '\0';
-}
-
-static void text_mem(FwText *t, const char *s, size_t n)
-{
-    if (t->full)
-        return;
-    if (t->len + n + 1 > t->cap) {
-        t->full = 1;
-        return;
-    }
-    memcpy(t->buf + t->len, s, n);
-    t->len += n;
-    t->buf[t->len] = '\0';
-}
-
-static void text_str(FwText *t, const char *s) { text_mem(t, s, strlen(s)); }
-
+/* ------------------------------------------------------------------ messages */
 static void fw_warn(const FwLog *log, const char *text)
 {
     if (log && log->emit)
         log->emit(log->context, 1, text);
 }
 
-/* ------------------------------------------------------------------ Python's number formats */
-/* The decimal digits of finite x rounded to prec (1..17) significant ones, as printf's %e
- * gives them: digits (NUL-terminated), sign, the exponent of the first digit. Whatever decimal
- * point the C locale gives printf is skipped: only the digits and the exponent are read. */
-static void fw_digits(double x, int prec, char digits[24], int *neg, int *exp10)
-{
-    char buf[80];
-    const char *p = buf;
-    int nd = 0, e = 0, eneg = 0;
-    snprintf(buf, sizeof buf, "%.*e", prec - 1, x);
-    *neg = 0;
-    if (*p == '-') {
-        *neg = 1;
-        p++;
-    }
-    while (*p && *p != 'e' && *p != 'E') {
-        if (*p >= '0' && *p <= '9' && nd < 23)
-            digits[nd++] = *p;
-        p++;
-    }
-    digits[nd] = '\0';
-    if (*p) {
-        p++;
-        if (*p == '-' || *p == '+')
-            eneg = *p++ == '-';
-        while (*p >= '0' && *p <= '9')
-            e = 10 * e + (*p++ - '0');
-    }
-    *exp10 = eneg ? -e : e;
-    while (nd > 1 && digits[nd - 1] == '0')     /* drop trailing zeros */
-        digits[--nd] = '\0';
-}
-
-/* the digits of fw_digits back to a double (no decimal point: locale-proof strtod input) */
-static double fw_from_digits(int neg, const char *digits, int exp10)
-{
-    char buf[64];
-    snprintf(buf, sizeof buf, "%s%se%d", neg ? "-" : "", digits, exp10 - ((int)strlen(digits) - 1));
-    return strtod(buf, NULL);
-}
-
-/* Python's layout of digits with the decimal exponent decpt (value 0.d1d2... x 10^decpt),
- * as pystrtod.c's format_float_short: exponential when decpt <= -4 or decpt > exp_above,
- * ".0" after an integer if add_dot_0. */
-static void fw_layout(FwText *t, int neg, const char *d, int decpt, int exp_above, int add_dot_0)
-{
-    int nd = (int)strlen(d), i;
-    char buf[16];
-    if (neg)
-        text_str(t, "-");
-    if (decpt <= -4 || decpt > exp_above) {
-        int e = decpt - 1;
-        text_mem(t, d, 1);
-        if (nd > 1) {
-            text_str(t, ".");
-            text_str(t, d + 1);
-        }
-        snprintf(buf, sizeof buf, "e%c%02d", e < 0 ? '-' : '+', e < 0 ? -e : e);
-        text_str(t, buf);
-    } else if (decpt <= 0) {
-        text_str(t, "0.");
-        for (i = 0; i < -decpt; i++)
-            text_str(t, "0");
-        text_str(t, d);
-    } else if (decpt < nd) {
-        text_mem(t, d, (size_t)decpt);
-        text_str(t, ".");
-        text_str(t, d + decpt);
-    } else {
-        text_str(t, d);
-        for (i = 0; i < decpt - nd; i++)
-            text_str(t, "0");
-        if (add_dot_0)
-            text_str(t, ".0");
-    }
-}
-
-/* format(x, 'g') (f"{x:g}"): 6 significant digits, trailing zeros dropped */
-static void py_format_g(FwText *t, double x)
-{
-    char d[24];
-    int neg, e;
-    if (isnan(x)) {
-        text_str(t, "nan");     /* Python drops the sign of a NaN */
-        return;
-    }
-    if (isinf(x)) {
-        text_str(t, x > 0 ? "inf" : "-inf");
-        return;
-    }
-    fw_digits(x, 6, d, &neg, &e);
-    fw_layout(t, neg, d, e + 1, 6, 0);
-}
-
-/* repr(x) of a float: the shortest digits that read back to x (exponential from 1e16 on and
- * below 1e-4). Python takes, among the shortest strings, the nearest to x; this takes the
- * correctly rounded one of the shortest length that reads back, the same digits but maybe in
- * a halfway case at a power of two (not met in practice). */
-static void py_repr_double(FwText *t, double x)
-{
-    char d[24];
-    int neg = 0, e = 0, prec;
-    if (isnan(x)) {
-        text_str(t, "nan");
-        return;
-    }
-    if (isinf(x)) {
-        text_str(t, x > 0 ? "inf" : "-inf");
-        return;
-    }
-    for (prec = 1; prec <= 17; prec++) {
-        fw_digits(x, prec, d, &neg, &e);
-        if (fw_from_digits(neg, d, e) == x)
-            break;
-    }
-    fw_layout(t, neg, d, e + 1, 16, 1);
-}
-
-/* ------------------------------------------------------------------ Python's str, in UTF-8 */
-/* The code point at s[0..n) (n >= 1) and its length in *len; -1 (length 1) for a byte that does
- * not start a valid UTF-8 sequence (overlong, surrogate, beyond U+10FFFF, truncated). */
-static long utf8_decode(const unsigned char *s, size_t n, size_t *len)
-{
-    long cp;
-    size_t k, need;
-    *len = 1;
-    if (s[0] < 0x80)
-        return s[0];
-    if (s[0] >= 0xc2 && s[0] <= 0xdf) {
-        need = 1;
-        cp = s[0] & 0x1f;
-    } else if (s[0] >= 0xe0 && s[0] <= 0xef) {
-        need = 2;
-        cp = s[0] & 0x0f;
-    } else if (s[0] >= 0xf0 && s[0] <= 0xf4) {
-        need = 3;
-        cp = s[0] & 0x07;
-    } else {
-        return -1;
-    }
-    if (n < need + 1)
-        return -1;
-    for (k = 1; k <= need; k++) {
-        if ((s[k] & 0xc0) != 0x80)
-            return -1;
-        cp = (cp << 6) | (s[k] & 0x3f);
-    }
-    if ((need == 2 && cp < 0x800) || (need == 3 && (cp < 0x10000 || cp > 0x10ffff))
-        || (cp >= 0xd800 && cp <= 0xdfff))
-        return -1;
-    *len = need + 1;
-    return cp;
-}
-
+/* ------------------------------------------------------------------ the characters float() sees */
 /* str.isspace() of one code point (Python 3.11, Unicode 14) */
 static int py_isspace(long c)
 {
@@ -286,67 +100,6 @@ static int py_decimal(long c)
     return -1;
 }
 
-/* str.isprintable() of a code point >= 0x80: false for the assigned code points of categories
- * Cc, Cf, Cs, Co, Zs, Zl, Zp (Unicode 14); unassigned ones (Cn, also not printable in Python)
- * are taken as printable here */
-static int py_printable(long c)
-{
-    static const long ranges[][2] = {
-        {0x80, 0xa0}, {0xad, 0xad}, {0x600, 0x605}, {0x61c, 0x61c}, {0x6dd, 0x6dd},
-        {0x70f, 0x70f}, {0x890, 0x891}, {0x8e2, 0x8e2}, {0x1680, 0x1680}, {0x180e, 0x180e},
-        {0x2000, 0x200f}, {0x2028, 0x202f}, {0x205f, 0x2064}, {0x2066, 0x206f},
-        {0x3000, 0x3000}, {0xd800, 0xf8ff}, {0xfeff, 0xfeff}, {0xfff9, 0xfffb},
-        {0x110bd, 0x110bd}, {0x110cd, 0x110cd}, {0x13430, 0x13438}, {0x1bca0, 0x1bca3},
-        {0x1d173, 0x1d17a}, {0xe0001, 0xe0001}, {0xe0020, 0xe007f}, {0xf0000, 0xffffd},
-        {0x100000, 0x10fffd}};
-    size_t i;
-    for (i = 0; i < sizeof ranges / sizeof ranges[0]; i++)
-        if (c >= ranges[i][0] && c <= ranges[i][1])
-            return 0;
-    return 1;
-}
-
-/* repr(s) of the UTF-8 text s[0..n): quotes, escapes and non-printable characters as Python
- * writes them. Differences: a byte that is not valid UTF-8 (which a Python str cannot hold)
- * is written \xNN; unassigned code points are written as they are (Python escapes them). */
-static void py_repr_str(FwText *t, const char *s, size_t n)
-{
-    const unsigned char *u = (const unsigned char *)s;
-    int has1 = memchr(s, '\'', n) != NULL, has2 = memchr(s, '"', n) != NULL;
-    char q = (has1 && !has2) ? '"' : '\'', buf[16];
-    size_t i = 0, len;
-    text_mem(t, &q, 1);
-    while (i < n) {
-        long c = utf8_decode(u + i, n - i, &len);
-        if (c < 0) {
-            snprintf(buf, sizeof buf, "\\x%02x", u[i]);
-            text_str(t, buf);
-        } else if (c == q || c == '\\') {
-            buf[0] = '\\';
-            buf[1] = (char)c;
-            text_mem(t, buf, 2);
-        } else if (c == '\t') {
-            text_str(t, "\\t");
-        } else if (c == '\n') {
-            text_str(t, "\\n");
-        } else if (c == '\r') {
-            text_str(t, "\\r");
-        } else if (c < ' ' || c == 0x7f) {
-            snprintf(buf, sizeof buf, "\\x%02lx", (unsigned long)c);
-            text_str(t, buf);
-        } else if (c < 0x7f || py_printable(c)) {
-            text_mem(t, s + i, len);
-        } else {
-            snprintf(buf, sizeof buf,
-                     c <= 0xff ? "\\x%02lx" : c <= 0xffff ? "\\u%04lx" : "\\U%08lx",
-                     (unsigned long)c);
-            text_str(t, buf);
-        }
-        i += len;
-    }
-    text_mem(t, &q, 1);
-}
-
 /* ------------------------------------------------------------------ reference.py */
 /* reference.chi_reference: the pitch reference (rad) at forward speed U (m/s), paper Eq. 7:
  * 70 deg - 20 deg/(m/s) U */
@@ -361,7 +114,7 @@ double fw_chi_reference(double speed)
 static int py_float_char(const char *s, const char *end, const char **next)
 {
     size_t len;
-    long c = utf8_decode((const unsigned char *)s, (size_t)(end - s), &len);
+    long c = fw_utf8_decode((const unsigned char *)s, (size_t)(end - s), &len);
     int d;
     *next = s + len;
     if (c < 0)
@@ -534,7 +287,7 @@ static void py_strip(const char **a, const char **b)
 {
     size_t len;
     while (*a < *b) {
-        long c = utf8_decode((const unsigned char *)*a, (size_t)(*b - *a), &len);
+        long c = fw_utf8_decode((const unsigned char *)*a, (size_t)(*b - *a), &len);
         if (c < 0 || !py_isspace(c))
             break;
         *a += len;
@@ -544,7 +297,7 @@ static void py_strip(const char **a, const char **b)
         long c;
         while (q > *a && *b - q < 4 && ((unsigned char)*q & 0xc0) == 0x80)
             q--;
-        c = utf8_decode((const unsigned char *)q, (size_t)(*b - q), &len);
+        c = fw_utf8_decode((const unsigned char *)q, (size_t)(*b - q), &len);
         if (c < 0 || len != (size_t)(*b - q) || !py_isspace(c))
             break;
         *b = q;
@@ -553,9 +306,9 @@ static void py_strip(const char **a, const char **b)
 
 static void breakpoint_error(FwText *w, const char *a, const char *b, const char *what)
 {
-    text_str(w, "breakpoint ");
-    py_repr_str(w, a, (size_t)(b - a));
-    text_str(w, what);
+    fw_text_str(w, "breakpoint ");
+    fw_text_repr_str(w, a, (size_t)(b - a));
+    fw_text_str(w, what);
 }
 
 /* one pass of parse_profile over text; out NULL: check only */
@@ -587,9 +340,9 @@ static int parse_pass(const char *text, FwProfile *out, FwText *w)
             }
             if (count > 0 && t <= last) {
                 breakpoint_error(w, a, b, ": time ");
-                py_format_g(w, t);
-                text_str(w, " not after ");
-                py_format_g(w, last);
+                fw_text_format_g(w, t, 6);
+                fw_text_str(w, " not after ");
+                fw_text_format_g(w, last, 6);
                 return 0;
             }
             if (out && count < FW_MAX_BREAKPOINTS) {
@@ -604,14 +357,14 @@ static int parse_pass(const char *text, FwProfile *out, FwText *w)
         p = comma + 1;
     }
     if (!any) {
-        text_str(w, "empty profile: expected 'time:value, time:value, ...'");
+        fw_text_str(w, "empty profile: expected 'time:value, time:value, ...'");
         return 0;
     }
     if (count > FW_MAX_BREAKPOINTS) {
         char buf[160];
         snprintf(buf, sizeof buf, "profile of %lld breakpoints: at most %d are allowed", count,
                  FW_MAX_BREAKPOINTS);
-        text_str(w, buf);
+        fw_text_str(w, buf);
         return 0;
     }
     if (out)
@@ -626,7 +379,7 @@ static int parse_pass(const char *text, FwProfile *out, FwText *w)
 int fw_parse_profile(const char *text, FwProfile *out, char *why, size_t nwhy)
 {
     FwText w;
-    text_init(&w, why, nwhy);
+    fw_text_init(&w, why, nwhy);
     if (!text)
         text = "None";
     if (!parse_pass(text, NULL, &w))
@@ -775,16 +528,16 @@ void fw_schedule_at(const FwSchedule *s, double speed, double *row, int *warned,
             size_t m = 0;
             while (m < sizeof s->source && s->source[m])
                 m++;
-            text_init(&w, msg, sizeof msg);
-            text_str(&w, "reference speed vx_ref = ");
-            py_format_g(&w, speed);
-            text_str(&w, " m/s outside the schedule [");
-            py_format_g(&w, sp[0]);
-            text_str(&w, ", ");
-            py_format_g(&w, sp[n - 1]);
-            text_str(&w, "] m/s (");
-            text_mem(&w, s->source, m);
-            text_str(&w, "); trims and gains clamped to the nearest end");
+            fw_text_init(&w, msg, sizeof msg);
+            fw_text_str(&w, "reference speed vx_ref = ");
+            fw_text_format_g(&w, speed, 6);
+            fw_text_str(&w, " m/s outside the schedule [");
+            fw_text_format_g(&w, sp[0], 6);
+            fw_text_str(&w, ", ");
+            fw_text_format_g(&w, sp[n - 1], 6);
+            fw_text_str(&w, "] m/s (");
+            fw_text_mem(&w, s->source, m);
+            fw_text_str(&w, "); trims and gains clamped to the nearest end");
             fw_warn(log, msg);
             if (warned)
                 *warned = 1;
@@ -983,7 +736,7 @@ int fw_gust_make(FwGust *g, const char *shape, double amplitude_x, double amplit
     const double values[4] = {amplitude_x, amplitude_z, start_time, duration};
     FwText w;
     int kind, k;
-    text_init(&w, why, nwhy);
+    fw_text_init(&w, why, nwhy);
     if (shape && !strcmp(shape, "none")) {
         kind = FW_GUST_NONE;
     } else if (shape && !strcmp(shape, "step")) {
@@ -991,33 +744,33 @@ int fw_gust_make(FwGust *g, const char *shape, double amplitude_x, double amplit
     } else if (shape && !strcmp(shape, "one_minus_cosine")) {
         kind = FW_GUST_ONE_MINUS_COSINE;
     } else {
-        text_str(&w, "shape = ");
+        fw_text_str(&w, "shape = ");
         if (shape)
-            py_repr_str(&w, shape, strlen(shape));
+            fw_text_repr_str(&w, shape, strlen(shape));
         else
-            text_str(&w, "None");
-        text_str(&w, ": must be one of 'none', 'step', 'one_minus_cosine'");
+            fw_text_str(&w, "None");
+        fw_text_str(&w, ": must be one of 'none', 'step', 'one_minus_cosine'");
         return 0;
     }
     for (k = 0; k < 4; k++) {
         if (!isfinite(values[k])) {
-            text_str(&w, names[k]);
-            text_str(&w, " = ");
-            py_repr_double(&w, values[k]);
-            text_str(&w, ": must be a finite number");
+            fw_text_str(&w, names[k]);
+            fw_text_str(&w, " = ");
+            fw_text_repr_double(&w, values[k]);
+            fw_text_str(&w, ": must be a finite number");
             return 0;
         }
     }
     if (kind == FW_GUST_STEP && duration < 0) {
-        text_str(&w, "duration = ");
-        py_repr_double(&w, duration);
-        text_str(&w, " s: for a 'step' gust it must be >= 0 (0: held for ever)");
+        fw_text_str(&w, "duration = ");
+        fw_text_repr_double(&w, duration);
+        fw_text_str(&w, " s: for a 'step' gust it must be >= 0 (0: held for ever)");
         return 0;
     }
     if (kind == FW_GUST_ONE_MINUS_COSINE && !(duration > 0)) {
-        text_str(&w, "duration = ");
-        py_repr_double(&w, duration);
-        text_str(&w, " s: for a 'one_minus_cosine' gust it must be > 0 (the full gust length)");
+        fw_text_str(&w, "duration = ");
+        fw_text_repr_double(&w, duration);
+        fw_text_str(&w, " s: for a 'one_minus_cosine' gust it must be > 0 (the full gust length)");
         return 0;
     }
     if (g) {

@@ -2,6 +2,7 @@
  * port of gusts.py Gust). */
 #define _GNU_SOURCE
 #include <stdio.h>
+#include <string.h>
 
 #include "glue.h"
 #include "laws.h"
@@ -42,10 +43,19 @@ static int initialize(CSlave *s)
     FwGust *gust = s->state;
     if (!fw_require_finite(s, d->slot, 4)) return 0;
     const char *shape = s->strings[d->shape_vr] ? s->strings[d->shape_vr] : "";
-    char why[512];
     if (!fw_gust_make(gust, shape, R(AMPLITUDE_X), R(AMPLITUDE_Z), R(START_TIME), R(DURATION),
-                      why, sizeof why)) {
+                      NULL, 0)) {
+        /* the GustError's text as it is, with room for the shape's repr (taken only then) */
+        size_t nwhy = FW_PY_REPR_STR_SIZE(strlen(shape)) + 256;
+        char *why = malloc(nwhy);
+        if (!why) {
+            fw_slave_log(s, 3, "shape: out of memory for the message");
+            return 0;
+        }
+        fw_gust_make(NULL, shape, R(AMPLITUDE_X), R(AMPLITUDE_Z), R(START_TIME), R(DURATION),
+                     why, nwhy);
         fw_slave_log(s, 3, "%s", why);
+        free(why);
         return 0;
     }
     fw_gust_wind(gust, s->experiment_start, &R(WIND_X), &R(WIND_Z));

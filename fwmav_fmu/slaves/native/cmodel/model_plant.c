@@ -76,18 +76,22 @@ static void read_inputs(CSlave *s, PlantData *d, PlantState *st)
     st->plant.wind[1] = R(WIND_Z);
 }
 
-/* params._check_vehicle_values for the vehicle fields an FMU parameter sets */
+/* params._check_vehicle_values for the vehicle fields an FMU parameter sets (in the order of
+ * params.VEHICLE_FIELDS; finite already), as Model.with_ names them ("parameters"); the
+ * adapter fails with the DataFileError's text as it is */
 static int check_vehicle(CSlave *s, PlantData *d)
 {
     static const int positive[] = {MASS, IYY, PHI_AMP, C_ALPHA};
+    char v[FW_PY_DOUBLE_SIZE];
     for (size_t i = 0; i < FW_COUNT(positive); i++)
         if (!(R(positive[i]) > 0)) {
-            fw_slave_log(s, 3, "parameters: field '%s' = %.17g: must be > 0", NAMES[positive[i]],
-                         R(positive[i]));
+            fw_slave_log(s, 3, "parameters: field '%s' = %s: must be > 0", NAMES[positive[i]],
+                         fw_py_repr_double(R(positive[i]), v, sizeof v));
             return 0;
         }
     if (!(R(PHI_AMP) < M_PI / 2)) {
-        fw_slave_log(s, 3, "parameters: field 'phi_amp' = %.17g: must be in (0, pi/2) rad", R(PHI_AMP));
+        fw_slave_log(s, 3, "parameters: field 'phi_amp' = %s: must be in (0, pi/2) rad",
+                     fw_py_repr_double(R(PHI_AMP), v, sizeof v));
         return 0;
     }
     return 1;
@@ -102,6 +106,7 @@ static int initialize(CSlave *s)
                                  PHI_AMP, ALPHA_AMP, C_ALPHA, MASS, IYY, X_HINGE, Z_HINGE,
                                  AERO_SCALE, F, PHI0, ALPHA0, WIND_X, WIND_Z};
     int slots[FW_COUNT(finite)];
+    char v[FW_PY_DOUBLE_SIZE];
     for (size_t i = 0; i < FW_COUNT(finite); i++) slots[i] = d->slot[finite[i]];
     if (!fw_require_finite(s, slots, FW_COUNT(finite))) return 0;
     int steps = s->ints[d->steps_per_beat_vr];
@@ -110,7 +115,8 @@ static int initialize(CSlave *s)
         return 0;
     }
     if (!(R(AERO_SCALE) > 0)) {
-        fw_slave_log(s, 3, "aero_scale = %.17g: must be > 0", R(AERO_SCALE));
+        fw_slave_log(s, 3, "aero_scale = %s: must be > 0",
+                     fw_py_repr_double(R(AERO_SCALE), v, sizeof v));
         return 0;
     }
     if (!check_vehicle(s, d)) return 0;
@@ -125,12 +131,14 @@ static int initialize(CSlave *s)
     st->p[FW_P_CALPHA] = R(C_ALPHA);
     st->p[FW_P_AEROSCALE] = R(AERO_SCALE);
     memcpy(d->model.p, st->p, sizeof st->p);
-    if (!fw_plant_init(&st->plant, &d->model, steps, &s->log)) return 0;
+    /* Plant(model, steps_per_beat): its FwmavError is the adapter's to fail with, as it is */
+    if (!fw_plant_init(&st->plant, &d->model, steps, &s->check_log)) return 0;
     double start[7];
     for (int i = 0; i < 7; i++) start[i] = R(U_START + i);
     fw_plant_reset(&st->plant, start, 0.0);
     if (!(R(F) > 0)) {
-        fw_slave_log(s, 3, "f = %.17g Hz: the stroke frequency must be > 0", R(F));
+        fw_slave_log(s, 3, "f = %s Hz: the stroke frequency must be > 0",
+                     fw_py_repr_double(R(F), v, sizeof v));
         return 0;
     }
     read_inputs(s, d, st);

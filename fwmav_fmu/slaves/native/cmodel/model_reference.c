@@ -2,6 +2,7 @@
  * profile (the port of reference.py parse_profile and Profile.at). */
 #define _GNU_SOURCE
 #include <stdio.h>
+#include <string.h>
 
 #include "glue.h"
 #include "laws.h"
@@ -29,15 +30,24 @@ static void *load(const Model *model, char *why, size_t nwhy)
 
 static void unload(void *data) { free(data); }
 
-/* ReferenceAdapter.initialize */
+/* ReferenceAdapter.initialize: f"profile = {profile!r}: {ProfileError}" if refused (the
+ * message's room, for the profile's repr twice at most, taken only then) */
 static int initialize(CSlave *s)
 {
     const ReferenceData *d = s->data;
     FwProfile *profile = s->state;
     const char *text = s->strings[d->profile_vr] ? s->strings[d->profile_vr] : "";
-    char why[512];
-    if (!fw_parse_profile(text, profile, why, sizeof why)) {
-        fw_slave_log(s, 3, "profile = '%s': %s", text, why);
+    if (!fw_parse_profile(text, profile, NULL, 0)) {
+        size_t n = FW_PY_REPR_STR_SIZE(strlen(text)), nwhy = n + 256;
+        char *quoted = malloc(n + nwhy);
+        if (!quoted) {
+            fw_slave_log(s, 3, "profile: out of memory for the message");
+            return 0;
+        }
+        char *why = quoted + n;
+        fw_parse_profile(text, NULL, why, nwhy);
+        fw_slave_log(s, 3, "profile = %s: %s", fw_py_repr_str(text, quoted, n), why);
+        free(quoted);
         return 0;
     }
     s->r[d->vx_ref] = fw_profile_at(profile, 0.0);

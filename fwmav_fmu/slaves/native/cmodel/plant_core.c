@@ -6,7 +6,8 @@
  * Where Python and C differ in their semantics the Python ones are kept: math.floor gives an
  * integer (floor() then long long), // and % on integers are floor division and floor
  * modulo, float(int) rounds to nearest. Messages are those of the Python exceptions and
- * warnings; the numbers in them are formatted as Python's repr() and format(x, 'g') do.
+ * warnings; the numbers in them are formatted as Python's repr() and format(x, 'g') do
+ * (pyformat.c: locale-free).
  *
  * No fused multiply-add: it would change the last bits (Python rounds each product). gcc
  * contracts a*b+c in its default GNU modes wherever the target has FMA (-march=native,
@@ -20,11 +21,8 @@
 #elif defined(_MSC_VER)
 #pragma fp_contract(off)
 #endif
-#if defined(__MINGW32__) && !defined(__USE_MINGW_ANSI_STDIO)
-#define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (two-digit exponents, as Python's) */
-#endif
-
 #include "plant_core.h"
+#include "pyformat.h"
 
 #include <math.h>
 #include <stddef.h>
@@ -67,82 +65,6 @@ static long long floor_mod(long long a, long long b)
 }
 
 static int min_int(int a, int b) { return a < b ? a : b; }
-
-/* repr(float): the shortest digits that read back to x, laid out as Python does (fixed
- * notation for 1e-4 <= |x| < 1e16 with at least one decimal, else d.ddde+XX) */
-static void py_repr(double x, char *out, size_t size)
-{
-    char buf[48], digits[24];
-    int prec, n = 0, exp10 = 0, neg, i, pos = 0;
-    const char *c;
-    if (x != x) {
-        snprintf(out, size, "nan");
-        return;
-    }
-    if (x == HUGE_VAL || x == -HUGE_VAL) {
-        snprintf(out, size, x > 0 ? "inf" : "-inf");
-        return;
-    }
-    for (prec = 1; prec <= 17; prec++) {
-        double back = 0.0;
-        snprintf(buf, sizeof buf, "%.*e", prec - 1, x);
-        if (sscanf(buf, "%lf", &back) == 1 && back == x)
-            break;
-    }
-    neg = buf[0] == '-';
-    for (c = buf + neg; *c && *c != 'e' && *c != 'E'; c++)
-        if (*c >= '0' && *c <= '9' && n < (int)sizeof digits - 1)
-            digits[n++] = *c;
-    digits[n] = '\0';
-    if (*c)
-        sscanf(c + 1, "%d", &exp10);
-    while (n > 1 && digits[n - 1] == '0') /* (never more digits than needed) */
-        digits[--n] = '\0';
-    char text[64];
-    if (neg)
-        text[pos++] = '-';
-    if (exp10 >= -4 && exp10 < 16) {
-        if (exp10 >= 0) {
-            for (i = 0; i <= exp10; i++)
-                text[pos++] = i < n ? digits[i] : '0';
-            text[pos++] = '.';
-            if (n > exp10 + 1)
-                for (i = exp10 + 1; i < n; i++)
-                    text[pos++] = digits[i];
-            else
-                text[pos++] = '0';
-        } else {
-            text[pos++] = '0';
-            text[pos++] = '.';
-            for (i = 0; i < -exp10 - 1; i++)
-                text[pos++] = '0';
-            for (i = 0; i < n; i++)
-                text[pos++] = digits[i];
-        }
-        text[pos] = '\0';
-    } else {
-        text[pos++] = digits[0];
-        if (n > 1) {
-            text[pos++] = '.';
-            for (i = 1; i < n; i++)
-                text[pos++] = digits[i];
-        }
-        snprintf(text + pos, sizeof text - (size_t)pos, "e%c%02d", exp10 < 0 ? '-' : '+',
-                 exp10 < 0 ? -exp10 : exp10);
-    }
-    snprintf(out, size, "%s", text);
-}
-
-/* format(x, fmt) for fmt 'g' or '.3g': C's %g, with Python's nan/inf */
-static void py_format_g(double x, int precision, char *out, size_t size)
-{
-    if (x != x)
-        snprintf(out, size, "nan");
-    else if (x == HUGE_VAL || x == -HUGE_VAL)
-        snprintf(out, size, x > 0 ? "inf" : "-inf");
-    else
-        snprintf(out, size, "%.*g", precision, x);
-}
 
 static void emit(const FwLog *log, int status, const char *text)
 {
@@ -491,18 +413,18 @@ static int explain_bad_inputs(const FwPlant *s, const FwPlantModel *m, double f,
 {
     static const char *const names[4] = {"phi0", "alpha0", "wind_x", "wind_z"};
     const double values[4] = {phi0, alpha0, wind_x, wind_z};
-    char text[768], a[40], b[40], c[40];
+    char text[768], a[FW_PY_DOUBLE_SIZE], b[FW_PY_DOUBLE_SIZE], c[FW_PY_DOUBLE_SIZE];
     int i;
     if (!(f > 0 && isfinite(f))) {
-        py_repr(f, a, sizeof a);
+        fw_py_repr_double(f, a, sizeof a);
         snprintf(text, sizeof text, "f = %s Hz: the stroke frequency must be finite and > 0", a);
         emit(log, 3, text);
         return 0;
     }
     if (!(f * s->tip_speed_per_hz > 0)) {
-        py_repr(m->p[FW_P_PHIAMP], a, sizeof a);
-        py_repr(f, b, sizeof b);
-        py_repr(m->p[FW_P_SPAN], c, sizeof c);
+        fw_py_repr_double(m->p[FW_P_PHIAMP], a, sizeof a);
+        fw_py_repr_double(f, b, sizeof b);
+        fw_py_repr_double(m->p[FW_P_SPAN], c, sizeof c);
         snprintf(text, sizeof text,
                  "phi_amp = %s rad, f = %s Hz: the mean tip speed 4 phi_amp R f (R = %s m) "
                  "underflows to 0, so the advance ratio J is undefined; phi_amp and f must be "
@@ -512,7 +434,7 @@ static int explain_bad_inputs(const FwPlant *s, const FwPlantModel *m, double f,
     }
     for (i = 0; i < 4; i++)
         if (!isfinite(values[i])) {
-            py_repr(values[i], a, sizeof a);
+            fw_py_repr_double(values[i], a, sizeof a);
             snprintf(text, sizeof text, "%s = %s: must be finite", names[i], a);
             emit(log, 3, text);
             return 0;
@@ -534,10 +456,10 @@ static int check_inputs(const FwPlant *s, const FwPlantModel *m, const FwLog *lo
  * not finite, or the integer grid has no room: an error */
 static void phase_error(const FwPlant *s, double psi_end, const FwLog *log)
 {
-    char text[512], a[40], b[40], t[40];
-    py_repr(s->y[I_PSI], a, sizeof a);
-    py_repr(psi_end, b, sizeof b);
-    py_format_g(s->time, 6, t, sizeof t);
+    char text[512], a[FW_PY_DOUBLE_SIZE], b[FW_PY_DOUBLE_SIZE], t[FW_PY_DOUBLE_SIZE];
+    fw_py_repr_double(s->y[I_PSI], a, sizeof a);
+    fw_py_repr_double(psi_end, b, sizeof b);
+    fw_py_format_g(s->time, 6, t, sizeof t);
     snprintf(text, sizeof text,
              "the wing phase cannot be integrated: psi = %s rad at t = %s s, to psi = %s rad "
              "(it must be finite)", a, t, b);
@@ -596,9 +518,9 @@ static int plant_integrate(FwPlant *s, const FwPlantModel *m, double t_end, doub
     n = fw_advance(s->y, s->time, t_end, f, phi0, alpha0, wind_x, wind_z, s->steps_per_beat,
                    m, plant_crossing, s, s->loads);
     if (n == FW_ADVANCE_STALLED) {
-        char text[512], a[40], t[40];
-        py_repr(s->y[I_PSI], a, sizeof a);
-        py_format_g(s->time, 6, t, sizeof t);
+        char text[512], a[FW_PY_DOUBLE_SIZE], t[FW_PY_DOUBLE_SIZE];
+        fw_py_repr_double(s->y[I_PSI], a, sizeof a);
+        fw_py_format_g(s->time, 6, t, sizeof t);
         snprintf(text, sizeof text,
                  "the RK4 phase grid stalls at psi = %s rad (a step from t = %s s): so far "
                  "from psi = 0 the rounding of the grid points exceeds the grid tolerance with "
@@ -618,11 +540,11 @@ static int plant_integrate(FwPlant *s, const FwPlantModel *m, double t_end, doub
     else if (!s->n_history)
         running_means(s);
     if (!isfinite(s->y[0] + s->y[1] + s->y[2] + s->y[3])) {
-        char text[512], t[40], v[4][40];
+        char text[512], t[FW_PY_DOUBLE_SIZE], v[4][FW_PY_DOUBLE_SIZE];
         int i;
-        py_format_g(s->time, 6, t, sizeof t);
+        fw_py_format_g(s->time, 6, t, sizeof t);
         for (i = 0; i < 4; i++)
-            py_repr(s->y[i], v[i], sizeof v[i]);
+            fw_py_repr_double(s->y[i], v[i], sizeof v[i]);
         snprintf(text, sizeof text,
                  "the state became non-finite at t = %s s (u, w, q, chi = [%s, %s, %s, %s])", t,
                  v[0], v[1], v[2], v[3]);
@@ -770,10 +692,10 @@ int fw_plant_loads(FwPlant *s, const FwPlantModel *m, double out[4], const FwLog
     for (i = 0; i < 4; i++)
         out[i] = s->loads[i];
     if (!s->clamp_warned && !(s->J_low <= out[3] && out[3] <= s->J_high)) {
-        char text[512], j[40], lo[40], hi[40];
-        py_format_g(out[3], 3, j, sizeof j);
-        py_format_g(s->J_low, 6, lo, sizeof lo);
-        py_format_g(s->J_high, 6, hi, sizeof hi);
+        char text[512], j[FW_PY_DOUBLE_SIZE], lo[FW_PY_DOUBLE_SIZE], hi[FW_PY_DOUBLE_SIZE];
+        fw_py_format_g(out[3], 3, j, sizeof j);
+        fw_py_format_g(s->J_low, 6, lo, sizeof lo);
+        fw_py_format_g(s->J_high, 6, hi, sizeof hi);
         snprintf(text, sizeof text,
                  "advance ratio J = %s outside the coefficient table's range [%s, %s]: "
                  "coefficients clamped", j, lo, hi);
