@@ -19,4 +19,7 @@ static inline int fw_resolve(const Model *model, const char *const names[], size
 
 #define FW_COUNT(array) (sizeof(array) / sizeof((array)[0]))
 
+/* The controllers' laws (model_controller.c); fwmav_data.c names one as fw_data_law */
+enum { FW_LAW_SCHEDULED, FW_LAW_TRIM, FW_LAW_SAMPLED };
+
 #endif

@@ -11,7 +11,6 @@
 #include "glue.h"
 #include "laws.h"
 
-enum { FW_LAW_SCHEDULED, FW_LAW_TRIM, FW_LAW_SAMPLED }; /* fw_data_law */
 extern const int fw_data_law;
 extern const int fw_data_schedule_n, fw_data_schedule_row_size;
 extern const double fw_data_schedule_speeds[], fw_data_schedule_rows[];
