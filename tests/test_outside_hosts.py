@@ -176,6 +176,16 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
     vx_error = np.abs(out["plant::vx_mean"] - out["reference::vx_ref"])[settled].max()
     vz_error = np.abs(out["plant::vz_mean"])[settled].max()
     chi_error = np.degrees(np.abs(out["plant::chi_mean"] - out["controller::chi_ref"]))[settled].max()
+    print(f"\ntracking, ecos, linux64, {kind} FMUs, FMI {fmi_version}.0: max |vx - vx_ref| = "
+          f"{vx_error:.6g} m/s, max |vz| = {vz_error:.6g} m/s, max |chi - chi_ref| = "
+          f"{chi_error:.6g} deg (6 printed decimals)")
+    col, late = reference.column, reference.time >= 1.0
+    ours = (np.abs(col("plant.vx_mean") - col("reference.vx_ref"))[late].max(),
+            np.abs(col("plant.vz_mean"))[late].max(),
+            np.degrees(np.abs(col("plant.chi_mean") - col("controller.chi_ref")))[late].max())
+    print(f"tracking, our master (Jacobi), linux64, {kind} FMUs, FMI {fmi_version}.0: max |vx - "
+          f"vx_ref| = {ours[0]:.6g} m/s, max |vz| = {ours[1]:.6g} m/s, max |chi - chi_ref| = "
+          f"{ours[2]:.6g} deg")
     assert vx_error < 0.06 and vz_error < 0.04 and chi_error < 2.0, (vx_error, vz_error, chi_error)
     assert abs(out["plant::vx_mean"][-1]) < 0.01
     # the wings flapped the whole flight: about 18 s x 24 Hz x 2 pi of phase

@@ -161,6 +161,21 @@ def _report(title, header, rows, reference, rtol):
     return rel[1:].max()
 
 
+def _print_tracking(label, header, rows):
+    """The tracking metrics of a speed_profile flight (as fwmav_cosim.metrics words them:
+    wingbeat means, t >= 1 s), printed for the record; returns them."""
+    col = {name: rows[:, header.index(name)] for name in
+           ("time", "plant.vx_mean", "plant.vz_mean", "plant.chi_mean", "reference.vx_ref",
+            "controller.chi_ref")}
+    settled = col["time"] >= 1.0
+    vx = np.abs(col["plant.vx_mean"] - col["reference.vx_ref"])[settled].max()
+    vz = np.abs(col["plant.vz_mean"])[settled].max()
+    chi = np.degrees(np.abs(col["plant.chi_mean"] - col["controller.chi_ref"]))[settled].max()
+    print(f"\ntracking, {label}: max |vx - vx_ref| = {vx:.6g} m/s, max |vz| = {vz:.6g} m/s, "
+          f"max |chi - chi_ref| = {chi:.6g} deg")
+    return vx, vz, chi
+
+
 # ---- 1. Linux, no Python at all -------------------------------------------------------------
 
 def _realpath(path):
@@ -412,6 +427,9 @@ def test_portable_fmus_fly_with_no_python_on_the_machine_as_the_python_fmus(
           f"the namespace run took {elapsed:.2f} s")
     _report(f"FMI {version}.0 portable (no Python) vs Python FMUs", header, inside, python_rows,
             RTOL)
+    ours = _print_tracking(f"C host, linux64, portable, no Python, FMI {version}.0", header, inside)
+    theirs = _print_tracking(f"C host, linux64, Python FMUs, FMI {version}.0", header, python_rows)
+    np.testing.assert_allclose(ours, theirs, rtol=1e-9)
     # it flew: the wing phase advanced about T x 24 Hz x 2 pi, and vx_mean followed vx_ref
     psi = inside[:, header.index("plant.psi")]
     assert 0.9 * FLIGHT[version] * 24 * 2 * np.pi < psi[-1] < 1.2 * FLIGHT[version] * 24 * 2 * np.pi
@@ -509,6 +527,10 @@ def test_windows_binaries_under_wine_fly_as_the_linux_ones(version, windows_host
                     header, rows, linux_rows, RTOL)
     assert rows[-1, 0] == FLIGHT[version] and len(rows) == round(FLIGHT[version] / 1e-3) + 1
     print(f"max relative difference Windows vs Linux: {worst:.3g}")
+    np.testing.assert_allclose(
+        _print_tracking(f"C host, win64 (wine), portable, FMI {version}.0", header, rows),
+        _print_tracking(f"C host, linux64, portable, FMI {version}.0", header, linux_rows),
+        rtol=1e-9)
 
 
 # ---- 3. compiled from sources/ ----------------------------------------------------------------
