@@ -190,7 +190,8 @@ def test_a_host_that_started_a_private_libpython_runs_the_fmu(host, fmus):
     the layer cannot see Python's symbols, but the interpreter is running."""
     plant = fmus[PLANT]
     if not (plant.config("libpython") and plant.config("executable")):
-        pytest.skip("the FMU's resources/fwmav_python.cfg names no libpython and executable")
+        pytest.skip("the FMU's resources/fwmav_python.cfg names no libpython and executable "
+                    "(a portable FMU starts no Python)")
     outcome = run([host, "private-python", *plant.spec()])
     assert outcome.code == 0 and "host: done" in outcome.stdout, outcome.tail()
 
