@@ -89,8 +89,9 @@ PORTABLE_FOLDER = "portable"
 FMU_KINDS = ("auto", "portable", "python")
 """Which form of a shipped FMU a scenario flies (``--fmu-kind``, docs/portable.md): ``auto``
 its portable build (``DIR/portable/X.fmu`` beside ``DIR/X.fmu``, what ``fwmav-cosim build``
-writes) where there is one, else the FMU as found; ``portable`` that build, or an error;
-``python`` the FMU as found."""
+writes) where there is one of that very FMU, else the FMU as found; ``portable`` that build,
+or an error; ``python`` the Python FMU (a portable build found is swapped back for the Python
+FMU it was made from)."""
 """Where the FMI 3.0 build of an FMU lies, beside its FMI 2.0 build (``fwmav-cosim build``)."""
 STEPPINGS = ("fixed", "events")
 
@@ -867,30 +868,87 @@ def _read_toml(path):
         raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
 
 
-def fmus_of_kind(check, fmus, kind, given=()):
+def _md_root(path):
+    """The root element of an FMU file's modelDescription.xml, or None if unreadable."""
+    import zipfile
+    from xml.etree import ElementTree as ET
+    try:
+        with zipfile.ZipFile(path) as z:
+            return ET.fromstring(z.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return None
+
+
+def _token(root):
+    """An FMI 2.0 guid or FMI 3.0 instantiationToken."""
+    return None if root is None else root.get("guid") or root.get("instantiationToken")
+
+
+def portable_of(root):
+    """The guid (instantiation token) of the Python FMU a portable FMU was made from, as its
+    modelDescription's ``PortableOf`` annotation says (docs/portable.md); None for any other
+    FMU. That is how a portable build is known to be of the Python FMU beside it, not a
+    leftover of another build."""
+    if root is None:
+        return None
+    found = next(root.iter("PortableOf"), None)
+    return found.get("of") if found is not None else None
+
+
+def _portable_beside(path):
+    """Where ``fwmav-cosim build`` writes the portable build of the FMU at ``path``."""
+    folder = path.parent
+    return (folder.parent / PORTABLE_FOLDER / FMI3_FOLDER if folder.name == FMI3_FOLDER
+            else folder / PORTABLE_FOLDER) / path.name
+
+
+def _python_beside(path):
+    """The Python FMU a portable build at ``path`` (DIR/portable[/fmi3]/X.fmu) was made from."""
+    folder = path.parent
+    if folder.name == FMI3_FOLDER and folder.parent.name == PORTABLE_FOLDER:
+        return folder.parent.parent / FMI3_FOLDER / path.name
+    return folder.parent / path.name
+
+
+def fmus_of_kind(check, fmus, kind, given=(), notes=None):
     """The FMU files of ``kind`` (:data:`FMU_KINDS`); a file named with ``--fmu`` (``given``)
-    is taken as it is."""
+    is taken as it is. Which FMU is a portable build, and of which Python FMU, is read from
+    the modelDescriptions (:func:`portable_of`), not from folder names; a portable build that
+    is not of the Python FMU beside it (a leftover of another build) is not flown: ``auto``
+    flies the Python FMU and says so in ``notes``, ``portable`` fails."""
     if kind not in FMU_KINDS:
         check.fail(f"fmu_kind = {kind!r}: must be one of {', '.join(map(repr, FMU_KINDS))}")
-    if kind == "python":
-        return fmus
     out = {}
     for role, spec in fmus.items():
-        folder = spec.path.parent
-        if role in given or PORTABLE_FOLDER in (folder.name, folder.parent.name):
-            out[role] = spec
+        out[role] = spec
+        if role in given:
             continue
-        other = (folder.parent / PORTABLE_FOLDER / FMI3_FOLDER if folder.name == FMI3_FOLDER
-                 else folder / PORTABLE_FOLDER) / spec.path.name
-        if other.is_file():
+        root = _md_root(spec.path)
+        made_of = portable_of(root)
+        if made_of is not None:                 # a portable FMU was found
+            if kind != "python":
+                continue
+            python = _python_beside(spec.path)
+            if _token(_md_root(python)) != made_of:
+                check.fail(f"fmus.{role}: fmu_kind = 'python', but {spec.path} is a portable FMU "
+                           f"and its Python FMU is not beside it (looked at {python}); "
+                           f"{BUILD_HINT}")
+            out[role] = dataclasses.replace(spec, path=python.resolve())
+            continue
+        if kind == "python":
+            continue
+        other = _portable_beside(spec.path)
+        if other.is_file() and portable_of(_md_root(other)) == _token(root):
             out[role] = dataclasses.replace(spec, path=other.resolve())
-        elif kind == "portable":
-            check.fail(f"fmus.{role}: fmu_kind = 'portable', but there is no portable build of "
-                       f"{spec.path} (looked at {other}); the shipped models have one ({BUILD_HINT}"
-                       "); a Python FMU of your own has none: name it with --fmu ROLE=PATH, or "
-                       "use --fmu-kind auto")
-        else:
-            out[role] = spec
+            continue
+        why = (f"{other} is the portable build of another build of it (rebuild)" if other.is_file()
+               else f"there is no portable build of it (looked at {other})")
+        if kind == "portable":
+            check.fail(f"fmus.{role}: fmu_kind = 'portable', but {why}; the shipped models have "
+                       f"one ({BUILD_HINT}); a Python FMU of your own has none: name it with "
+                       "--fmu ROLE=PATH, or use --fmu-kind auto")
+        if other.is_file() and notes is not None:
+            notes.append(f"fmus.{role}: {spec.path} flies as it is: {why}")
     return out
 
 
@@ -936,9 +994,10 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None, fmu_kind="auto"
     fmu_paths = _fmu_paths(check, fmu)
     used = {}
     fmus = _read_fmus(check, doc, path.parent, fmu_dir, fmu_paths, used)
-    fmus = fmus_of_kind(check, fmus, fmu_kind, fmu_paths)
     fmus = fmus_of_version(check, fmus, settings["fmi_version"], fmu_paths)
-    command_line = {}
+    kind_notes = []
+    fmus = fmus_of_kind(check, fmus, fmu_kind, fmu_paths, kind_notes)
+    command_line = {"notes": kind_notes} if kind_notes else {}
     if fmu_paths:
         command_line["fmu"] = {r: str(fmus[r].path) for r in fmu_paths}
     if set_values:
@@ -946,7 +1005,7 @@ def load_scenario(path, fmu_dir=None, fmu=None, set_values=None, fmu_kind="auto"
     unused = [how for how, _ in fmu_search_path(path.parent, fmu_dir)
               if how.startswith("--fmu-dir") and how not in used]
     if unused:
-        command_line["notes"] = [
+        command_line["notes"] = command_line.get("notes", []) + [
             f"{how}: none of the scenario's FMU files "
             f"({', '.join(sorted({s.path.name for s in fmus.values()}))}) is in it, so it "
             "changes nothing (FMUs are found by file name); name one role's FMU with "

@@ -125,17 +125,29 @@ def run_fmus(args):
                                  fmi_version=version)
         for path in written:
             print(f"fmus: wrote {path}")
-        if not args.no_portable:
+        if args.no_portable:
+            _remove_portable(portable_dest)
+        else:
             for path in _portable_fmus(args, written, portable_dest):
                 print(f"fmus: wrote {path}")
+
+
+def _remove_portable(dest):
+    """--no-portable: the portable FMUs of an earlier build go (they are of other Python FMUs;
+    the orchestrator would not fly them, docs/portable.md, but nobody should wonder)."""
+    for name in FMU_NAMES:
+        (dest / f"{name}.fmu").unlink(missing_ok=True)
 
 
 def _portable_fmus(args, python_fmus, dest):
     """The portable FMUs (no Python on the target; linux64 and win64 binaries and their C
     sources) of the Python FMUs just written: DEST/portable, DEST/portable/fmi3."""
-    from fwmav_fmu.slaves.native.portable import PortableError, build_portable_fmus
+    from fwmav_fmu.slaves.native.portable import (PortableError, available_platforms,
+                                                  build_portable_fmus)
     try:
-        return build_portable_fmus(python_fmus, dest)
+        if not hasattr(args, "portable_platforms"):     # once a build (one warning)
+            args.portable_platforms = available_platforms()
+        return build_portable_fmus(python_fmus, dest, args.portable_platforms)
     except PortableError as exc:
         sys.exit(f"{args.prog} fmus: {exc}\n(--no-portable builds the Python FMUs only)")
 
@@ -230,6 +242,8 @@ def build_stamp(args) -> str:
     for path in (args.vehicle, args.coefficients):
         if path is not None and Path(path).exists():
             digest.update(Path(path).read_bytes())
+    from fwmav_fmu.slaves.native.portable import compilers_missing
+    # the compilers at hand too: once mingw-w64 is installed, FMUs built without win64 are stale
     digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes,
-                        args.no_floquet, args.no_portable)).encode())
+                        args.no_floquet, args.no_portable, compilers_missing())).encode())
     return digest.hexdigest()

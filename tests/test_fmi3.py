@@ -273,12 +273,17 @@ def test_instantiation_checks_the_token_the_interface_and_the_version(folder3):
                                                 True, None, log)
     assert "Co-Simulation only" in logged[-1]
     lib.fmi3InstantiateCoSimulation.restype = c_void_p
-    assert not lib.fmi3InstantiateCoSimulation(b"cs", md.guid.encode(), None, False, True,
+    instance = lib.fmi3InstantiateCoSimulation(b"cs", md.guid.encode(), None, False, True,
                                                False, False, None, 0, None, log, None)
-    assert "resourcePath is NULL" in logged[-1]
-    if folder3 != FMU3:                 # the portable binary has its version's API only
-        assert not hasattr(lib, "fmi2Instantiate")
+    if folder3 != FMU3:
+        # a portable FMU reads no file (docs/portable.md): any resourcePath, NULL too
+        assert instance, logged
+        lib.fmi3FreeInstance.argtypes = [c_void_p]
+        lib.fmi3FreeInstance(instance)
+        assert not hasattr(lib, "fmi2Instantiate")      # its version's API only
         return
+    assert not instance
+    assert "resourcePath is NULL" in logged[-1]
     # the FMI 2.0 entry points of the same binary refuse an FMI 3.0 FMU
     lib.fmi2Instantiate.restype = c_void_p
     assert not lib.fmi2Instantiate(b"v2", 1, md.guid.encode(), b"file://" + resources, None,

@@ -85,6 +85,8 @@ def _without_changes(root):
     cosim.attrib.pop("needsExecutionTool", None)
     for files in cosim.findall("SourceFiles"):
         cosim.remove(files)
+    for annotations in root.findall("VendorAnnotations") + root.findall("Annotations"):
+        root.remove(annotations)                      # the PortableOf annotation (portable.py)
     return root
 
 
@@ -127,6 +129,10 @@ def test_model_description_is_the_python_fmus_but_for_what_portable_changes(vers
     source_lists = portable.find("CoSimulation").findall("SourceFiles")
     assert len(source_lists) == (0 if version == 3 else 1)   # FMI 3.0: buildDescription.xml
     assert python.find("CoSimulation").findall("SourceFiles") == []
+    # which Python FMU it was made from (the orchestrator flies it only beside that one)
+    [made_of] = list(portable.iter("PortableOf"))
+    assert made_of.get("of") == python.get(token)
+    assert not list(python.iter("PortableOf"))
     # the rest, piece by piece for a readable failure, then as a whole
     python, portable = _without_changes(python), _without_changes(portable)
     assert portable.attrib == python.attrib
@@ -995,6 +1001,33 @@ def test_fmu_state_round_trips_also_across_reset(version, model):
     assert np.array_equal(fly(s, 0, 40), first)
     assert s.free_state(state) == OK and state.value is None
     s.close()                                               # frees before_init itself
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_state_of_another_instance_is_refused_and_stays_its_owners(kind, version):
+    """Set or free an FMU state through an instance that did not make it: fmi2Error /
+    fmi3Error with one line, nothing touched (a free through the wrong instance used to leave
+    the owner's list pointing at freed memory); the owner still sets and frees it."""
+    a, b = (Session(kind, version, "SpeedReference") for _ in range(2))
+    for s in (a, b):
+        s.init()
+    state = a.get_state()
+    name = "FMUState" if version == 3 else "FMUstate"
+    assert b.set_state(state) == ERROR
+    assert b.last == [f"fmi{version}Set{name}: not an FMU state of this instance (one its "
+                      f"fmi{version}Get{name} made and fmi{version}Free{name} has not freed; a "
+                      "state of another instance is refused)"]
+    assert b.free_state(state) == ERROR and state.value is not None
+    assert "not an FMU state of this instance" in b.last[0]
+    assert b.get_state(into=None) is not None                 # b's own states still work
+    with pytest.raises(AssertionError):
+        b.get_state(into=state)                               # overwriting a's: refused
+    assert a.set_state(state) == OK, a.last
+    assert a.free_state(state) == OK and state.value is None
+    assert a.set_state(state) == ERROR                        # NULL now
+    for s in (a, b):
+        s.close()
 
 
 @pytest.mark.parametrize("version,model", CASES, ids=CASE_IDS)

@@ -202,3 +202,9 @@ char *fw_resources_path(const char *location, char *why, size_t nwhy)
     return out;
 }
 
+char *fw_no_resources(char *why, size_t nwhy)
+{
+    char *none = calloc(1, 1);
+    if (!none) snprintf(why, nwhy, "out of memory");
+    return none;
+}

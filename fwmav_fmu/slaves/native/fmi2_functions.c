@@ -63,11 +63,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                   "this FMU supports Co-Simulation only", (int)fmuType);
         return NULL;
     }
-    if (!fmuResourceLocation) {
+    if (!fmuResourceLocation && fw_needs_resources()) {
         fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation is NULL");
         return NULL;
     }
-    char *resources = fw_resources_path(fmuResourceLocation, why, sizeof why);
+    char *resources = fw_needs_resources() ? fw_resources_path(fmuResourceLocation, why, sizeof why)
+                                           : fw_no_resources(why, sizeof why);
     if (!resources) {
         fw_log_to(logger, env, name, fmi2Error, "fmi2Instantiate: %s", why);
         return NULL;
@@ -248,6 +249,11 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
         fw_log(inst, fmi2Error, "fmi2GetFMUstate: FMUstate is NULL");
         return fmi2Error;
     }
+    if (*FMUstate && !fw_state_is_mine(inst, *FMUstate)) {
+        fw_log(inst, fmi2Error, "fmi2GetFMUstate: *FMUstate is not an FMU state of this instance "
+               "(one its fmi2GetFMUstate made and fmi2FreeFMUstate has not freed): pass NULL for a new one");
+        return fmi2Error;
+    }
     return (fmi2Status)fw_get_state(inst, FMUstate);
 }
 
@@ -258,6 +264,12 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
         fw_log(inst, fmi2Error, "fmi2SetFMUstate: FMUstate is NULL");
         return fmi2Error;
     }
+    if (!fw_state_is_mine(inst, FMUstate)) {
+        fw_log(inst, fmi2Error, "fmi2SetFMUstate: not an FMU state of this instance (one its "
+               "fmi2GetFMUstate made and fmi2FreeFMUstate has not freed; a state of another instance "
+               "is refused)");
+        return fmi2Error;
+    }
     return (fmi2Status)fw_set_state(inst, FMUstate);
 }
 
@@ -265,6 +277,11 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
     INSTANCE(c, MASK_fmi2FMUstate, "fmi2FreeFMUstate")
     if (FMUstate && *FMUstate) {
+        if (!fw_state_is_mine(inst, *FMUstate)) {
+            fw_log(inst, fmi2Error, "fmi2FreeFMUstate: not an FMU state of this instance (free "
+                   "it through the instance that made it); nothing freed");
+            return fmi2Error;
+        }
         fw_free_state(inst, *FMUstate);
         *FMUstate = NULL;
     }

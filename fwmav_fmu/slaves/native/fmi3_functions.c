@@ -90,12 +90,13 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                    fname, nRequiredIntermediateVariables);
         return NULL;
     }
-    if (!resourcePath) {
+    if (!resourcePath && fw_needs_resources()) {
         fw_log3_to(options.logger, env, name, fmi3Error, "%s: resourcePath is NULL (the FMU "
                    "needs its resources folder)", fname);
         return NULL;
     }
-    char *resources = fw_resources_path(resourcePath, why, sizeof why);
+    char *resources = fw_needs_resources() ? fw_resources_path(resourcePath, why, sizeof why)
+                                           : fw_no_resources(why, sizeof why);
     if (!resources) {
         fw_log3_to(options.logger, env, name, fmi3Error, "%s: %s", fname, why);
         return NULL;
@@ -472,6 +473,11 @@ fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
         fw_log(inst, fmi3Error, "fmi3GetFMUState: FMUState is NULL");
         return fmi3Error;
     }
+    if (*FMUState && !fw_state_is_mine(inst, *FMUState)) {
+        fw_log(inst, fmi3Error, "fmi3GetFMUState: *FMUState is not an FMU state of this instance "
+               "(one its fmi3GetFMUState made and fmi3FreeFMUState has not freed): pass NULL for a new one");
+        return fmi3Error;
+    }
     return (fmi3Status)fw_get_state(inst, FMUState);
 }
 
@@ -482,6 +488,12 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
         fw_log(inst, fmi3Error, "fmi3SetFMUState: FMUState is NULL");
         return fmi3Error;
     }
+    if (!fw_state_is_mine(inst, FMUState)) {
+        fw_log(inst, fmi3Error, "fmi3SetFMUState: not an FMU state of this instance (one its "
+               "fmi3GetFMUState made and fmi3FreeFMUState has not freed; a state of another instance "
+               "is refused)");
+        return fmi3Error;
+    }
     return (fmi3Status)fw_set_state(inst, FMUState);
 }
 
@@ -489,6 +501,11 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
     INSTANCE(instance, MASK_fmi3FMUState, "fmi3FreeFMUState")
     if (FMUState && *FMUState) {
+        if (!fw_state_is_mine(inst, *FMUState)) {
+            fw_log(inst, fmi3Error, "fmi3FreeFMUState: not an FMU state of this instance (free "
+                   "it through the instance that made it); nothing freed");
+            return fmi3Error;
+        }
         fw_free_state(inst, *FMUState);
         *FMUState = NULL;
     }

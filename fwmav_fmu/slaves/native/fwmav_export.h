@@ -234,6 +234,10 @@ int fw_set_strings(Instance *inst, const unsigned vr[], size_t n, const char *co
 int fw_get_state(Instance *inst, void **state);
 int fw_set_state(Instance *inst, void *state);
 void fw_free_state(Instance *inst, void *state);
+/* 1 if `state` is one of the instance's live FMU states (made by its get and not freed):
+ * pointers are compared, never followed, so a state of another instance or a freed one is
+ * refused before it is touched. */
+int fw_state_is_mine(const Instance *inst, const void *state);
 
 /* ---- the argument checks of both API files (checks.c); each logs why and returns 1 ------ */
 
@@ -249,5 +253,11 @@ int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[], size
                     const double values[], const int ints[]);
 /* A resource location (file URI or absolute path) -> a malloc'ed folder, or NULL and why. */
 char *fw_resources_path(const char *location, char *why, size_t nwhy);
+/* What an instance core that reads no file takes instead: an empty malloc'ed folder name. */
+char *fw_no_resources(char *why, size_t nwhy);
+/* 1 if the instance core reads the FMU's resources (the Python bridge: instance.c), 0 if
+ * not (the C models: cmodel/c_instance.c), so that a host may pass any resource location,
+ * or NULL, to a portable FMU. */
+int fw_needs_resources(void);
 
 #endif

@@ -882,6 +882,15 @@ int fw_set_state(Instance *inst, void *state)
     return status;
 }
 
+int fw_needs_resources(void) { return 1; } /* the bridge and the slave live there */
+
+int fw_state_is_mine(const Instance *inst, const void *state)
+{
+    for (const SavedState *saved = inst->states; saved; saved = saved->next)
+        if (saved == state) return 1;
+    return 0;
+}
+
 void fw_free_state(Instance *inst, void *state)
 {
     SavedState *saved = state;

@@ -261,21 +261,24 @@ class ObjectCache:
     def object(self, platform: str, source: Path) -> Path:
         key = (platform, source)
         with self._lock:
-            event = self._objects.get(key)
-            owner = event is None
+            entry = self._objects.get(key)
+            owner = entry is None
             if owner:
-                event = self._objects[key] = threading.Event()
-        target = self.folder / platform / (source.stem + ".o")
+                entry = self._objects[key] = [threading.Event(), None]   # done, its error
+        event, target = entry[0], self.folder / platform / (source.stem + ".o")
         if owner:
             target.parent.mkdir(parents=True, exist_ok=True)
             try:
                 _run(compile_command(platform, [source], CMODEL, target, link=False),
                      f"compiling {source.name} for {platform}")
+            except PortableError as exc:
+                entry[1] = exc
+                raise
             finally:
                 event.set()
         event.wait()
-        if not target.exists():
-            raise PortableError(f"compiling {source.name} for {platform} failed (see above)")
+        if entry[1] is not None:
+            raise entry[1]          # the compiler's own message, for every FMU that needs it
         return target
 
 
@@ -302,6 +305,28 @@ def _source_list_fmi2(root, names):
     files = ET.SubElement(cosim, "SourceFiles")
     for name in names:
         ET.SubElement(files, "File", name=name)
+
+
+ANNOTATION_TOOL = "fwmav-cosim"
+
+
+def _annotate_portable_of(root, version, python_token):
+    """Say in the modelDescription which Python FMU this portable one was made from
+    (``<PortableOf of="its guid"/>``, an FMI 2.0 VendorAnnotation or FMI 3.0 Annotation,
+    which other tools ignore): the orchestrator then flies a portable build only beside the
+    very Python FMU it was made from, never a leftover of another build."""
+    if version == 3:
+        holder = root.find("Annotations")
+        if holder is None:
+            holder = ET.SubElement(root, "Annotations")     # last: after ModelStructure
+        tool = ET.SubElement(holder, "Annotation", type=ANNOTATION_TOOL)
+    else:
+        holder = root.find("VendorAnnotations")
+        if holder is None:
+            holder = ET.Element("VendorAnnotations")        # before ModelVariables
+            root.insert(list(root).index(root.find("ModelVariables")), holder)
+        tool = ET.SubElement(holder, "Tool", name=ANNOTATION_TOOL)
+    ET.SubElement(tool, "PortableOf", of=python_token)
 
 
 def build_description(identifier: str, names) -> bytes:
@@ -347,7 +372,9 @@ def make_portable(python_fmu: Path, dest: Path, platforms=tuple(PLATFORMS),
     sources = source_files(identifier, version)
     # the modelDescription of the Python FMU, with what is not true of this one changed
     token = "instantiationToken" if version == 3 else "guid"
-    root.set(token, "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, root.get(token) + "/portable")) + "}")
+    python_token = root.get(token)
+    root.set(token, str(uuid.uuid5(uuid.NAMESPACE_URL, python_token + "/portable")))
+    _annotate_portable_of(root, version, python_token)
     root.set("generationTool", GENERATION_TOOL)
     root.find("CoSimulation").set("needsExecutionTool", "false")
     names = [p.name for p in sources] + [DATA_FILE]

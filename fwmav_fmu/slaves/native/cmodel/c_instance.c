@@ -70,6 +70,8 @@ const Model *fw_model_acquire(const char *resources, char *why, size_t nwhy)
 
 void fw_model_release(void) {}
 
+int fw_needs_resources(void) { return 0; } /* the model's data is compiled in */
+
 /* ---- logging ------------------------------------------------------------------------------- */
 
 static void emit_inst(Instance *inst, int status, const char *text)
@@ -529,6 +531,13 @@ int fw_set_state(Instance *inst, void *state)
     s->time = inst->time = saved->time;
     inst->state = saved->state;
     return OK;
+}
+
+int fw_state_is_mine(const Instance *inst, const void *state)
+{
+    for (const SavedState *saved = inst->states; saved; saved = saved->next)
+        if (saved == state) return 1;
+    return 0;
 }
 
 void fw_free_state(Instance *inst, void *state)
