@@ -122,7 +122,7 @@ def build_parser():
                         help="print the installed fwmav-cosim's version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package,
-                _add_export, _add_cross, _add_list, _add_plot, _add_build):
+                _add_export, _add_cross, _add_list, _add_info, _add_plot, _add_build):
         add(sub)
     return parser
 
@@ -438,6 +438,20 @@ def _add_list(sub):
     lst = sub.add_parser("list", help="list the shipped scenarios",
                          description=f"List the scenarios in {SCENARIO_DIR}.")
     lst.set_defaults(func=_cmd_list)
+
+
+def _add_info(sub):
+    info = sub.add_parser(
+        "info", help="what an FMU holds: version, platforms, flags, needs, every variable",
+        description="Print what an FMU holds (any FMU, FMI 2.0 or 3.0): its FMI version and "
+                    "interfaces with their capability flags, the platforms it has binaries "
+                    "for (and C sources), what it needs where it runs (a Python FMU: the "
+                    "packages of its resources/requirements.txt; a portable one: nothing "
+                    "but the C runtime), and every variable with causality, variability, "
+                    "type, unit, start, min, max and description.")
+    info.add_argument("fmu", type=Path, help="an .fmu file")
+    info.add_argument("--json", action="store_true", help="the same as JSON on stdout")
+    info.set_defaults(func=_cmd_info)
 
 
 def _add_plot(sub):
@@ -790,6 +804,14 @@ def _cmd_list(args):
     return EXIT_OK
 
 
+def _cmd_info(args):
+    import json
+    from .info import describe_fmu, format_info
+    info = describe_fmu(args.fmu)          # OrchestratorError: exit 2 with the message
+    print(json.dumps(info, indent=1) if args.json else format_info(info))
+    return EXIT_OK
+
+
 def _cmd_plot(args):
     from .plot import plot_results
     out = plot_results(args.results, args.variables, args.out)
@@ -840,6 +862,11 @@ def entry():
     otherwise: the FMUs were freed by the run, and exit handlers and module teardown run.
     """
     import gc
-    code = main()
+    import os
+    try:
+        code = main()
+    except BrokenPipeError:     # the reader closed stdout (`... | head`): nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = EXIT_OK
     gc.freeze()
     sys.exit(code)
