@@ -794,13 +794,15 @@ def _cmd_cross_check(args):
 
 def _cmd_list(args):
     import tomllib
-    for name in list_scenarios():
+    names = list_scenarios()
+    width = max(map(len, names), default=0)
+    for name in names:
         try:
             with open(SCENARIO_DIR / f"{name}.toml", "rb") as fh:
                 desc = tomllib.load(fh).get("description", "")
         except Exception as exc:
             desc = f"(unreadable: {exc})"
-        print(f"{name:18s} {desc}")
+        print(f"{name:{width}s}  {desc}")
     return EXIT_OK
 
 

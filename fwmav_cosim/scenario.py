@@ -718,10 +718,11 @@ def _read_fmus(check, doc, base, fmu_dir, fmu_paths, used):
             for role, spec in fmus_doc.items()}
 
 
-def parse_assignment(check, text, option, separator="="):
-    """``"NAME=VALUE"`` of a command-line option, split in two; fails naming the option."""
+def parse_assignment(check, text, option, separator="=", form=None):
+    """``"NAME=VALUE"`` of a command-line option, split in two; fails naming the option and
+    the form its help gives (``form``, e.g. ``ROLE=PATH``)."""
     if not isinstance(text, str) or separator not in text or not text.split(separator)[0]:
-        check.fail(f"{option} {text!r}: must be NAME{separator}VALUE")
+        check.fail(f"{option} {text!r}: must be {form or f'NAME{separator}VALUE'}")
     name, value = text.split(separator, 1)
     return name.strip(), value.strip()
 
@@ -740,7 +741,11 @@ def _apply_set(check, fmus, assignments):
     of a ``perturb`` of the same variable)."""
     values = {}
     for text in assignments:
-        ref, raw = parse_assignment(check, text, "--set")
+        ref, raw = parse_assignment(check, text, "--set", form="ROLE.VARIABLE=VALUE")
+        if isinstance(ref, str) and "." not in ref:
+            example = f"{'plant' if 'plant' in fmus else next(iter(fmus))}.{ref}"
+            check.fail(f"--set {text!r}: name the role too, as ROLE.VARIABLE=VALUE, e.g. "
+                       f"--set {example}={raw} (roles: {', '.join(fmus)})")
         role, var = check.reference(ref, f"--set {text!r}: the name")
         check.role(role, fmus, "--set", text)
         value = parse_value(raw)
@@ -1065,7 +1070,7 @@ def _fmu_paths(check, fmu):
         return {}
     if isinstance(fmu, dict):
         return dict(fmu)
-    return dict(parse_assignment(check, text, "--fmu") for text in fmu)
+    return dict(parse_assignment(check, text, "--fmu", form="ROLE=PATH") for text in fmu)
 
 
 OVERRIDABLE = ("algorithm", "stepping", "step", "stop_time", "event_margin", "event_slack",

@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["add_arguments", "build", "run_design", "run_sampled_design", "run_fmus", "build_stamp", "FMU_NAMES",
+           "margins_text",
            "parse_speeds", "parse_floats"]
 
 
@@ -105,11 +106,19 @@ def run_sampled_design(design, args) -> list:
           f"{content['design_seconds']:.2f} s" + ("" if args.no_floquet else " (analysis included)")
           + f"; wrote {path}")
     for entry in content["points"] if not args.no_floquet else ():
-        sd = entry["sampled_data"]
-        print(f"design: U = {entry['speed']:4.2f} m/s  sampled-data LQR: r = {sd['spectral_radius']:.5f}, "
-              f"gain margin {sd['gain_margin']} (lower {sd['gain_margin_lower']}), "
-              f"delay margin {sd['delay_margin_s']} s")
+        print(f"design: U = {entry['speed']:4.2f} m/s  sampled-data LQR: "
+              + margins_text(entry["sampled_data"]))
     return [] if args.no_floquet else [plot_margin_comparison(design, content, args.out)]
+
+
+def margins_text(sd):
+    """A ``sampled_data`` entry's spectral radius and margins, rounded as the other design
+    lines are (gain margins to 3 decimals, the delay margin in ms to 2)."""
+    def number(value, spec, scale=1.0, unit=""):
+        return "none" if value is None else f"{scale * value:{spec}}{unit}"
+    return (f"r = {sd['spectral_radius']:.5f}, gain margin {number(sd.get('gain_margin'), '.3f')} "
+            f"(lower {number(sd.get('gain_margin_lower'), '.3f')}), delay margin "
+            f"{number(sd.get('delay_margin_s'), '.2f', 1e3, ' ms')}")
 
 
 def run_fmus(args):

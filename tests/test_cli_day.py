@@ -88,7 +88,10 @@ def test_montecarlo_takes_fmu_and_set_and_says_so(toy_fmus, tmp_path, capsys):
     (["--set", "plant.u_strat=1"], "--set plant.u_strat = 1: unknown variable 'plant.u_strat'"),
     (["--set", "plant.u_start=abc"], "--set plant.u_start = 'abc': 'plant.u_start' is declared Real"),
     (["--set", "plnt.u_start=1"], "unknown role 'plnt' (did you mean 'plant'?)"),
-    (["--set", "plant.u_start"], "--set 'plant.u_start': must be NAME=VALUE"),
+    (["--set", "plant.u_start"], "--set 'plant.u_start': must be ROLE.VARIABLE=VALUE"),
+    (["--set", "u_start=1e-3"], "--set 'u_start=1e-3': name the role too, as ROLE.VARIABLE=VALUE, "
+                                "e.g. --set plant.u_start=1e-3 (roles: "),
+    (["--fmu", "controller"], "--fmu 'controller': must be ROLE=PATH"),
 ])
 def test_fmu_and_set_are_checked_like_the_file(toy_fmus, tmp_path, capsys, option, expected):
     path = _toy(tmp_path, toy_fmus, stop_time=0.2, step=1e-2)
@@ -334,6 +337,15 @@ def test_editable_install_takes_the_quiet_path():
     assert set(setuptools["packages"]["find"]["include"]) == {"fwmav_fmu*", "fwmav_cosim*"}
 
 
+def test_list_aligns_every_description(capsys):
+    from fwmav_cosim.scenario import list_scenarios
+    assert cli.main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == list_scenarios()
+    starts = {len(line) - len(line[len(line.split()[0]):].lstrip()) for line in lines}
+    assert len(starts) == 1, starts          # every description in one column
+
+
 def test_version_is_the_distributions(capsys):
     from importlib import metadata
     with pytest.raises(SystemExit) as done:
@@ -436,3 +448,13 @@ def test_readme_quick_start_time_is_a_measured_one():
                   r"included\): ([\d.]+) to ([\d.]+) s here, ([\d.]+) to ([\d.]+) s for the "
                   r"whole command", text)
     assert m and float(m[1]) < float(m[2]) < float(m[4]) and "/usr/bin/time" in text
+
+
+def test_the_build_log_rounds_the_sampled_data_margins():
+    """Issue 23, item 8: the sampled-data LQR's margins were printed as raw floats."""
+    from fwmav_fmu.builder import margins_text
+    text = margins_text({"spectral_radius": 0.912345678, "gain_margin": 5.420763056921543,
+                         "gain_margin_lower": 0.31234567, "delay_margin_s": 0.0010956306807789013})
+    assert text == "r = 0.91235, gain margin 5.421 (lower 0.312), delay margin 1.10 ms"
+    assert "none" in margins_text({"spectral_radius": 1.2, "gain_margin": None,
+                                   "gain_margin_lower": None, "delay_margin_s": None})
