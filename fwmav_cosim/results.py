@@ -132,6 +132,8 @@ def _label_data(fig, result):
     foot of a figure, as the design figures carry it."""
     notes = getattr(result, "data_notes", [])
     if notes:
+        # below the time axis' label: the axes move up to leave it its own band
+        fig.subplots_adjust(bottom=fig.subplotpars.bottom + 0.045)
         fig.text(0.5, 0.005, "; ".join(notes), ha="center", va="bottom", fontsize=6,
                  color="C3", wrap=True)
 
