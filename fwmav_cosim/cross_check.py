@@ -409,9 +409,14 @@ def _fmi3_text(case):
             "first (the values before the event, as our master records them) and interpolates "
             "at the reference's times")
     if case.role == "plant":
-        return text + (". The plant then returns early at each half-wingbeat crossing, which "
-                       "splits its steps there: its outputs agree to about 1e-6 relative, "
-                       "within the default tolerance.")
+        return text + (". The plant then returns early at each half-wingbeat crossing, and "
+                       "fmpy interpolates its inputs linearly at those times: at a crossing f "
+                       "comes out one rounding step off the table's value, which the plant "
+                       "(it compares its inputs exactly) takes for a new input, so it "
+                       "integrates on from there: its outputs agree to about 1e-6 relative, "
+                       "within the default tolerance. A host that holds the inputs between "
+                       "the table's rows (fmusim: 2.8e-14, as measured for issue 23) "
+                       "reproduces the reference to rounding.")
     if case.role == "controller":
         return text + (". The controller then acts in Event Mode at each input step, with "
                        "the same result, exactly.")
