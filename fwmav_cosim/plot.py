@@ -2,8 +2,16 @@
 
 The header of ``results.csv`` names each column ``role.variable [unit]`` (``time [s]``
 first); each VARIABLE gets a panel against time, its unit on the axis.
+
+An event-stepped run (``summary.json`` beside the file says ``stepping = "events"`` and no
+``record_step``) has one row a half wingbeat, just past each crossing psi = k pi, so an
+instantaneous signal is sampled at two alternating wing phases, and a line through the rows
+would draw a band that is not there. Its rows are drawn as points, with the wingbeat mean
+(``<variable>_mean``) as a line where there is one; the last row (the stop time, not a
+crossing) is marked; the figure says how to record the signals within each wingbeat.
 """
 
+import json
 import re
 from pathlib import Path
 
@@ -37,6 +45,33 @@ def read_header(path):
     return columns
 
 
+EVENT_NOTE = ("event-stepped run: one row a half wingbeat (at psi = k pi, two alternating wing "
+              "phases), drawn as points; lines: the wingbeat means. For the signals within "
+              "each wingbeat: fwmav-cosim run ... --record-step 1e-3")
+
+
+def event_rows(path):
+    """True if the results file at ``path`` holds an event-stepped run's rows (its
+    summary.json says so); False if it does not or there is no summary to say."""
+    try:
+        summary = json.loads(Path(path).with_name("summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return summary.get("stepping") == "events" and not summary.get("record_step")
+
+
+def _draw(ax, t, y, names, data, var, events):
+    if not events or var.endswith("_mean"):
+        ax.plot(t, y, lw=1.0)
+        return
+    ax.plot(t[:-1], y[:-1], ".", ms=2.5, label=f"{var}: the rows")
+    ax.plot(t[-1:], y[-1:], "x", color="C3", ms=6, label="last row: the stop time, not a crossing")
+    if f"{var}_mean" in names:
+        ax.plot(t, data[:, names.index(f"{var}_mean")], "-", color="C1", lw=1.2,
+                label=f"{var}_mean (wingbeat mean)")
+    ax.legend(fontsize=6, loc="best")
+
+
 def plot_results(path, variables, out=None):
     """Plot ``variables`` of the results file ``path`` against time into ``out`` (PNG;
     default ``<path stem>_plot.png`` beside it). Returns the PNG's path."""
@@ -50,18 +85,23 @@ def plot_results(path, variables, out=None):
             raise OrchestratorError(f"{path}: no column {var!r}{hint}; columns: "
                                     f"{', '.join(names[1:])}")
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    events = event_rows(path)
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(6.4, 1.2 + 1.8 * len(variables)))
+    fig = Figure(figsize=(6.4, 1.2 + 1.8 * len(variables) + (0.3 if events else 0)))
     axes = fig.subplots(len(variables), 1, sharex=True, squeeze=False)[:, 0]
     for ax, var in zip(axes, variables):
         i = names.index(var)
-        ax.plot(data[:, 0], data[:, i], lw=1.0)
+        _draw(ax, data[:, 0], data[:, i], names, data, var, events)
         unit = columns[i][1]
         ax.set_ylabel(f"{var} [{unit}]" if unit else var, fontsize=8)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(str(path), fontsize=8)
-    fig.tight_layout()
+    if events:
+        fig.text(0.5, 0.005, EVENT_NOTE, ha="center", va="bottom", fontsize=6, wrap=True)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+    else:
+        fig.tight_layout()
     out = Path(out) if out is not None else path.with_name(f"{path.stem}_plot.png")
     fig.savefig(out, dpi=110)
     return out

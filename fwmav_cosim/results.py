@@ -33,7 +33,7 @@ def summary(result):
         scenario=sc.name, description=sc.description,
         source=str(sc.source) if sc.source else None,
         status=result.status, message=result.message,
-        algorithm=sc.algorithm, stepping=sc.stepping, step=sc.step,
+        algorithm=sc.algorithm, stepping=sc.stepping, step=sc.step, record_step=sc.record_step,
         start_time=sc.start_time, stop_time=sc.stop_time, end_time=result.end_time,
         n_steps=result.n_steps, n_samples=int(len(result.time)),
         wall_time_s=result.wall_time,

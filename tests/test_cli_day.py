@@ -236,6 +236,32 @@ def test_plot_command_uses_the_header_units(toy_fmus, tmp_path, capsys, monkeypa
     assert "did you mean 'plant.vx'" in capsys.readouterr().err
 
 
+@real_fmus
+def test_plot_of_an_event_stepped_run_draws_its_rows_as_points_and_the_means(tmp_path,
+                                                                          monkeypatch):
+    """Issue 23, item 5: an event-stepped run's rows alternate between two wing phases; the
+    quick plot draws them as points, the wingbeat mean as a line, marks the last row (the
+    stop time), and says how to record within each wingbeat. A fixed-step run: one line."""
+    from matplotlib.figure import Figure
+    drawn = []
+    original = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig", lambda fig, *a, **k: (drawn.append(
+        ([[(line.get_linestyle(), line.get_marker(), line.get_label()) for line in ax.lines]
+          for ax in fig.axes], [t.get_text() for t in fig.texts])), original(fig, *a, **k)))
+    for stepping in ("events", "fixed"):
+        out = tmp_path / stepping
+        assert main(["run", "speed_profile", "--stop-time", "1", "--stepping", stepping,
+                     "--out", str(out), "--no-plots", "--quiet"]) == 0
+        assert main(["plot", str(out / "speed_profile" / "results.csv"), "plant.chi"]) == 0
+    (events, notes), (fixed, fixed_notes) = drawn
+    styles = [(style, marker) for style, marker, _ in events[0]]
+    assert styles == [("None", "."), ("None", "x"), ("-", "None")]
+    assert "plant.chi_mean" in events[0][2][2] and "stop time" in events[0][1][2]
+    assert any("--record-step" in n for n in notes)
+    assert [(style, marker) for style, marker, _ in fixed[0]] == [("-", "None")]
+    assert not fixed_notes
+
+
 def test_run_figures_carry_the_stand_in_label_and_the_band_legend(toy_fmus, tmp_path,
                                                                   monkeypatch):
     from fwmav_cosim import results
