@@ -192,3 +192,19 @@ def test_wind_reaches_the_plant_one_step_held():
     np.testing.assert_array_equal(dst, src)          # after each exchange the input = source
     first = np.flatnonzero(src > 0)[0]
     assert run.time[first] >= 3.0 and run.time[first - 1] < 3.0
+
+
+def test_the_shipped_sensitivity_scenario_defines_its_peaks_at_zero_gust_too(tmp_path):
+    """Issue 23, item 6: the Morris grid's bottom level, gust amplitude 0, had no gust to
+    find in the recorded wind, so every peak metric was undefined there and the estimators
+    gave no indices. The scenario now states the gust's window ([disturbance]), so a zero
+    gust has peaks too: the deviations the loop has with no gust."""
+    import json
+    from fwmav_cosim.cli import main
+    out = tmp_path / "zero"
+    assert main(["run", "sensitivity_hover_gust", "--set", "wind.amplitude_x=0", "--out",
+                 str(out), "--quiet", "--no-plots"]) == 0
+    d = json.loads((out / "sensitivity_hover_gust" / "summary.json").read_text())["disturbance"]
+    assert d["timing_source"] == "scenario [disturbance] table"
+    assert (d["gust_start"], d["gust_end"]) == (1.5, 2.5)
+    assert d["peak_vx_error"] is not None and abs(d["peak_vx_error"]) < 0.01

@@ -220,8 +220,10 @@ def _metric_entry(plan, unit, rows, metric, units):
         return entry
     if missing:
         entry["note"] = (f"{missing} of {len(rows)} runs have no value (the metric is not "
-                         "defined for them, e.g. no recovery before the end, or the run "
-                         "failed): the estimators need every run of the design")
+                         "defined for them: no recovery before the end, a run that failed, or "
+                         "no gust found in the run, e.g. a zero amplitude, where a "
+                         "[disturbance] start_time defines the gust's window): the "
+                         "estimators need every run of the design")
         return entry
     y = np.asarray(values, float)
     if np.ptp(y) == 0.0:
