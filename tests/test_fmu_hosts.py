@@ -347,3 +347,33 @@ def test_two_fmus_whose_scripts_share_a_file_name_load_side_by_side(tmp_path):
         fmus.append(fmu)
     values = [simulate_fmu(str(f), stop_time=0.01, output_interval=0.01)["y"][-1] for f in fmus]
     assert values == [1.0, 2.0]
+
+
+UNLOAD_THEN_ANOTHER = """if True:
+    import sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    def slave(path, name):
+        md = read_model_description(path)
+        return FMU2Slave(guid=md.guid, unzipDirectory=extract(path), instanceName=name,
+                         modelIdentifier=md.coSimulation.modelIdentifier)
+    a, b = slave(sys.argv[1], "a"), slave(sys.argv[2], "b")
+    a.instantiate(); a.freeInstance(); a.freeLibrary()
+    b.instantiate(); b.setupExperiment(startTime=0.0)
+    b.enterInitializationMode(); b.exitInitializationMode()
+    b.doStep(0.0, 0.01); b.terminate(); b.freeInstance(); b.freeLibrary()
+    print("done")
+"""
+
+
+@pytest.mark.parametrize("first, second", [("SpeedReference", "GustWind"),
+                                           ("FwmavPlant", "FwmavController")])
+def test_an_fmu_instantiated_after_another_binary_was_unloaded_runs(first, second):
+    """Issue 26, item 1: the process-wide entry queue's capsule was named by a string
+    constant of the binary that made it; once that binary was unloaded (fmpy's
+    freeLibrary), the next binary's first call compared its name with unmapped memory
+    (SIGSEGV, exit -11 in fmpy). The name now lives as long as the process."""
+    run = subprocess.run([sys.executable, "-c", UNLOAD_THEN_ANOTHER, str(FMU_DIR / f"{first}.fmu"),
+                          str(FMU_DIR / f"{second}.fmu")], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0 and "done" in run.stdout, (run.returncode, run.stderr[-2000:])

@@ -384,10 +384,16 @@ static void resolve_entry_queue(void)
             free(queue);
             return;
         }
-        capsule = py.PyCapsule_New(queue, ENTRY_CAPSULE, NULL);
+        /* the capsule's name in memory that outlives this binary: a binary loaded later
+         * compares its own name with it after this one may be unloaded (a string constant
+         * of ours would then be unmapped: a SIGSEGV in PyCapsule_GetPointer). Like the
+         * queue, it lives as long as the process. */
+        char *name = strdup(ENTRY_CAPSULE);
+        capsule = name ? py.PyCapsule_New(queue, name, NULL) : NULL;
         if (!capsule || py.PySys_SetObject(ENTRY_ATTRIBUTE, capsule) != 0) {
             py.PyErr_Clear();
             if (capsule) py.Py_DecRef(capsule);
+            free(name);
             return; /* not shared: this binary goes without a queue */
         }
         py.Py_DecRef(capsule);
