@@ -76,7 +76,8 @@ __all__ = [
     "resolve_scenario_path", "list_scenarios", "load_scenario", "with_overrides",
     "validate_against_fmus", "effective_start", "closest", "require_in_range",
     "variable_range", "fmu_search_path", "last_build_record", "FMU_DIR_ENV", "BUILD_HINT",
-    "parse_assignment", "parse_value", "command_line_names",
+    "parse_assignment", "parse_value", "command_line_names", "FMU_KINDS", "PORTABLE_FOLDER",
+    "fmus_of_kind", "portable_of",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -85,14 +86,15 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 ALGORITHMS = ("gauss-seidel", "jacobi")
 FMI_VERSIONS = (2, 3)
 FMI3_FOLDER = "fmi3"
+"""Where the FMI 3.0 build of an FMU lies, beside its FMI 2.0 build (``fwmav-cosim build``)."""
 PORTABLE_FOLDER = "portable"
+"""Where the portable build of an FMU lies, beside it (``fwmav-cosim build``, docs/portable.md)."""
 FMU_KINDS = ("auto", "portable", "python")
 """Which form of a shipped FMU a scenario flies (``--fmu-kind``, docs/portable.md): ``auto``
 its portable build (``DIR/portable/X.fmu`` beside ``DIR/X.fmu``, what ``fwmav-cosim build``
 writes) where there is one of that very FMU, else the FMU as found; ``portable`` that build,
 or an error; ``python`` the Python FMU (a portable build found is swapped back for the Python
 FMU it was made from)."""
-"""Where the FMI 3.0 build of an FMU lies, beside its FMI 2.0 build (``fwmav-cosim build``)."""
 STEPPINGS = ("fixed", "events")
 
 _TOP_KEYS = {"name", "description", "start_time", "stop_time", "step", "algorithm", "stepping",
