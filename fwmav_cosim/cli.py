@@ -1,5 +1,6 @@
 """Command line: ``python -m fwmav_cosim`` (or ``fwmav-cosim``)
-``{run,montecarlo,sensitivity,check-fmu,package-controller,export-ssp,cross-check,list,plot,build}``.
+``{run,montecarlo,sensitivity,check-fmu,package-controller,export-ssp,cross-check,list,info,
+metrics,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
@@ -122,7 +123,8 @@ def build_parser():
                         help="print the installed fwmav-cosim's version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package,
-                _add_export, _add_cross, _add_list, _add_info, _add_plot, _add_build):
+                _add_export, _add_cross, _add_list, _add_info, _add_metrics, _add_plot,
+                _add_build):
         add(sub)
     return parser
 
@@ -454,6 +456,38 @@ def _add_info(sub):
     info.set_defaults(func=_cmd_info)
 
 
+def _add_metrics(sub):
+    met = sub.add_parser(
+        "metrics", help="score a result CSV of any host (fmpy, libcosim, ecos, OMSimulator, "
+                        "fmusim, ours) with a scenario's metrics",
+        description="The scenario's tracking metrics (and its gust figures, for a scenario "
+                    "with a disturbance) from a result CSV written by any co-simulation "
+                    "host, computed as 'run' computes them for its own results. Column "
+                    "names of every host are read (plant.vx_mean, plant::vx_mean[REAL], "
+                    "model.root.plant.vx_mean, bare names of a one-FMU or one-component "
+                    "file), units in headers are checked against the FMUs' (deg is "
+                    "converted to rad), of the rows at a repeated time (before and after an "
+                    "event) the last is kept, and a vx_ref that is not recorded is computed "
+                    "from the scenario's reference profile. What was done is printed. See "
+                    "docs/orchestrator.md, 'Scoring another host's result'.",
+        epilog="Examples: metrics results/speed_profile/results.csv --scenario speed_profile; "
+               "metrics speed_profile.csv --scenario speed_profile (ecos); metrics "
+               "out/plant_*.csv out/reference_*.csv --scenario speed_profile (libcosim's "
+               "file observer); metrics reference=ref.csv plant=res.csv --scenario "
+               "speed_profile (files whose columns name no role).")
+    met.add_argument("results", nargs="+", metavar="[ROLE=]RESULT.csv",
+                     help="one or more result files, joined on their times; ROLE= names the "
+                          "role of a file whose columns carry none")
+    met.add_argument("--scenario", required=True, metavar="NAME|FILE.toml",
+                     help="the scenario that was flown (a shipped name or a file): its roles, "
+                          "FMUs, start time and disturbance")
+    met.add_argument("--out", type=Path, default=None, metavar="FILE.json",
+                     help="also write the figures as JSON (the keys of summary.json's "
+                          "'metrics' and 'disturbance')")
+    _add_fmu_options(met, overrides=False)
+    met.set_defaults(func=_cmd_metrics)
+
+
 def _add_plot(sub):
     plot = sub.add_parser(
         "plot", help="plot variables of a results.csv against time",
@@ -508,32 +542,68 @@ def _cmd_run(args):
         if figures is not None:
             figures.close()
     if not args.quiet:
-        m = _metrics.tracking_metrics(result)
-        if m.get("warning"):
-            print(f"warning: {m['warning']}", file=sys.stderr)
         print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "
               f"{result.n_steps} steps, {result.wall_time:.3g} s wall; "
               f"{_results.fmu_kinds_line(result)}")
-        if m.get("max_abs_vx_error") is not None:
-            print(f"  max |vx - vx_ref| = {m['max_abs_vx_error']:.3g} m/s, max |vz| = "
-                  f"{m['max_abs_vz']:.3g} m/s, max |chi - chi_ref| = "
-                  f"{m['max_abs_chi_error_deg']:.3g} deg (wingbeat means, t >= "
-                  f"{m['from_time']:g} s)")
-        if _metrics.has_disturbance(scenario):
-            d = _metrics.disturbance_metrics(result)
-            if d["gust_start"] is not None:
-                fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-                print(f"  gust from t = {d['gust_start']:.4g} s: peak vx - vx_ref = "
-                      f"{fmt(d['peak_vx_error'], '.3g')} m/s, peak vz = "
-                      f"{fmt(d['peak_vz'], '.3g')} m/s, peak chi - chi_ref = "
-                      f"{fmt(d['peak_chi_error_deg'], '.3g')} deg; recovery (|vx - vx_ref| "
-                      f"<= {d['vx_tolerance']:g} m/s) after start "
-                      f"{fmt(d['recovery_time_after_start'], '.3g')} s, after end "
-                      f"{fmt(d['recovery_time_after_end'], '.3g')} s")
+        _print_metrics(result)
     if result.status != "completed":
         print(f"{result.status}: {result.message}", file=sys.stderr)
     print(f"results written to {target}")
     return EXIT_FAILED if result.status == "failed" else EXIT_OK
+
+
+def _print_metrics(result):
+    """The run's tracking (and gust) figures, two lines; returns them as a dict."""
+    scenario = result.scenario
+    m = _metrics.tracking_metrics(result)
+    out = dict(metrics=m)
+    if m.get("warning"):
+        print(f"warning: {m['warning']}", file=sys.stderr)
+    if m.get("max_abs_vx_error") is not None:
+        print(f"  max |vx - vx_ref| = {m['max_abs_vx_error']:.3g} m/s, max |vz| = "
+              f"{m['max_abs_vz']:.3g} m/s, max |chi - chi_ref| = "
+              f"{m['max_abs_chi_error_deg']:.3g} deg (wingbeat means, t >= "
+              f"{m['from_time']:g} s)")
+    if _metrics.has_disturbance(scenario):
+        d = _metrics.disturbance_metrics(result)
+        if d["gust_start"] is not None:
+            fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+            print(f"  gust from t = {d['gust_start']:.4g} s: peak vx - vx_ref = "
+                  f"{fmt(d['peak_vx_error'], '.3g')} m/s, peak vz = "
+                  f"{fmt(d['peak_vz'], '.3g')} m/s, peak chi - chi_ref = "
+                  f"{fmt(d['peak_chi_error_deg'], '.3g')} deg; recovery (|vx - vx_ref| "
+                  f"<= {d['vx_tolerance']:g} m/s) after start "
+                  f"{fmt(d['recovery_time_after_start'], '.3g')} s, after end "
+                  f"{fmt(d['recovery_time_after_end'], '.3g')} s")
+        out["disturbance"] = d
+    return out
+
+
+def _cmd_metrics(args):
+    import json
+    from .host_results import read_host_results
+    scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir,
+                             fmu_kind=getattr(args, "fmu_kind", "auto"))
+    result, notes = read_host_results(args.results, scenario)
+    for note in notes:
+        print(f"note: {note}")
+    roles = list(dict.fromkeys(c.split(".")[0] for c in result.columns))
+    print(f"{scenario.name}: {len(result.time)} rows, t = {result.time[0]:.6g} to "
+          f"{result.end_time:.6g} s, {len(result.columns)} columns of {', '.join(roles)}")
+    figures = _print_metrics(result)
+    if figures["metrics"].get("max_abs_vx_error") is None:
+        print(f"no tracking metrics: {figures['metrics']['source']}", file=sys.stderr)
+    if args.out is not None:
+        doc = dict(scenario=scenario.name, files=[str(f) for f in args.results],
+                   rows=int(len(result.time)), columns=result.columns, notes=notes, **figures)
+        try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(_results.json_safe(doc), indent=2) + "\n")
+        except OSError as exc:
+            raise OrchestratorError(f"--out {args.out}: cannot write it ({exc.strerror})") \
+                from None
+        print(f"metrics written to {args.out}")
+    return EXIT_OK
 
 
 def _resume_command(args):

@@ -54,11 +54,11 @@ def summary(result):
     return out
 
 
-def _json_safe(obj):
+def json_safe(obj):
     if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
+        return {k: json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
@@ -110,7 +110,7 @@ def write_results(result, out_dir, plots=True, figures=None):
     np.savetxt(target / "results.csv", table, delimiter=",", header=header, comments="",
                fmt="%.10g")
     with open(target / "summary.json", "w") as fh:
-        json.dump(_json_safe(summary(result)), fh, indent=2)
+        json.dump(json_safe(summary(result)), fh, indent=2)
         fh.write("\n")
     if plots and len(result.time) >= 2 and not (figures is not None and
                                                  figures.draw(result, target)):
