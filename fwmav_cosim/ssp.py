@@ -1,23 +1,33 @@
 """Export a scenario as an SSP 1.0 archive (System Structure and Parameterization).
 
 The archive holds ``SystemStructure.ssd`` and ``resources/<role>.fmu``. The SSD has one
-``ssd:Component`` per FMU (named by its role, so the same names work in libcosim, OMSimulator
-or any SSP importer), an ``ssd:Connector`` for every connected variable and every parameter
-(``ssc:Real`` with the FMU's unit / ``ssc:Integer`` / ``ssc:Boolean`` / ``ssc:String``;
+``ssd:Component`` per FMU (named by its role, so the same names work in libcosim, ecos,
+OMSimulator or any SSP importer), an ``ssd:Connector`` for every connected variable and every
+non-String parameter (``ssc:Real`` with the FMU's unit / ``ssc:Integer`` / ``ssc:Boolean``;
 the units defined once in ``ssd:Units`` with their SI base-unit exponents), the
 ``ssd:Connections``, inline ``ssd:ParameterBindings`` with an SSV parameter set of every
 parameter's value in our run (the FMU's defaults, such as the vehicle, with the scenario's
-start values over them; ``ssv:Real`` ... ``ssv:String``, so the reference's ``profile``
-string is carried), and a
-``ssd:DefaultExperiment`` with the start and stop times plus an OSP annotation
-(``osp:FixedStepAlgorithm baseStepSize``) giving the communication step to libcosim.
+start values over them; ``ssv:Real`` / ``ssv:Integer`` / ``ssv:Boolean`` / ``ssv:String``)
+and a ``ssd:DefaultExperiment`` with the start and stop times plus an OSP annotation
+(``osp:FixedStepAlgorithm baseStepSize``) giving the communication step to libcosim. The
+system carries OMSimulator's annotation (``org.openmodelica``: ``oms:SimulationInformation``
+/ ``oms:FixedStepMaster``), without which OMSimulator cannot create the system.
+
+String parameters (the reference's ``profile``): a binding names FMU variables, it needs no
+connector (SSP 1.0, ``ParameterBinding``), and OMSimulator imports neither an ``ssc:String``
+connector nor an ``ssv:String`` value. So a String parameter has no connector, and its
+``ssv:String`` is written only when its value differs from the packed FMU's own start value
+(the FMU starts from that value anyway, in every host). libcosim and ecos apply such a
+binding; OMSimulator logs ``Unknown ParameterBinding-type`` and keeps the FMU's default
+(docs/ssp.md, "OMSimulator").
 
 Not carried (no SSP equivalent): ``algorithm`` (SSP importers choose their own master;
-libcosim's fixed-step algorithm is Jacobi-like), ``stepping = "events"``, ``[outputs]`` and
-``[bounds]``.
+libcosim's, ecos's and OMSimulator's fixed-step masters are Jacobi-like),
+``stepping = "events"``, ``[outputs]`` and ``[bounds]``.
 """
 
 import zipfile
+from decimal import Decimal
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -25,12 +35,23 @@ from .errors import SspError
 from .description import read_description
 from .scenario import effective_start
 
-__all__ = ["SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "system_structure", "export_ssp"]
+__all__ = ["SSD_NS", "SSC_NS", "SSV_NS", "OSP_NS", "OMS_NS", "OMS_ANNOTATION_TYPE",
+           "PARAMETER_SET", "system_structure", "export_ssp"]
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+# OMSimulator's own namespace (the targetNamespace of its schema/oms.xsd, as it exports it)
+OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+OMS_ANNOTATION_TYPE = "org.openmodelica"
+# every component's parameter set has this one name: ecos applies a binding only when its
+# set is named on its command line (``ecos simulate --parameterSet start_values``), and
+# applies the named set to every instance that has one; libcosim applies them all anyway
+PARAMETER_SET = "start_values"
+# the relative tolerance OMSimulator writes by default (its --tolerance, 1e-4); the oms.xsd
+# requires the attribute, and our FMUs step at a fixed step whatever it is
+OMS_RELATIVE_TOLERANCE = "0.0001"
 
 _TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer",
           "Boolean": "Boolean", "String": "String"}
@@ -97,8 +118,12 @@ def _add_component(elements, scenario, role, spec, md, used_units):
     variables = {mv.name: mv for mv in md.modelVariables}
     names = [x.src_var for x in scenario.connections if x.src_role == role]
     names += [x.dst_var for x in scenario.connections if x.dst_role == role]
+    connected = set(names)
     start = parameter_values(spec, md)
-    names += list(start)
+    # a String parameter gets no connector (OMSimulator imports no ssc:String connector)
+    names += [n for n in start if n in connected or n not in variables
+              or variables[n].type != "String"]
+    start = _bound_values(start, variables)
     comp = ET.SubElement(elements, d + "Component",
                          dict(name=role, type="application/x-fmu-sharedlibrary",
                               source=f"resources/{role}.fmu"))
@@ -119,6 +144,14 @@ def _add_component(elements, scenario, role, spec, md, used_units):
         _add_parameter_set(comp, role, start, variables)
 
 
+def _bound_values(start, variables):
+    """``start`` less the String values equal to the FMU's own start value: OMSimulator cannot
+    import an ``ssv:String`` (it logs ``Unknown ParameterBinding-type``), and the packed FMU
+    starts from that value in every host."""
+    return {name: value for name, value in start.items()
+            if variables[name].type != "String" or value != variables[name].start}
+
+
 def _add_parameter_set(comp, role, start, variables):
     """Inline ``ssd:ParameterBindings`` with an SSV parameter set of ``start``'s values."""
     d, v = f"{{{SSD_NS}}}", f"{{{SSV_NS}}}"
@@ -126,12 +159,32 @@ def _add_parameter_set(comp, role, start, variables):
     binding = ET.SubElement(bindings, d + "ParameterBinding")
     values = ET.SubElement(binding, d + "ParameterValues")
     pset = ET.SubElement(values, v + "ParameterSet",
-                         dict(version="1.0", name=f"{role}_start_values"))
+                         dict(version="1.0", name=PARAMETER_SET))
     params = ET.SubElement(pset, v + "Parameters")
     for name, value in start.items():
         mv = variables[name]
         p = ET.SubElement(params, v + "Parameter", dict(name=name))
         ET.SubElement(p, v + _TYPES[mv.type], dict(value=_fmt(value, mv.type)))
+
+
+def _decimal(value):
+    """A float as an ``xs:decimal`` literal (no exponent: 1e-05 -> 0.00001), exactly."""
+    return format(Decimal(repr(float(value))), "f")
+
+
+def _add_oms_annotation(system, scenario):
+    """OMSimulator's system annotation: without one it finds no system type (its
+    ``getSystemType``) and cannot add the system (``[NewSystem] internal error``). A
+    weakly coupled system (``oms:FixedStepMaster``, solver ``oms-ma``: every FMU steps from
+    the values of the last communication point, Jacobi-like) at the scenario's step."""
+    d, c, o = f"{{{SSD_NS}}}", f"{{{SSC_NS}}}", f"{{{OMS_NS}}}"
+    annotations = ET.SubElement(system, d + "Annotations")
+    annotation = ET.SubElement(annotations, c + "Annotation", dict(type=OMS_ANNOTATION_TYPE))
+    information = ET.SubElement(ET.SubElement(annotation, o + "Annotations"),
+                                o + "SimulationInformation")
+    ET.SubElement(information, o + "FixedStepMaster",
+                  dict(description="oms-ma", stepSize=_decimal(scenario.step),
+                       relativeTolerance=OMS_RELATIVE_TOLERANCE))
 
 
 def _add_default_experiment(root, scenario):
@@ -171,6 +224,7 @@ def system_structure(scenario, model_descriptions=None):
     ET.register_namespace("ssc", SSC_NS)
     ET.register_namespace("ssv", SSV_NS)
     ET.register_namespace("osp", OSP_NS)
+    ET.register_namespace("oms", OMS_NS)     # OMSimulator matches the prefixes literally
     d = f"{{{SSD_NS}}}"
     if model_descriptions is None:
         model_descriptions = {r: read_description(s.path)
@@ -189,6 +243,7 @@ def system_structure(scenario, model_descriptions=None):
         ET.SubElement(connections, d + "Connection",
                       dict(startElement=x.src_role, startConnector=x.src_var,
                            endElement=x.dst_role, endConnector=x.dst_var))
+    _add_oms_annotation(system, scenario)
     _add_units(root, used_units, _unit_definitions(model_descriptions))
     _add_default_experiment(root, scenario)
     ET.indent(root)

@@ -8,7 +8,12 @@ the reason, if they are not built or ecos cannot run here.
 How ecos is run (ecos 0.7.2, ``ecos simulate --help``)::
 
     env -i PATH=/usr/bin:/bin ecos simulate --path speed_profile.ssp --stepSize 0.001 \\
-        --stopTime 18 --csvConfig csv.xml -l warn        # add --noParallel for serial
+        --stopTime 18 --parameterSet start_values --csvConfig csv.xml -l warn
+                                                         # add --noParallel for serial
+
+ecos applies an SSP parameter set only when it is named (``--parameterSet``; without it every
+FMU keeps its own defaults); every component's set is named ``start_values``
+(``fwmav_cosim.ssp.PARAMETER_SET``), so the one option applies them all.
 
 It writes ``<ssp stem>.csv`` into its working directory: ``iterations, time`` then
 ``component::variable[REAL]`` columns, separated by ", ", one row after initialisation and
@@ -18,6 +23,7 @@ unquoted and the file cannot be parsed as CSV).
 """
 import csv
 import glob
+import json
 import os
 import shutil
 import stat
@@ -51,6 +57,7 @@ CSV_CONFIG = """<?xml version="1.0" encoding="UTF-8"?>
 </ecos:CsvConfig>
 """
 PLANT_RECORDED = ("vx_mean", "vz_mean", "chi_mean", "vx", "psi")
+PARAMETER_SET = "start_values"      # fwmav_cosim.ssp.PARAMETER_SET, the name of every set
 
 
 def _ecos_candidates():
@@ -134,7 +141,8 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
     before = _leaked_ssp_dirs()
     try:
         run = subprocess.run([str(ecos), "simulate", "--path", str(ssp), "--stepSize", str(STEP),
-                              "--stopTime", str(STOP), "--csvConfig", str(config), "-l", "warn"],
+                              "--stopTime", str(STOP), "--parameterSet", PARAMETER_SET,
+                              "--csvConfig", str(config), "-l", "warn"],
                              cwd=tmp_path, env=BARE_ENV, capture_output=True, text=True,
                              timeout=900)
     finally:
@@ -169,7 +177,7 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
     np.testing.assert_allclose(out["reference::vx_ref"], reference.column("reference.vx_ref"),
                                rtol=0, atol=1e-6)
 
-    # and it tracks: the README's speed_profile figures at a fixed 1 ms step are 0.040 m/s
+    # and it tracks: docs/scenarios.md's speed_profile figures at a fixed 1 ms step are 0.040 m/s
     # in vx, 0.025 m/s in vz, 1.10 deg in chi (wingbeat means, t >= 1 s)
     assert out["reference::vx_ref"].max() == pytest.approx(1.0)
     settled = out["time"] >= 1.0
@@ -187,6 +195,66 @@ def test_ecos_parallel_flies_speed_profile_from_a_bare_environment_as_libcosim_d
           f"vx_ref| = {ours[0]:.6g} m/s, max |vz| = {ours[1]:.6g} m/s, max |chi - chi_ref| = "
           f"{ours[2]:.6g} deg")
     assert vx_error < 0.06 and vz_error < 0.04 and chi_error < 2.0, (vx_error, vz_error, chi_error)
+    # `fwmav-cosim metrics` scores ecos's file as our run is scored (6 printed decimals: 5e-7
+    # in each value, so 1e-6 m/s, and 1e-6 rad = 6e-5 deg in a difference of two)
+    from fwmav_cosim.metrics import tracking_metrics
+    assert main(["metrics", str(tmp_path / "speed_profile.csv"), "--scenario", "speed_profile",
+                 "--fmu-dir", str(FMU_DIR), "--fmu-kind", kind, "--out",
+                 str(tmp_path / "m.json")]) == 0
+    got = json.loads((tmp_path / "m.json").read_text())["metrics"]
+    want = tracking_metrics(reference)
+    assert got["n_samples"] == want["n_samples"]
+    for key in ("max_abs_vx_error", "rms_vx_error", "max_abs_vz", "rms_vz"):
+        assert got[key] == pytest.approx(want[key], abs=1e-6), key
+    for key in ("max_abs_chi_error_deg", "rms_chi_error_deg"):
+        assert got[key] == pytest.approx(want[key], abs=6e-5), key
     assert abs(out["plant::vx_mean"][-1]) < 0.01
     # the wings flapped the whole flight: about 18 s x 24 Hz x 2 pi of phase
     assert 2600 < out["plant::psi"][-1] < 2800
+
+
+@pytest.mark.parametrize("kind", ["python", "portable"])
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_ecos_applies_the_bindings_a_string_with_no_connector_too(ecos, tmp_path, fmi_version,
+                                                                   kind):
+    """``--parameterSet start_values`` applies every component's set: a changed mass, and a
+    profile other than the FMU's default, bound as an ssv:String with no ssd:Connector
+    (OMSimulator's importer refuses ssc:String connectors; a binding names FMU variables,
+    SSP 1.0). Without the option ecos applies none (the check bites). 50 ms of flight."""
+    from fwmav_cosim.cli import main
+    from fwmav_cosim.ssp import PARAMETER_SET as exported_name
+    assert exported_name == PARAMETER_SET
+    if fmi_version == 3 and not all((FMU_DIR / "fmi3" / f"{n}.fmu").is_file() for n in NAMES):
+        pytest.skip(f"FMI 3.0 FMUs not built in {FMU_DIR / 'fmi3'}")
+    ssp = tmp_path / "speed_profile.ssp"
+    assert main(["export-ssp", "speed_profile", str(ssp), "--fmu-dir", str(FMU_DIR),
+                 "--step", str(STEP), "--fmi-version", str(fmi_version), "--fmu-kind", kind,
+                 "--set", "reference.profile=0:0, 0.02:0, 0.04:0.5",
+                 "--set", "plant.mass=1.7e-3"]) == 0
+    with zipfile.ZipFile(ssp) as zf:
+        ssd = zf.read("SystemStructure.ssd").decode()
+    assert '<ssv:String value="0:0, 0.02:0, 0.04:0.5" />' in ssd
+    assert 'name="profile" kind=' not in ssd and "<ssc:String" not in ssd
+    config = tmp_path / "csv.xml"
+    config.write_text(CSV_CONFIG.format(plant='      <ecos:variable name="mass"/>'))
+    runs = {}
+    for option in ([], ["--parameterSet", PARAMETER_SET]):
+        before = _leaked_ssp_dirs()
+        try:
+            run = subprocess.run([str(ecos), "simulate", "--path", str(ssp), "--stepSize",
+                                  str(STEP), "--stopTime", "0.05", *option, "--csvConfig",
+                                  str(config), "-l", "warn"], cwd=tmp_path, env=BARE_ENV,
+                                 capture_output=True, text=True, timeout=300)
+        finally:
+            _remove_our_leftovers(before, ssp)
+        assert run.returncode == 0, (run.stdout + run.stderr)[-3000:]
+        out = _read_ecos_csv(tmp_path / "speed_profile.csv")
+        runs[bool(option)] = dict(zip(np.round(out["time"], 6), out["reference::vx_ref"])), \
+            out["plant::mass"]
+    vx_ref, mass = runs[True]
+    # the bound profile, not the FMU's default (which is 0 until t = 2 s), and mass
+    assert vx_ref[0.03] == pytest.approx(0.25, abs=1e-6)
+    assert vx_ref[0.045] == pytest.approx(0.5, abs=1e-6)
+    assert np.all(mass == 1.7e-3)
+    vx_ref, mass = runs[False]
+    assert vx_ref[0.045] == 0.0 and np.all(mass != 1.7e-3)
