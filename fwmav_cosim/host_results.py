@@ -294,8 +294,9 @@ def read_host_results(files, scenario):
             np.zeros((len(t), 0))
         t, values, dropped = _keep_last_per_time(t, values)
         if dropped:
-            notes.append(f"{path.name}: {dropped} rows at a repeated time (before an event) "
-                         "dropped; the last row at each time kept")
+            notes.append(f"{path.name}: {dropped} rows at a repeated time dropped (a host "
+                         "writing a row before and after each communication point or event): "
+                         "the last row at each time kept")
         tables.append((path, t, columns, units, values))
     return _join(tables, scenario, notes, RunResult), notes
 
