@@ -1,6 +1,6 @@
 """Command line: ``python -m fwmav_cosim`` (or ``fwmav-cosim``)
 ``{run,montecarlo,sensitivity,check-fmu,package-controller,export-ssp,cross-check,list,info,
-metrics,plot,build}``.
+metrics,evaluate,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
@@ -123,8 +123,8 @@ def build_parser():
                         help="print the installed fwmav-cosim's version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     for add in (_add_run, _add_montecarlo, _add_sensitivity, _add_check, _add_package,
-                _add_export, _add_cross, _add_list, _add_info, _add_metrics, _add_plot,
-                _add_build):
+                _add_export, _add_cross, _add_list, _add_info, _add_metrics, _add_evaluate,
+                _add_plot, _add_build):
         add(sub)
     return parser
 
@@ -486,6 +486,43 @@ def _add_metrics(sub):
                           "'metrics' and 'disturbance')")
     _add_fmu_options(met, overrides=False)
     met.set_defaults(func=_cmd_metrics)
+
+
+def _add_evaluate(sub):
+    ev = sub.add_parser(
+        "evaluate", help="score a controller FMU beside the shipped ones: tracking, gusts, "
+                         "a Monte Carlo, stability margins measured by flight",
+        description="Fly a controller FMU (FMI 2.0 or 3.0, any that honours the controller "
+                    "contract) in the suite: speed_profile (event stepping and a fixed 1 ms "
+                    "step), the four gust scenarios and the hover Monte Carlo (the same "
+                    "samples for every controller); then measure its stability margins at "
+                    "0, 0.5 and 1 m/s by flight, the FMU a black box: the gain margins "
+                    "(the plant receives u0 + g (u - u0)) and the delay margin (every "
+                    "command reaches the plant d later), each by bisection on the growth "
+                    "rate of a small perturbation. By default it is set beside the shipped "
+                    "controllers (the paper's LQR and the sampled-data LQR). Writes "
+                    "OUT/<name>_evaluation/: evaluation.json, report.md (one table, "
+                    "the controllers side by side) and figures. Exit 0: every test "
+                    "completed; 1: the controller diverged, failed or broke the contract "
+                    "somewhere (the report says where and why); 2: bad options or files.",
+        epilog="Example: evaluate examples/my_controller/build/MyController.fmu --quick. "
+               "docs/evaluate.md explains the method and its checks.")
+    ev.add_argument("controller", type=Path, help="the controller FMU to evaluate")
+    ev.add_argument("--against", type=Path, action="append", default=None, metavar="FMU",
+                    help="a controller FMU to set beside it (repeatable; default: the "
+                         "shipped FwmavController and FwmavSampledLQR of the same FMI "
+                         "version)")
+    ev.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
+                    help="parent folder of <name>_evaluation/ (default: %(default)s)")
+    ev.add_argument("--quick", action="store_true",
+                    help="a shorter suite (speed_profile, one gust, 16 Monte Carlo runs, "
+                         "margins at hover to 1 %%): about 30 s")
+    ev.add_argument("--resolution", type=_positive_number, default=None, metavar="REL",
+                    help="relative resolution of each margin (default 0.002; --quick 0.01)")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar, only the result")
+    _add_fmu_options(ev, overrides=False)
+    _add_cluster_options(ev)
+    ev.set_defaults(func=_cmd_evaluate)
 
 
 def _add_plot(sub):
@@ -882,6 +919,28 @@ def _cmd_info(args):
     info = describe_fmu(args.fmu)          # OrchestratorError: exit 2 with the message
     print(json.dumps(info, indent=1) if args.json else format_info(info))
     return EXIT_OK
+
+
+def _cmd_evaluate(args):
+    from .evaluate import _problems, evaluate
+    tls = {k: getattr(args, k) for k in ("tls_ca_file", "tls_cert", "tls_key")
+           if getattr(args, k, None)}
+    if tls:
+        raise OrchestratorError("evaluate: --tls-* options are not supported yet; use a "
+                                "tcp:// scheduler or the local cluster")
+    evaluation, target, code = evaluate(
+        args.controller, against=args.against, out_dir=args.out, quick=args.quick,
+        workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir,
+        fmu_kind=args.fmu_kind, resolution=args.resolution,
+        progress=False if args.quiet else None)
+    from .evaluate_report import report_table
+    if not args.quiet:
+        print("\n".join(report_table(evaluation)))
+    for label in evaluation["controllers"]:
+        for problem in _problems(evaluation, label):
+            print(f"{label}: {problem}", file=sys.stderr)
+    print(f"evaluation written to {target} ({evaluation['wall_time_s']:.1f} s)")
+    return code
 
 
 def _cmd_plot(args):

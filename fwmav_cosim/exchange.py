@@ -10,13 +10,42 @@ column is always what the FMU holds. Connections and records of other types (rar
 through fmpy, one value at a time.
 """
 
+import math
+from collections import deque
 from ctypes import c_double, c_uint
 
 import numpy as np
 
 from .fmu import FmuCallError, status_label
 
-__all__ = ["RealPort", "Exchange"]
+__all__ = ["RealPort", "Actuation", "Exchange"]
+
+
+class Actuation:
+    """What the plant receives of the controller's commands, for stability margins measured
+    by flight (``fwmav-cosim evaluate``, :mod:`margins`): ``u0 + gain (u - u0)`` of each
+    command u the controller issues, reaching the plant ``delay`` s after it was issued (a
+    transport delay in the exchange path; the plant's step is cut where a command arrives,
+    so the delay is exact under event stepping).
+
+    Parameters
+    ----------
+    gain : float
+        Factor on the command's deviation from ``offset`` (1: the command as issued).
+    delay : float
+        s, >= 0. The command in force at the start of the run acts from the start.
+    offset : dict of str to float, optional
+        u0 of each of the plant's connected command inputs (``f``, ``phi0``, ``alpha0``);
+        needed when ``gain != 1``.
+    """
+
+    def __init__(self, gain=1.0, delay=0.0, offset=None):
+        if not math.isfinite(gain):
+            raise ValueError(f"actuation gain = {gain!r}: must be finite")
+        if not (math.isfinite(delay) and delay >= 0):
+            raise ValueError(f"actuation delay = {delay!r} s: must be finite and >= 0")
+        self.gain, self.delay = float(gain), float(delay)
+        self.offset = {k: float(v) for k, v in (offset or {}).items()}
 
 
 class RealPort:
@@ -63,9 +92,13 @@ class Exchange:
     also_read : dict of str to list of str, optional
         More Real outputs to read with each instance's :meth:`fetch` (e.g. the plant's
         ``psi`` for event stepping), available through :meth:`output`.
+    actuation : Actuation, optional
+        Gain and delay on the controller's commands to the plant (None: as issued, at once).
+        With a delay, :attr:`clock` is the time the commands pushed are issued at (the
+        step policy sets it), and :meth:`deliver` writes those that have arrived.
     """
 
-    def __init__(self, instances, connections, recorded, also_read=None):
+    def __init__(self, instances, connections, recorded, also_read=None, actuation=None):
         self.instances = instances
         real = lambda role, var: instances[role].vars[var].type == "Real"  # noqa: E731
         is_input = lambda role, var: instances[role].vars[var].causality == "input"  # noqa: E731
@@ -110,6 +143,7 @@ class Exchange:
             self.writes[src].append((port, index))
             for k, c in enumerate(conns):
                 self._written[(dst, c.dst_var)] = (port, k)
+        self._actuate_ports(actuation)
         # row(): per port, the columns it fills and the buffer positions it fills them from
         self._gather = []
         for kind, ports in (("output", self.read), ("input", self.inputs_read)):
@@ -121,16 +155,77 @@ class Exchange:
         self._other = [(i, role, var) for i, (k, role, var) in enumerate(self._columns)
                        if k == "other"]
 
+    def _actuate_ports(self, actuation):
+        """The controller -> plant ports the actuation applies to: port id -> u0 vector."""
+        self.actuation = actuation
+        self.clock = 0.0
+        self.delaying = False           # on after initialisation (start_delay)
+        self._pending = deque()         # (arrival time, port, command), by arrival
+        self._actuated, self._last_issued = {}, {}
+        if actuation is None:
+            return
+        for port, _ in self.writes.get("controller", []):
+            if port.inst.role != "plant":
+                continue
+            missing = [v for v in port.names if v not in actuation.offset]
+            if actuation.gain != 1.0 and missing:
+                raise ValueError(f"actuation gain {actuation.gain:g} needs the steady command "
+                                 f"u0 of plant.{', plant.'.join(missing)}")
+            self._actuated[id(port)] = np.array([actuation.offset.get(v, 0.0)
+                                                 for v in port.names])
+
+    def start_delay(self):
+        """After initialisation: from now on commands reach the plant ``delay`` later; until
+        the first arrives, the plant flies u0 (the loop's steady command, where given)."""
+        self.delaying = True
+        if not self.delayed:
+            return
+        for port_id, u0 in self._actuated.items():
+            port = next(p for p, _ in self.writes["controller"] if id(p) == port_id)
+            if all(v in self.actuation.offset for v in port.names):
+                port.values[:] = u0
+                port()
+
+    @property
+    def delayed(self):
+        """True if commands reach the plant later than they are issued."""
+        return bool(self._actuated) and self.actuation.delay > 0
+
+    def next_arrival(self):
+        """When the next issued command reaches the plant (s), or None."""
+        return self._pending[0][0] if self._pending else None
+
+    def deliver(self, t):
+        """Write to the plant the commands that have arrived by ``t``."""
+        tol = 1e-12 * max(1.0, abs(t))
+        while self._pending and self._pending[0][0] <= t + tol:
+            _, port, command = self._pending.popleft()
+            port.values[:] = command
+            port()
+
     def fetch(self, role):
         """Read the instance's exchanged and recorded Real outputs (one call)."""
         self.read[role]()
 
     def push(self, role):
-        """Write the instance's last fetched outputs to the inputs connected to them."""
+        """Write the instance's last fetched outputs to the inputs connected to them
+        (through the actuation for the controller's commands to the plant)."""
         values = self.read[role].values
         for port, index in self.writes[role]:
-            port.values[:] = values[index]
-            port()
+            u0 = self._actuated.get(id(port))
+            if u0 is None:
+                port.values[:] = values[index]
+                port()
+                continue
+            command = u0 + self.actuation.gain * (values[index] - u0)
+            if not (self.delaying and self.actuation.delay > 0):
+                port.values[:] = command
+                port()
+                continue
+            last = self._last_issued.get(id(port))
+            if last is None or not np.array_equal(last, command):   # a new command
+                self._last_issued[id(port)] = command
+                self._pending.append((self.clock + self.actuation.delay, port, command))
         for c in self.other_connections:
             if c.src_role == role:
                 self.instances[c.dst_role].set(c.dst_var, self.instances[role].get(c.src_var))

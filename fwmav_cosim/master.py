@@ -29,7 +29,7 @@ import numpy as np
 from .contract import CONTRACT, check_fmu
 from .errors import FmuStepError, ScenarioError
 from .exchange import Exchange
-from .fmu import (FmuCallError, FmuInstance, fmi_major, read_description,
+from .fmu import (FmuCallError, FmuInstance, check_archive, fmi_major, read_description,
                   release_process_resources, variable_unit)
 from .metrics import chi_reference
 from .scenario import require_event_plant, validate_against_fmus
@@ -143,6 +143,7 @@ def prepare(scenario):
     """
     mds, warnings = {}, list(scenario.command_line.get("notes", []))
     for role, spec in scenario.fmus.items():
+        check_archive(spec.path)        # a zip bomb: refused before anything unpacks it
         try:
             md = read_description(spec.path)
         except Exception as exc:
@@ -253,7 +254,7 @@ def _instances(scenario, mds, kept):
     return instances
 
 
-def run_scenario(scenario, progress=False, prepared=None, instances=None):
+def run_scenario(scenario, progress=False, prepared=None, instances=None, actuation=None):
     """Run a scenario to its stop time (or until an FMU fails or a bound is exceeded).
 
     Parameters
@@ -270,6 +271,9 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
         terminated but not freed, and the next run resets them (``fmi2Reset``) instead of
         instantiating anew. An instance that failed is freed and dropped from it. None:
         fresh instances, freed after the run.
+    actuation : exchange.Actuation, optional
+        A gain and a transport delay on the controller's commands to the plant (the
+        margins by flight of ``evaluate``); a delay needs Gauss-Seidel. None: as issued.
 
     Returns
     -------
@@ -288,7 +292,11 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
     instances = _instances(scenario, mds, kept)
     order = [instances[r] for r in gauss_seidel_order(instances)]
     policy = StepPolicy(scenario)
-    exchange = Exchange(instances, scenario.connections, recorded, also_read=policy.also_read)
+    if actuation is not None and actuation.delay > 0 and policy.jacobi:
+        raise ScenarioError(f"{scenario.label}: a command delay needs algorithm = "
+                            "'gauss-seidel' (Jacobi delays every connection by a step already)")
+    exchange = Exchange(instances, scenario.connections, recorded, also_read=policy.also_read,
+                        actuation=actuation)
     bounds = _BoundsCheck(scenario.bounds, recorded)
     times, rows, event_rows = [], [], []
     status, message, error, n_steps, t = "completed", "", None, 0, scenario.start_time
@@ -296,6 +304,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None):
     bar = None
     try:
         _initialise(scenario, order, exchange)
+        exchange.start_delay()
         rows.append(exchange.row())
         times.append(t)
         event_rows.append(True)

@@ -45,7 +45,7 @@ the controller acts at the crossing itself, not ``slack`` after it.
 
 import math
 
-__all__ = ["gauss_seidel_order", "event_step", "StepPolicy", "EVENT_READS"]
+__all__ = ["gauss_seidel_order", "event_step", "StepPolicy", "EVENT_READS", "step_plant"]
 
 EVENT_READS = {"plant": ["psi"]}
 """Outputs the event policy reads at every step (besides the plant's ``f`` input)."""
@@ -179,6 +179,7 @@ class StepPolicy:
         if self._pending_event:
             for inst in order:
                 inst.handle_event()
+            exchange.clock = t          # the commands of the event at t are issued at t
             for inst in order:
                 exchange.transfer(inst.role)
             self._pending_event = False
@@ -191,9 +192,8 @@ class StepPolicy:
         if sc.stop_time - end < sc.event_margin:
             end = sc.stop_time
         plant = next(inst for inst in order if inst.role == "plant")
-        event, reached = plant.do_step_events(t, end - t)
-        if reached >= t + (end - t):
-            reached = end               # not t + (end - t), which may miss end by an ulp
+        exchange.clock = t
+        event, reached = step_plant(plant, exchange, t, end, early_return=True)
         for inst in order:
             if inst is not plant:
                 inst.do_step(t, reached - t)
@@ -214,6 +214,34 @@ class StepPolicy:
             for inst in order:
                 exchange.push(inst.role)
         else:
+            exchange.clock = t          # the controller's commands hold from the step's start
             for inst in order:
-                inst.do_step(t, h)
+                if inst.role == "plant" and exchange.delayed:
+                    step_plant(inst, exchange, t, t + h)
+                else:
+                    inst.do_step(t, h)
                 exchange.transfer(inst.role)
+
+
+def step_plant(plant, exchange, t, end, early_return=False):
+    """Step the plant from ``t`` to ``end``, cut where a delayed command arrives
+    (:class:`exchange.Actuation`): the command is written there and the plant steps on.
+    Returns (event, time reached): with ``early_return`` (FMI 3.0) the plant may stop at
+    its crossing (event True) before ``end``."""
+    exchange.deliver(t)
+    while True:
+        arrival = exchange.next_arrival() if exchange.delayed else None
+        stop = end if arrival is None or arrival >= end else arrival
+        if early_return:
+            event, reached = plant.do_step_events(t, stop - t)
+            if reached >= t + (stop - t):
+                reached = stop          # not t + (stop - t), which may miss stop by an ulp
+            if event or reached < stop:
+                return event, reached
+        else:
+            plant.do_step(t, stop - t)
+            event, reached = False, stop
+        if stop == end:
+            return event, reached
+        t = reached
+        exchange.deliver(t)

@@ -26,8 +26,8 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from ..errors import OrchestratorError
 from .runs import run_one
 
-__all__ = ["CampaignBundle", "BundlePlugin", "open_client", "run_batch", "cluster_threads",
-           "check_address"]
+__all__ = ["CampaignBundle", "materialize_fmus", "BundlePlugin", "open_client", "run_batch",
+           "cluster_threads", "check_address"]
 
 _ADDRESS = re.compile(r"^(?:(tcp|tls)://)?(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})$")
 
@@ -115,24 +115,32 @@ class _IgnoreInterrupt(WorkerPlugin):
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def materialize_fmus(scenario, fmu_digests, blobs, local_directory):
+    """The scenario of a bundle (FMU paths reduced to file names) at this worker's copies of
+    the FMUs: ``<local_directory>/fwmav-fmus/<sha256>/<name>``, each written once (a
+    temporary file renamed into place, so concurrent tasks never read half a file)."""
+    cache = Path(local_directory) / "fwmav-fmus"
+    fmus = {}
+    for role, spec in scenario.fmus.items():
+        sha = fmu_digests[role]
+        path = cache / sha / spec.path.name
+        data = blobs[sha]
+        if not (path.is_file() and path.stat().st_size == len(data)):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+        fmus[role] = dataclasses.replace(spec, path=path)
+    return dataclasses.replace(scenario, fmus=fmus)
+
+
 class _WorkerCampaign:
     """A campaign on one worker: the scenario at the worker's FMU copies, prepared once."""
 
     def __init__(self, bundle, local_directory):
         from ..master import prepare
-        cache = Path(local_directory) / "fwmav-fmus"
-        fmus = {}
-        for role, spec in bundle.scenario.fmus.items():
-            sha = bundle.fmu_digests[role]
-            path = cache / sha / spec.path.name
-            data = bundle.blobs[sha]
-            if not (path.is_file() and path.stat().st_size == len(data)):
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-                tmp.write_bytes(data)
-                os.replace(tmp, path)
-            fmus[role] = dataclasses.replace(spec, path=path)
-        self.scenario = dataclasses.replace(bundle.scenario, fmus=fmus)
+        self.scenario = materialize_fmus(bundle.scenario, bundle.fmu_digests, bundle.blobs,
+                                         local_directory)
         self.names = bundle.names
         self.outputs = bundle.outputs
         self.table = bundle.table
