@@ -197,11 +197,18 @@ def find_margin(probe, start, steps, resolution, scale=None):
     width = resolution * (scale or max(abs(stable.value), abs(unstable.value)))
     root, info = brentq(growth, stable.value, unstable.value, xtol=width / 2, rtol=1e-12,
                         full_output=True, disp=False)
-    # the final bracket: the closest probes on either side of the root
-    below = [p for p in ends.values() if p.growth < 0]
-    above = [p for p in ends.values() if p.growth >= 0]
-    a = min(below, key=lambda p: abs(p.value - root))
-    b = min(above, key=lambda p: abs(p.value - root))
+    def closest():                      # the final bracket: the closest probes either side
+        below = [p for p in ends.values() if p.growth < 0]
+        above = [p for p in ends.values() if p.growth >= 0]
+        return (min(below, key=lambda p: abs(p.value - root)),
+                min(above, key=lambda p: abs(p.value - root)))
+    a, b = closest()
+    if abs(b.value - a.value) > width:  # Brent stopped on the root itself: close the bracket
+        toward = math.copysign(0.5 * width, stable.value - unstable.value)
+        for value in (root + toward, root - toward):
+            if min(abs(value - a.value), abs(value - b.value)) > 0:
+                growth(value)
+        a, b = closest()
     return _crossing(a, b), 0.5 * abs(b.value - a.value), probes
 
 
