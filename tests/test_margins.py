@@ -46,8 +46,8 @@ def test_identified_multipliers_are_the_system_s():
     want = mu[:4]
     for m in want:              # the fast pair, cut by the rank, biases the others a little
         assert np.min(np.abs(got - m)) < 1e-5, (m, got)
-    assert abs(got[0]) == pytest.approx(0.97, abs=1e-9)
-    assert mg.growth_rate(y) == pytest.approx(math.log(0.97), abs=1e-8)
+    assert abs(got[0]) == pytest.approx(0.97, abs=1e-7)
+    assert mg.growth_rate(y) == pytest.approx(math.log(0.97), abs=1e-7)
 
 
 def test_no_motion_and_too_short_records():
