@@ -512,6 +512,8 @@ def _add_evaluate(sub):
                     help="a controller FMU to set beside it (repeatable; default: the "
                          "shipped FwmavController and FwmavSampledLQR of the same FMI "
                          "version)")
+    ev.add_argument("--alone", action="store_true",
+                    help="evaluate this FMU alone, beside no other controller")
     ev.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
                     help="parent folder of <name>_evaluation/ (default: %(default)s)")
     ev.add_argument("--quick", action="store_true",
@@ -928,8 +930,11 @@ def _cmd_evaluate(args):
     if tls:
         raise OrchestratorError("evaluate: --tls-* options are not supported yet; use a "
                                 "tcp:// scheduler or the local cluster")
+    if args.alone and args.against:
+        raise OrchestratorError("evaluate: --alone and --against exclude each other")
     evaluation, target, code = evaluate(
-        args.controller, against=args.against, out_dir=args.out, quick=args.quick,
+        args.controller, against=[] if args.alone else args.against, out_dir=args.out,
+        quick=args.quick,
         workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir,
         fmu_kind=args.fmu_kind, resolution=args.resolution,
         progress=False if args.quiet else None)

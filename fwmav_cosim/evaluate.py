@@ -343,25 +343,34 @@ def _data_notes(fmu_dir, fmu_kind, fmi_version):
     return stand_in_notes(sc, {"plant": read_description(sc.fmus["plant"].path)})
 
 
-def _problems(evaluation, label):
-    """What went wrong for a controller: a list of "test: why"."""
+def _short(text, limit=240):
+    """The first line of a message (an FMU's log, with its traceback, stays in the
+    evaluation's files), at most ``limit`` characters."""
+    line = str(text or "").strip().splitlines()[0] if str(text or "").strip() else ""
+    return line if len(line) <= limit else line[:limit - 3] + "..."
+
+
+def _problems(evaluation, label, full=False):
+    """What went wrong for a controller: a list of "test: why" (first lines only, unless
+    ``full``)."""
+    cut = (lambda t: str(t or "")) if full else _short
     e = evaluation["controllers"][label]
     out = []
     if e.get("contract"):
-        out.append(f"contract: {e['contract']}")
+        out.append(f"contract: {cut(e['contract'])}")
     for name, t in e.get("tests", {}).items():
         if t.get("status") != "completed":
-            out.append(f"{name}: {t.get('status')}: {t.get('message', '')}")
+            out.append(f"{name}: {t.get('status')}: {cut(t.get('message'))}")
     mc = e.get("montecarlo")
     if mc and mc.get("status") != "completed":
-        out.append(f"{MONTE_CARLO}: {mc.get('status')}: {mc.get('message', '')}")
+        out.append(f"{MONTE_CARLO}: {mc.get('status')}: {cut(mc.get('message'))}")
     elif mc and mc.get("counts", {}).get("completed", 0) < mc.get("runs", 0):
         out.append(f"{MONTE_CARLO}: {mc['runs'] - mc['counts'].get('completed', 0)} of "
                    f"{mc['runs']} runs did not complete")
     for m in e.get("margins", []):
         if m.get("status") == "error" or (m.get("gain_margin") is None and m.get("notes")):
             out.append(f"margins at {m.get('speed', '?')} m/s: "
-                       f"{'; '.join(m.get('notes') or [m.get('message', '')])}")
+                       f"{cut('; '.join(m.get('notes') or [m.get('message', '')]))}")
     return out
 
 

@@ -112,8 +112,11 @@ def _failures(evaluation):
     from .evaluate import _problems
     lines = []
     for label in evaluation["controllers"]:
-        for p in _problems(evaluation, label):
-            lines.append(f"- **{label}**: {p}")
+        for p in _problems(evaluation, label, full=True):
+            head, _, rest = p.partition("\n")
+            lines.append(f"- **{label}**: {head}")
+            if rest.strip():
+                lines += ["", "  ```", *("  " + ln for ln in rest.splitlines()), "  ```", ""]
     return lines
 
 
@@ -159,7 +162,7 @@ def _figures(evaluation, target):
 
     def finish(fig, name):
         if note:
-            fig.text(0.01, 0.005, note[:160], fontsize=6, color="0.4", va="bottom")
+            fig.text(0.01, 0.005, note, fontsize=6, color="0.4", va="bottom", wrap=True)
         fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
         fig.savefig(target / name, dpi=110)
         plt.close(fig)
@@ -182,7 +185,7 @@ def _figures(evaluation, target):
         axes[1].set_ylabel("chi - chi_ref [deg]")
         axes[1].set_xlabel("time [s]")
         axes[0].legend(fontsize=7)
-        axes[0].set_title("speed_profile: tracking")
+        axes[0].set_title("speed_profile: tracking (wingbeat means)")
         finish(fig, "tracking.png")
     gusts = [n for n in evaluation["suite"] if n.startswith("gust")]
     if gusts:
@@ -197,7 +200,8 @@ def _figures(evaluation, target):
             ax.set_ylabel("vx - vx_ref [m/s]")
         for ax in list(axes.flat)[len(gusts):]:
             ax.set_visible(False)
-        axes[0][0].legend(fontsize=7)
+        if axes[0][0].get_legend_handles_labels()[0]:
+            axes[0][0].legend(fontsize=7)
         finish(fig, "gusts.png")
     from .evaluate_report import _MC_ROWS as rows
     stats = [(lab, (ctrl[lab].get("montecarlo") or {}).get("statistics")) for lab in labels]
@@ -234,7 +238,8 @@ def _figures(evaluation, target):
                                  label=f"{lab} (design, Floquet)")
             axes[k].set_xlabel("reference speed [m/s]")
             axes[k].set_ylabel(f"{name}{f' [{unit}]' if unit else ' [-]'}")
-        axes[0].legend(fontsize=6)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend(fontsize=6)
         fig.suptitle("stability margins measured by flight (filled) and the design's "
                      "Floquet analysis (open)", fontsize=9)
         finish(fig, "margins.png")
