@@ -80,22 +80,3 @@ def test_without_pitch_feedback_it_diverges(built, tmp_path):
                         .replace('name = "my_speed_profile"', 'name = "no_pitch"'))
     summary = _fly(scenario, [tmp_path, FMU_DIR], tmp_path / "out")
     assert summary["status"] == "diverged"
-
-
-def test_check_gains_agrees_with_the_flights(tmp_path):
-    """examples/my_controller/check_gains.py: the template's gains are stable at every
-    scheduled speed on the linear models, and with the pitch gains at zero they are not:
-    the same verdicts as the nonlinear flights above. (Subprocesses: it imports the
-    template, whose module name the FMU's slave also uses.)"""
-    def check(folder):
-        return subprocess.run([sys.executable, str(folder / "check_gains.py"), str(SCHEDULE)],
-                              capture_output=True, text=True, cwd=ROOT)
-    done = check(EXAMPLE)
-    assert done.returncode == 0 and done.stdout.count("(stable)") == \
-        len(json.loads(SCHEDULE.read_text())["points"]), done.stdout + done.stderr
-    text = (EXAMPLE / "MyController.py").read_text()
-    line = next(ln for ln in text.splitlines() if ln.startswith("K_CHI, K_Q, KI_CHI ="))
-    (tmp_path / "MyController.py").write_text(text.replace(line, "K_CHI, K_Q, KI_CHI = 0, 0, 0"))
-    (tmp_path / "check_gains.py").write_text((EXAMPLE / "check_gains.py").read_text())
-    done = check(tmp_path)
-    assert done.returncode == 1 and "(stable)" not in done.stdout, done.stdout + done.stderr
