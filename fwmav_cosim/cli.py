@@ -932,12 +932,15 @@ def _cmd_evaluate(args):
                                 "tcp:// scheduler or the local cluster")
     if args.alone and args.against:
         raise OrchestratorError("evaluate: --alone and --against exclude each other")
-    evaluation, target, code = evaluate(
-        args.controller, against=[] if args.alone else args.against, out_dir=args.out,
-        quick=args.quick,
-        workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir,
-        fmu_kind=args.fmu_kind, resolution=args.resolution,
-        progress=False if args.quiet else None)
+    try:
+        evaluation, target, code = evaluate(
+            args.controller, against=[] if args.alone else args.against, out_dir=args.out,
+            quick=args.quick, workers=args.workers, scheduler=args.scheduler,
+            fmu_dir=args.fmu_dir, fmu_kind=args.fmu_kind, resolution=args.resolution,
+            progress=False if args.quiet else None)
+    except KeyboardInterrupt:
+        print("evaluate: interrupted; nothing written (run it again)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     from .evaluate_report import report_table
     if not args.quiet:
         print("\n".join(report_table(evaluation)))

@@ -410,9 +410,10 @@ def _run_suite(evaluation, controllers, suite, speeds, runs, resolution, fmu_dir
                             args[0] if args else (), pure=False)
         futures.append(fut)
         keys[fut.key] = key
-    _montecarlo(evaluation, controllers, runs, fmu_dir, fmu_kind, fmi_version, target, client)
-    bar = _bar(len(futures), progress)
+    bar = _bar(len(futures) + len(controllers), progress)
     try:
+        _montecarlo(evaluation, controllers, runs, fmu_dir, fmu_kind, fmi_version, target,
+                    client, bar)
         for fut in as_completed(futures):
             key = keys[fut.key]
             try:
@@ -440,7 +441,7 @@ def _bar(total, progress):
         return None
     import sys
     from tqdm import tqdm
-    return tqdm(total=total, desc="evaluate: flights and margin searches", unit="task",
+    return tqdm(total=total, desc="evaluate: tests, margin searches, Monte Carlo", unit="task",
                 file=sys.stderr, disable=None if progress is None else False, leave=False)
 
 
@@ -479,11 +480,14 @@ def _design_margins(path, speeds):
     return out
 
 
-def _montecarlo(evaluation, controllers, runs, fmu_dir, fmu_kind, fmi_version, target, client):
+def _montecarlo(evaluation, controllers, runs, fmu_dir, fmu_kind, fmi_version, target, client,
+                bar=None):
     from .campaign.montecarlo import run_montecarlo, write_montecarlo
     from .campaign.summary import summarize
     for c in controllers:
         e = evaluation["controllers"][c.label]
+        if bar is not None and c is not controllers[0]:
+            bar.update(1)
         if e.get("contract"):
             continue
         try:
@@ -494,6 +498,8 @@ def _montecarlo(evaluation, controllers, runs, fmu_dir, fmu_kind, fmi_version, t
             e["montecarlo"] = dict(status="error", message=str(exc), runs=runs)
             continue
         s = summarize(mc)
+        if bar is not None and c is controllers[-1]:
+            bar.update(1)
         e["montecarlo"] = dict(status="completed", runs=runs, seed=s["seed"],
                                counts=s["status_counts"], folder=str(folder),
                                statistics=s["statistics"], failures=s["failures"][:5],
