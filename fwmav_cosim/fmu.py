@@ -23,6 +23,7 @@ import atexit
 import ctypes
 import os
 import shutil
+import zipfile
 from collections import deque
 from ctypes import byref
 
@@ -32,7 +33,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 
 from .contract import contract_unit
 from .description import fmi_major, read_description  # noqa: F401 - re-exported
-from .errors import FmuStepError
+from .errors import FmuStepError, ScenarioError
 from .scenario import effective_start
 
 __all__ = ["FmuInstance", "FmuCallError", "status_label", "variable_unit", "extracted",
@@ -69,13 +70,51 @@ def variable_unit(variables, role, name):
 _EXTRACTED = {}
 _PINNED = []
 
+MAX_UNPACKED_BYTES = 1 << 30
+"""An FMU whose zip entries declare more than this in all, unpacked, is refused before
+extraction (:func:`check_archive`): ours unpack to about 3 MB (Python) and 0.3 MB (portable)."""
+MAX_COMPRESSION_RATIO = 1000
+RATIO_CHECKED_FROM = 4 << 20
+"""An entry that unpacks to more than ``RATIO_CHECKED_FROM`` bytes at more than
+``MAX_COMPRESSION_RATIO`` times its compressed size is refused too (a zip bomb's zeros)."""
+
+
+def check_archive(path, max_bytes=None, max_ratio=None):
+    """Refuse an FMU whose zip would unpack to more than ``max_bytes``, or holds an entry
+    past ``RATIO_CHECKED_FROM`` bytes compressed more than ``max_ratio`` times, from the
+    sizes its central directory declares (nothing is unpacked; None: the module's
+    constants). ScenarioError (exit 2) with the sizes; an unreadable zip is left to the
+    reader of the modelDescription."""
+    max_bytes = MAX_UNPACKED_BYTES if max_bytes is None else max_bytes
+    max_ratio = MAX_COMPRESSION_RATIO if max_ratio is None else max_ratio
+    try:
+        with zipfile.ZipFile(path) as archive:
+            entries = archive.infolist()
+    except (OSError, zipfile.BadZipFile):
+        return
+    total = sum(e.file_size for e in entries)
+    if total > max_bytes:
+        raise ScenarioError(f"{path}: its {len(entries)} zip entries unpack to {total} bytes "
+                            f"({total / 2**30:.3g} GiB), over the limit of {max_bytes} bytes "
+                            f"({max_bytes / 2**30:.3g} GiB; fwmav_cosim.fmu.MAX_UNPACKED_BYTES): "
+                            "not extracted")
+    for e in entries:
+        if e.file_size > RATIO_CHECKED_FROM and e.file_size > max_ratio * max(e.compress_size, 1):
+            raise ScenarioError(f"{path}: zip entry {e.filename!r} unpacks to {e.file_size} "
+                                f"bytes from {e.compress_size}, a compression ratio of "
+                                f"{e.file_size / max(e.compress_size, 1):.0f}, over the limit "
+                                f"of {max_ratio} (fwmav_cosim.fmu.MAX_COMPRESSION_RATIO): not "
+                                "extracted")
+
 
 def extracted(path):
-    """The folder ``path`` is extracted to (once per process while the file is unchanged)."""
+    """The folder ``path`` is extracted to (once per process while the file is unchanged),
+    after :func:`check_archive`."""
     stat = os.stat(path)
     key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
     folder = _EXTRACTED.get(key)
     if folder is None or not os.path.isdir(folder):
+        check_archive(path)
         folder = extract(str(path))
         _EXTRACTED[key] = folder
         _pin_binary(folder)
@@ -195,6 +234,9 @@ class FmuInstance:
             self.slave = slave_class(guid=md.guid, unzipDirectory=extracted(self.path),
                                      modelIdentifier=md.coSimulation.modelIdentifier,
                                      instanceName=self.role)
+        except ScenarioError:           # refused before extraction (check_archive)
+            self.failed = True
+            raise
         except Exception as exc:
             self.failed = True
             raise FmuCallError(self, f"cannot load the FMU's binary: {exc}") from exc

@@ -873,6 +873,10 @@ def _read_toml(path):
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:   # TOML is UTF-8 (toml.io, "Spec")
+        raise ScenarioError(f"{path}: not UTF-8 text (a TOML file is UTF-8): byte "
+                            f"{exc.object[exc.start:exc.start + 1]!r} at offset {exc.start}: "
+                            f"{exc.reason}") from exc
 
 
 def _md_root(path):
@@ -1199,6 +1203,9 @@ def require_in_range(check, name, ref, value, variable):
     check = Checker.of(check)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return
+    if not math.isfinite(value):        # NaN passes no min/max check: said on its own
+        check.fail(f"{name} = {value!r}: {ref} must be a finite number (nan and inf are "
+                   "refused, as the FMUs refuse them at fmi2SetReal / fmi3SetFloat64)")
     low, high = variable_range(variable)
     if (low is not None and not value >= low) or (high is not None and not value <= high):
         unit = f" {variable.unit}" if getattr(variable, "unit", None) else ""

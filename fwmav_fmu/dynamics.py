@@ -90,8 +90,10 @@ def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
     """Integrate ``y`` in place from time t to t_end (> t) at constant controls and wind.
 
     Each time the phase passes a multiple of pi the row (t, psi, integrals) is written into
-    ``crossings`` (rows needed: (t_end - t) 2 f + 2). The aerodynamic X, Z, M and J at the
-    final state go into ``loads`` (4,). Returns the number of crossing rows written, or
+    ``crossings``, a ring: crossing j into row j % len(crossings), so that the memory of a
+    call does not depend on its length (the last len(crossings) crossings are kept; a call
+    whose count is at most len(crossings) fills rows 0 .. n - 1 in order). The aerodynamic X,
+    Z, M and J at the final state go into ``loads`` (4,). Returns the number of crossings, or
     GRID_STALLED if the grid stalls: beyond about 2^24 grid steps of phase the rounding of
     k h_grid can exceed GRID_TOLERANCE, and the next grid point computed is k again (the
     same empty step, for ever, before this check: psi = 16445 rad with 10000 steps a
@@ -130,11 +132,12 @@ def advance(y, t, t_end, f, phi0, alpha0, wind_x, wind_z, steps_per_beat,
             # an end this close to grid point k is on it: psi is k h_grid exactly, so whoever
             # reads psi (a controller's half-wingbeat clock) sees the crossing counted here
             y[I_PSI] = k * h_grid
-        if on_grid and k % half == 0 and n_cross < crossings.shape[0]:
-            crossings[n_cross, 0] = t_now
-            crossings[n_cross, 1] = target
+        if on_grid and k % half == 0:
+            row = n_cross % crossings.shape[0]
+            crossings[row, 0] = t_now
+            crossings[row, 1] = target
             for i in range(6):
-                crossings[n_cross, 2 + i] = y[I_INTEGRALS + i]
+                crossings[row, 2 + i] = y[I_INTEGRALS + i]
             n_cross += 1
         if last:
             X, Z, M, J = wing_loads(y[0], y[1], y[2], y[3], y[I_PSI], f, phi0, alpha0,

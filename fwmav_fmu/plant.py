@@ -149,11 +149,11 @@ class Plant:
     def _integrate(self, t_end, f, phi0, alpha0, wind_x, wind_z):
         """The RK4 grid integration to ``t_end`` (:func:`dynamics.advance`), the crossings
         into ``history``, the means."""
-        dt = t_end - self.time
-        if dt <= 0:
+        if t_end - self.time <= 0:
             return
-        if self._crossings.shape[0] < 2 * f * dt + 3:
-            self._crossings = np.zeros((int(2 * f * dt) + 3, N_CROSSING_COLUMNS))
+        # the crossings ring (dynamics.advance): a step's memory does not depend on its
+        # length (a buffer of 2 f dt rows was 2.7 PiB for a step of 1e12 s); the history
+        # keeps the last 3 crossings, the ring the last 8
         n = advance(self.y, self.time, t_end, f, phi0, alpha0, wind_x, wind_z,
                     self.steps_per_beat, *self.arrays, self._crossings, self._loads)
         if n == GRID_STALLED:
@@ -166,7 +166,9 @@ class Plant:
         self.time = float(t_end)
         if n:
             self._crossings_flown += n
-            self.history = (self.history + list(self._crossings[:n].copy()))[-3:]
+            ring = self._crossings.shape[0]
+            self.history = (self.history + [self._crossings[j % ring].copy()
+                                            for j in range(max(0, n - 3), n)])[-3:]
             self._update_means()
         elif not self.history:
             self._running_means()

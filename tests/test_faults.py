@@ -58,6 +58,19 @@ def _check_step(fmu, t=0.0, h=0.02):
     return True
 
 
+def _set_finite(fmu, name, value):
+    """fmi2SetReal: True if taken; NaN and infinities are refused at the set (issue 26,
+    item 4), with fmi2Error naming the variable, and nothing else is."""
+    try:
+        fmu.set(name, value)
+        return True
+    except FmuCallError:
+        assert not math.isfinite(value), (name, value, list(fmu.log))
+        assert any(re.search(rf"\b{name} = \S+: must be a finite number", m)
+                   for m in errors(fmu)), list(fmu.log)
+        return False
+
+
 # ---- inputs: one instance per FMU, restored from a saved state before each example -------
 
 @pytest.fixture(scope="module")
@@ -85,9 +98,8 @@ def test_plant_inputs_never_crash(running, data):
     plant, state = running["plant"]
     plant.call("setFMUstate", state)       # allowed after fmi2Error (FMI 2.0 state machine)
     chosen = data.draw(st.dictionaries(st.sampled_from(PLANT_INPUTS), VALUES, min_size=1))
-    for name, value in chosen.items():
-        plant.set(name, value)
-    ok = _check_step(plant, 0.01, 0.02)
+    taken = [_set_finite(plant, name, value) for name, value in chosen.items()]
+    ok = all(taken) and _check_step(plant, 0.01, 0.02)
     bad = {n: v for n, v in chosen.items() if not math.isfinite(v) or (n == "f" and v <= 0)}
     if bad:
         assert not ok, chosen                        # NaN, inf or f <= 0: always refused
@@ -100,9 +112,8 @@ def test_controller_inputs_never_crash(running, data):
     ctl, state = running["ctl"]
     ctl.call("setFMUstate", state)
     chosen = data.draw(st.dictionaries(st.sampled_from(CONTROLLER_INPUTS), VALUES, min_size=1))
-    for name, value in chosen.items():
-        ctl.set(name, value)
-    ok = _check_step(ctl, 0.01, 0.02)
+    taken = [_set_finite(ctl, name, value) for name, value in chosen.items()]
+    ok = all(taken) and _check_step(ctl, 0.01, 0.02)
     bad = [n for n, v in chosen.items() if not math.isfinite(v)]
     if bad:
         assert not ok
@@ -127,11 +138,14 @@ def _initialise(fmu):
 
 def _set_in_range(fmu, name, value):
     """fmi2Set*: True if taken; False if refused, which it must be only for a value outside
-    the modelDescription's min and max (issue 18), with fmi2Error naming the variable."""
+    the modelDescription's min and max (issue 18) or not finite (issue 26), with fmi2Error
+    naming the variable."""
     try:
         fmu.set(name, value)
         return True
     except FmuCallError:
+        if not math.isfinite(value):
+            return _set_finite(fmu, name, value)
         var = fmu.vars[name]
         low = float(var.min) if var.min is not None else -math.inf
         high = float(var.max) if var.max is not None else math.inf
@@ -178,8 +192,8 @@ def test_wind_parameters_never_crash(shape, chosen):
     wind = _open("GustWind", "wind")
     try:
         wind.set("shape", shape)
-        for name, value in chosen.items():
-            wind.set(name, value)
+        if not all([_set_finite(wind, name, value) for name, value in chosen.items()]):
+            return                      # NaN or inf: refused at the set, naming it
         if _initialise(wind):
             assert shape in ("none", "step", "one_minus_cosine")
             for k in range(3):
@@ -297,10 +311,18 @@ def test_plant_failing_mid_run_is_reported_with_partial_results(tmp_path):
         "stop_time = 10.0", "stop_time = 2.0")
     (tmp_path / "nan_gust.toml").write_text(text.replace('name = "gust_step_hover"',
                                                          'name = "nan_gust"'))
-    # a NaN amplitude is refused by the wind FMU at initialisation
+    # a NaN amplitude is refused before anything runs (exit 2; the FMUs refuse it at the
+    # set too); a step gust of negative duration by the wind FMU at initialisation
     code = main(["run", str(tmp_path / "nan_gust.toml"), "--fmu-dir", str(FMU_DIR), "--out",
                  str(tmp_path), "--quiet", "--no-plots"])
-    s = json.loads((tmp_path / "nan_gust" / "summary.json").read_text())
+    assert code == 2 and not (tmp_path / "nan_gust").exists()
+    (tmp_path / "bad_gust.toml").write_text(text.replace("amplitude_x = nan", "amplitude_x = 0.3")
+                                            .replace("duration = 0.0", "duration = -1.0")
+                                            .replace('name = "gust_step_hover"',
+                                                     'name = "bad_gust"'))
+    code = main(["run", str(tmp_path / "bad_gust.toml"), "--fmu-dir", str(FMU_DIR), "--out",
+                 str(tmp_path), "--quiet", "--no-plots"])
+    s = json.loads((tmp_path / "bad_gust" / "summary.json").read_text())
     assert code == 1 and s["status"] == "failed" and s["failed_fmu"]["role"] == "wind"
     assert s["failed_fmu"]["time"] == 0.0
     # a huge headwind from t = 1 s makes the plant's state non-finite: the plant fails

@@ -26,7 +26,7 @@ def fmu_dir(tmp_path_factory, small_design):
 
     The build runs in a subprocess: pythonfmu's builder imports each slave script, and a
     slave module left in this process's sys.modules from a deleted build folder crashes
-    the interpreter at exit once the FMUs are loaded (see the README's known limits).
+    the interpreter at exit once the FMUs are loaded (see docs/limits.md).
     """
     import subprocess
     import sys
@@ -157,17 +157,19 @@ def test_closed_loop_through_fmi_equals_in_process(fmu_dir, tmp_path, small_desi
 
 
 @pytest.mark.parametrize("name,value,message", [
-    ("f", float("nan"), "f = nan"),
+    ("f", float("nan"), "f = nan: must be a finite number"),
     ("f", -3.0, "f = -3.0 Hz"),
-    ("wind_x", float("inf"), "wind_x = inf"),
+    ("wind_x", float("inf"), "wind_x = inf: must be a finite number"),
 ])
 def test_plant_answers_bad_inputs_with_fmi2error(fmu_dir, name, value, message):
+    """f <= 0 fails the next step; NaN and inf are refused at fmi2SetReal (issue 26)."""
     plant = open_fmu(fmu_dir / "FwmavPlant.fmu", "plant")
     try:
         plant.call("exitInitializationMode")
         plant.do_step(0.0, 1e-3)
-        plant.set(name, value)
-        with pytest.raises(FmuCallError, match="fmi2DoStep"):
+        with pytest.raises(FmuCallError, match="fmi2SetReal" if value != value or
+                           abs(value) == float("inf") else "fmi2DoStep"):
+            plant.set(name, value)
             plant.do_step(1e-3, 1e-3)
         assert any(message in m for m in errors(plant)), list(plant.log)
     finally:

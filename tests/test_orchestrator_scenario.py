@@ -138,6 +138,24 @@ def test_bad_toml(tmp_path):
         load_scenario(path)
 
 
+def test_a_scenario_that_is_not_utf8_names_the_file_and_the_offset(tmp_path):
+    """It was a UnicodeDecodeError traceback (issue 26, item 8)."""
+    path = tmp_path / "utf16.toml"
+    path.write_bytes(b"\xff\xfe")
+    with pytest.raises(ScenarioError, match=rf"^{path}: not UTF-8 text \(a TOML file is "
+                       r"UTF-8\): byte b'\\xff' at offset 0: invalid start byte$"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_non_finite_start_values_rejected(toy_fmus, tmp_path, value):
+    """u_start has no min or max: nan passed the range check (issue 26, item 4)."""
+    path = builder.write_scenario(tmp_path, toy_fmus,
+                                  body=f"[fmus.plant.start]\nu_start = {value}\n")
+    assert f"fmus.plant.start.u_start = {float(value)!r}: plant.u_start must be a finite " \
+        "number" in _error(path)
+
+
 def test_overrides_rechecked(toy_fmus, tmp_path):
     sc = load_scenario(builder.write_scenario(tmp_path, toy_fmus))
     assert with_overrides(sc, step=2e-3, algorithm="jacobi").step == 2e-3

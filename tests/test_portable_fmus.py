@@ -11,7 +11,8 @@ made from, model by model and for both FMI versions:
 - the export layer's guarantees (tests/test_native_layer.py, test_export_layer.py and
   test_fmi3.py run on both kinds where they apply; here what they do not cover): the state
   machine's refusals, call by call and state by state, answered as the Python FMU answers
-  them; NULL arrays, unknown value references, wrong types, out-of-range and NaN values,
+  them; NULL arrays, unknown value references, wrong types, out-of-range and NaN values
+  (refused at the set),
   communication points off the instance's time; a bad parameter at initialisation, a bad
   input in a step or at an event, the physics' warnings (the messages equal to the Python
   FMU's, but for the schedule's file name); FMI 3.0 early return and event flags; eight threads flying their own
@@ -727,14 +728,12 @@ def test_values_at_the_bounds_are_taken_and_the_next_double_outside_refused(vers
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_nan_passes_the_range_check_but_never_reaches_an_output(version):
-    """The known open issue: a NaN set is not refused by the min/max check (NaN compares
-    false both ways, checks.c fw_out_of_range), in the portable FMUs as in the Python ones
-    (the set returns fmiXOK, even for a parameter with a range). The models catch it: set in
-    initialization mode, fmiXExitInitializationMode fails naming the variable; set in step
-    mode (an input), the next step fails naming it; no output is ever NaN or infinite.
-    Every Real input and parameter of every model that has one, answered as the Python FMU
-    answers (should the set be refused one day, it must name the variable)."""
+def test_nan_is_refused_at_the_set_and_never_reaches_an_output(version):
+    """A NaN set is refused by the range check (checks.c fw_out_of_range tests finiteness
+    first: NaN compares false with both bounds; issue 26, item 4), in the portable FMUs as
+    in the Python ones, for every Real input and parameter of every model that has one,
+    naming the variable; no output is ever NaN or infinite. (Before, the set returned fmiXOK
+    and the models caught it at fmiXExitInitializationMode or the next step.)"""
     nan = math.nan
     for model in ("FwmavPlant", *CONTROLLERS, "GustWind"):
         for when in ("initialization", "step"):
@@ -763,10 +762,33 @@ def test_nan_passes_the_range_check_but_never_reaches_an_output(version):
                 answers[kind] = rows
             assert answers["portable"] == answers["python"], (model, when)
             for name, accepted, set_logged, failed, logged in answers["portable"]:
-                if accepted == OK:     # today, every one: the open issue (NaN passes min/max)
-                    assert failed == ERROR and len(logged) == 1 and f"{name} = nan" in logged[0]
-                else:                  # refused at the set (the issue fixed in checks.c)
-                    assert accepted == ERROR and f"{name} = nan" in set_logged[0]
+                assert accepted == ERROR and f"{name} = nan: must be" in set_logged[0]
+                assert failed == OK, (name, logged)
+
+
+def _non_finite(values):
+    return any(isinstance(v, float) and not math.isfinite(v) for v in values.values())
+
+
+def _refused_at_the_set_as_by_the_python_fmu(version, model, values, when):
+    """NaN and inf are refused at fmiXSetReal / fmi3SetFloat64 (issue 26, item 4): fmiXError
+    and the same line from both kinds, naming the variable; the instance goes on (its
+    initialisation, or its next step, succeeds with the value before)."""
+    logged = {}
+    for kind in KINDS:
+        s = Session(kind, version, model)
+        if when == "step":
+            s.init()
+        else:
+            assert s.enter_init() == OK
+        assert s.set_reals(values) == ERROR
+        logged[kind] = s.last
+        assert (s.step(0.0, STEP) if when == "step" else s.exit_init()) == OK, s.last
+        s.close()
+    assert logged["portable"] == logged["python"]
+    (name, value), = values.items()
+    assert len(logged["portable"]) == 1 and \
+        f"{name} = {value!r}: must be a finite number" in logged["portable"][0], logged
 
 
 BAD_PARAMETERS = [
@@ -807,6 +829,8 @@ def test_a_bad_parameter_fails_initialization_with_an_error_naming_it(version, m
     error of the physics after "initialisation failed: "; values as Python's repr); then the
     error state (a step is refused, the getters answer), and fmiXReset gives an instance that
     initialises with the defaults."""
+    if _non_finite(start):
+        return _refused_at_the_set_as_by_the_python_fmu(version, model, start, "initialization")
     logged = {}
     for kind in KINDS:
         s = Session(kind, version, model, start=start)
@@ -890,7 +914,9 @@ STEP_ERRORS = [("FwmavPlant", {"f": 5e-324}, "<instance>: t = 0.014 s: phi_amp =
 def test_a_step_error_reads_as_the_python_fmus(version, model, inputs, expected):
     """A step refused after seven good ones (t = 0.014 s): fmiXError and the Python FMU's line
     exactly: an error of the physics (Plant.advance's) after "t = <t:g> s: ", a check of the
-    slave's own (require_finite) without a prefix."""
+    slave's own (require_finite) without a prefix. NaN and inf are refused at the set."""
+    if _non_finite(inputs):
+        return _refused_at_the_set_as_by_the_python_fmu(version, model, inputs, "step")
     logged = {}
     for kind in KINDS:
         s = Session(kind, version, model)
@@ -906,8 +932,8 @@ def test_a_step_error_reads_as_the_python_fmus(version, model, inputs, expected)
 
 
 def test_an_event_error_reads_as_the_python_fmus():
-    """FMI 3.0 Event Mode: a controller's input NaN at fmi3UpdateDiscreteStates is refused
-    with the Python FMU's line (require_finite's, no prefix)."""
+    """FMI 3.0 Event Mode: a controller's input NaN is refused at fmi3SetFloat64 with the
+    same line in both kinds (checks.c), and the update then goes on with the value before."""
     logged = {}
     for kind in KINDS:
         s = Session(kind, 3, "FwmavController", events=True)
@@ -915,13 +941,14 @@ def test_an_event_error_reads_as_the_python_fmus():
         for k in range(3):
             assert s.step(k * STEP, STEP) == OK, s.last
         assert s.call("EnterEventMode") == OK, s.last
-        assert s.set_reals({"psi": math.nan}) == OK, s.last
-        flags = [c_bool() for _ in range(5)] + [c_double()]
-        assert s.call("UpdateDiscreteStates", *[byref(x) for x in flags]) == ERROR
+        assert s.set_reals({"psi": math.nan}) == ERROR
         logged[kind] = s.last
+        flags = [c_bool() for _ in range(5)] + [c_double()]
+        assert s.call("UpdateDiscreteStates", *[byref(x) for x in flags]) == OK, s.last
         s.close()
-    assert logged["portable"] == logged["python"] == ["<instance>: psi = nan: must be a finite "
-                                                      "number"]
+    assert logged["portable"] == logged["python"]
+    assert len(logged["portable"]) == 1 and logged["portable"][0].startswith(
+        "fmi3SetFloat64: psi = nan: must be a finite number"), logged
 
 
 # ---- FMI 3.0 steps: early return and events ----------------------------------------------------

@@ -18,6 +18,7 @@ class PlantAdapter:
     Eq. 17): with ``stop_at_events`` (an FMI 3.0 host that allows early return) a step ends
     at the next one, at the first instant the plant's psi is >= k pi."""
     description = "Hawkmoth-like flapping-wing MAV, longitudinal 3-DOF, quasi-steady blade elements"
+    CORE_OBJECTS = ("plant",)
 
     def __init__(self, **kwargs):
         self.plant = None
@@ -97,6 +98,7 @@ class ControllerAdapter:
     The law acts when psi has passed a multiple of pi: at the start of a step (any host,
     any version), or in FMI 3.0 Event Mode (``update_discrete_states``) at the plant's
     crossing event, with the inputs of that instant."""
+    CORE_OBJECTS = ("controller", "_chi_reference")
 
     def __init__(self, **kwargs):
         self.controller = None
@@ -199,6 +201,7 @@ class SampledLaw:
 class ReferenceAdapter:
     """SpeedReference: a piecewise-linear vx_ref(t) from a 'time:value, ...' string."""
     description = "Piecewise-linear reference forward speed"
+    CORE_OBJECTS = ("profile_points",)
 
     def __init__(self, **kwargs):
         self.profile_points = None
@@ -232,6 +235,7 @@ class GustAdapter:
     """GustWind: a discrete gust (step or 1-cosine) as wind_x, wind_z (global frame, Z
     down) over :class:`fwmav_fmu.gusts.Gust`."""
     description = "Discrete gust (step or 1-cosine): air velocity in the global frame, Z down"
+    CORE_OBJECTS = ("gust", "experiment_start")
 
     def __init__(self, **kwargs):
         self.gust = None

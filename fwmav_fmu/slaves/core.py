@@ -197,20 +197,36 @@ class SlaveCore:
         self.time = self.event_end if self.event_end is not None else current_time + step_size
         return True
 
+    # ---- FMU states (FMI 2.0 section 2.1.8, FMI 3.0 section 2.3.6): a state taken in any
+    # mode is set again in any mode, also after fmi2Reset / fmi3Reset, which gives the
+    # instance a fresh slave (bridge.py): the state carries the physics objects that
+    # ``initialize`` built (``CORE_OBJECTS``), not only their dynamic state
+    CORE_OBJECTS = ()
+    """Attributes holding what ``initialize`` builds from the parameters (the plant, the
+    law, a parsed profile), None before. A state holds them by reference: they change
+    after initialisation only through ``_core_state`` / ``_set_core_state``, which copy."""
+
     def _core_state(self):
         return {}
 
     def _set_core_state(self, state):
         pass
 
+    def _state_names(self):
+        # the table's Reals and the Integer / String parameters (register_extra_ports)
+        return [name for name, *_ in self._table] + [v.local_name for v in self.vars.values()
+                                                     if not isinstance(v, self.FAMILY.Real)]
+
     def _get_fmu_state(self):
-        values = {name: getattr(self, name) for name, *_ in self._table}
-        return copy.deepcopy({"values": values, "started": self.started, "time": self.time,
-                              "core": self._core_state()})
+        values = {name: getattr(self, name) for name in self._state_names()}
+        return {"values": copy.deepcopy(values), "started": self.started, "time": self.time,
+                "objects": {name: getattr(self, name, None) for name in self.CORE_OBJECTS},
+                "core": copy.deepcopy(self._core_state())}
 
     def _set_fmu_state(self, state):
-        state = copy.deepcopy(state)
-        for name, value in state["values"].items():
+        for name, value in copy.deepcopy(state["values"]).items():
             setattr(self, name, value)
+        for name, obj in state["objects"].items():
+            setattr(self, name, obj)
         self.started, self.time = state["started"], state["time"]
-        self._set_core_state(state["core"])
+        self._set_core_state(copy.deepcopy(state["core"]))

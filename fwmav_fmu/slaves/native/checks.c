@@ -111,7 +111,10 @@ static const char *shortest(double x, char buf[32])
     return buf;
 }
 
-/* Values outside the modelDescription's min/max (FMI 2.0 section 2.2.7). */
+/* NaN and infinities, then values outside the modelDescription's min/max (FMI 2.0 section
+ * 2.2.7, FMI 3.0 section 2.4.7.5). NaN compares false with both bounds, so it is tested on
+ * its own: no parameter or input of these models takes a non-finite value. A refusal sets
+ * nothing and leaves the instance's state as it was (the layer's rule for a refused call). */
 int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[],
                         size_t nvr, const double values[], const int ints[])
 {
@@ -119,6 +122,12 @@ int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[],
     for (size_t i = 0; i < nvr; i++) {
         const Variable *v = &model->vars[vr[i]];
         double x = values ? values[i] : (double)ints[i];
+        if (!isfinite(x)) {
+            char a[32];
+            fw_log(inst, ERROR_STATUS, "%s: %s = %s: must be a finite number (value reference "
+                   "%u; NaN and infinities are refused)", fname, v->name, shortest(x, a), vr[i]);
+            return 1;
+        }
         if (x < v->min || x > v->max) {
             char a[32], b[32], c[32];
             fw_log(inst, ERROR_STATUS, "%s: %s = %s is outside its range [%s, %s] (the "
@@ -128,6 +137,26 @@ int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[],
         }
     }
     return 0;
+}
+
+/* FMI 2.0 section 2.1.6 (fmi2SetupExperiment): with stopTimeDefined, "if the environment
+ * tries to compute past stopTime the FMU has to return fmi2Error": a step with
+ * currentCommunicationPoint + communicationStepSize > stopTime is refused (FMI 3.0 section
+ * 2.3.2, fmi3EnterInitializationMode's stopTime, the same with fmi3Error). Rounding
+ * allowance: an end up to STOP_TOLERANCE * max(1 s, |stopTime|) past it is taken (a host
+ * that sums its steps lands a few ulps off). */
+#define STOP_TOLERANCE 1e-12
+
+int fw_past_stop_time(Instance *inst, const char *fname, double t, double h)
+{
+    double stop = fw_stop_time(inst);
+    if (!(t + h > stop + STOP_TOLERANCE * fmax(1.0, fabs(stop)))) return 0;
+    fw_log(inst, ERROR_STATUS, "%s: currentCommunicationPoint + communicationStepSize = %.17g s "
+           "is past the stop time %.17g s defined in %s (stopTimeDefined; allowed: %g of it "
+           "for rounding)", fname, t + h, stop,
+           fw_model_of(inst)->fmi_version == 3 ? "fmi3EnterInitializationMode" : "fmi2SetupExperiment",
+           STOP_TOLERANCE * fmax(1.0, fabs(stop)));
+    return 1;
 }
 
 static int hex(char c)

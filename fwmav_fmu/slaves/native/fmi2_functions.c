@@ -166,6 +166,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                tolerance);
         return fmi2Error;
     }
+    if (fw_past_stop_time(inst, "fmi2DoStep", t, h)) return fmi2Error;
     return (fmi2Status)fw_do_step(inst, t, h);
 }
 

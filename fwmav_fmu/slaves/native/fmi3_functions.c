@@ -278,6 +278,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                tolerance);
         return fmi3Error;
     }
+    if (fw_past_stop_time(inst, "fmi3DoStep", t, h)) return fmi3Error;
     /* the slave steps from where it is (the host's t may differ by the tolerance), so an
      * early return is measured from there too */
     int event = 0;

@@ -191,6 +191,9 @@ const char *fw_state_name(State s);
 State fw_state(const Instance *inst);
 const Model *fw_model_of(const Instance *inst);
 double fw_time(const Instance *inst);
+/* The stop time of fmi2SetupExperiment / fmi3EnterInitializationMode, or +inf when none
+ * was defined (and after a reset); part of an FMU state. */
+double fw_stop_time(const Instance *inst);
 
 /* Create an instance (Python started, bridge loaded, slave built); NULL after a log line.
  * An FMI 3.0 instance has `fmi3` (and logs through its logger), an FMI 2.0 one NULL. */
@@ -248,9 +251,12 @@ int fw_bad_references(Instance *inst, const char *fname, const unsigned vr[], si
                       const void *values, VarType type);
 /* Outputs, locals, constants, calculated parameters; fixed parameters after initialisation. */
 int fw_not_settable(Instance *inst, const char *fname, const unsigned vr[], size_t nvr);
-/* Values outside the modelDescription's min/max (doubles, or ints when values is NULL). */
+/* NaN or an infinity, and values outside the modelDescription's min/max (doubles, or ints
+ * when values is NULL). */
 int fw_out_of_range(Instance *inst, const char *fname, const unsigned vr[], size_t nvr,
                     const double values[], const int ints[]);
+/* A step whose end t + h is past the defined stop time (fw_stop_time). */
+int fw_past_stop_time(Instance *inst, const char *fname, double t, double h);
 /* A resource location (file URI or absolute path) -> a malloc'ed folder, or NULL and why. */
 char *fw_resources_path(const char *location, char *why, size_t nwhy);
 /* What an instance core that reads no file takes instead: an empty malloc'ed folder name. */

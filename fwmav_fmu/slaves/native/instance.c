@@ -14,6 +14,7 @@
  * module is dropped: an unload and reload starts clean.
  */
 #define _GNU_SOURCE
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -55,6 +56,7 @@ struct Instance {
     void *env;
     State state;
     double time;          /* the communication point the next fmi2DoStep must start at */
+    double stop_time;     /* the experiment's stop time, +inf if none (fw_stop_time) */
     const Model *model;
     double *reals;        /* by Variable.real_index */
     unsigned char *dirty; /* set by the host, not yet handed to the slave */
@@ -81,7 +83,7 @@ struct Pending {
 
 typedef struct SavedState {
     PyObject *value;
-    double time;
+    double time, stop_time;
     State state;
     struct SavedState *prev, *next; /* the instance's list of live states */
 } SavedState;
@@ -143,6 +145,7 @@ void fw_log(Instance *inst, int status, const char *fmt, ...)
 State fw_state(const Instance *inst) { return inst->state; }
 const Model *fw_model_of(const Instance *inst) { return inst->model; }
 double fw_time(const Instance *inst) { return inst->time; }
+double fw_stop_time(const Instance *inst) { return inst->stop_time; }
 
 /* ---- the bridge module (per binary, GIL held) --------------------------------------------- */
 
@@ -474,6 +477,7 @@ Instance *fw_instantiate(const char *name, const char *resources, const Model *m
                            .logger = fmi3 ? NULL : logger, .logger3 = fmi3 ? fmi3->logger : NULL,
                            .fmi3 = fmi3 ? *fmi3 : (Fmi3Options){0, 0, NULL},
                            .env = env, .state = S_INSTANTIATED, .model = model,
+                           .stop_time = INFINITY,
                            .reals = calloc(n, sizeof(double)), .dirty = calloc(n, 1),
                            .dirty_vrs = calloc(n, sizeof(unsigned)),
                            .dirty_values = calloc(n, sizeof(double))};
@@ -556,8 +560,12 @@ int fw_setup_experiment(Instance *inst, int tolerance_defined, double tolerance,
         release2(tol, end);
         release2(begin, NULL);
     });
-    if (status < ERROR) inst->time = start;
-    else inst->state = S_ERROR;
+    if (status < ERROR) {
+        inst->time = start;
+        inst->stop_time = stop_defined ? stop : INFINITY;
+    } else {
+        inst->state = S_ERROR;
+    }
     return status;
 }
 
@@ -625,6 +633,7 @@ int fw_reset(Instance *inst)
         status = max_status(status, refresh(inst, N("fmi2Reset")));
     });
     inst->time = 0.0;
+    inst->stop_time = INFINITY;
     inst->state = status < ERROR ? S_INSTANTIATED : S_ERROR;
     return status;
 }
@@ -850,6 +859,7 @@ int fw_get_state(Instance *inst, void **state)
     }
     if (status < ERROR) {
         saved->time = inst->time;
+        saved->stop_time = inst->stop_time;
         saved->state = inst->state;
         if (saved != *state) { /* a new one: the instance frees it if the host does not */
             saved->next = inst->states;
@@ -875,6 +885,7 @@ int fw_set_state(Instance *inst, void *state)
     });
     if (status < ERROR) {
         inst->time = saved->time;
+        inst->stop_time = saved->stop_time;
         inst->state = saved->state;
     } else {
         inst->state = S_ERROR;

@@ -31,7 +31,7 @@
 enum { OK = 0, WARNING = 1, DISCARD = 2, ERROR = 3 };
 
 typedef struct SavedState {
-    double time, experiment_start;
+    double time, experiment_start, stop_time;
     State state;
     int started;
     double *reals;
@@ -50,6 +50,7 @@ struct Instance {
     int logging_on;
     State state;
     double time;          /* the communication point the next step must start at */
+    double stop_time;     /* the experiment's stop time, +inf if none (fw_stop_time) */
     const Model *model;
     int time_slot;        /* FMI 3.0's independent variable `time`, or -1 */
     CSlave slave;         /* what the model sees: the values below, its data and state */
@@ -138,6 +139,7 @@ void fw_slave_log(CSlave *s, int status, const char *fmt, ...)
 State fw_state(const Instance *inst) { return inst->state; }
 const Model *fw_model_of(const Instance *inst) { return inst->model; }
 double fw_time(const Instance *inst) { return inst->time; }
+double fw_stop_time(const Instance *inst) { return inst->stop_time; }
 
 /* ---- helpers for the models ---------------------------------------------------------------- */
 
@@ -234,6 +236,7 @@ static int start_values(Instance *inst)
     s->time = s->experiment_start = 0.0;
     s->started = 0;
     inst->time = 0.0;
+    inst->stop_time = INFINITY;
     return 1;
 }
 
@@ -325,8 +328,9 @@ int fw_set_debug_logging(Instance *inst, int on, size_t n, const char *const cat
 int fw_setup_experiment(Instance *inst, int tolerance_defined, double tolerance, double start,
                         int stop_defined, double stop)
 {
-    (void)tolerance_defined, (void)tolerance, (void)stop_defined, (void)stop;
+    (void)tolerance_defined, (void)tolerance;
     inst->time = inst->slave.time = inst->slave.experiment_start = start;
+    inst->stop_time = stop_defined ? stop : INFINITY;
     if (inst->time_slot >= 0) inst->slave.r[inst->time_slot] = start;
     return OK;
 }
@@ -500,6 +504,7 @@ int fw_get_state(Instance *inst, void **state)
     saved->model_state = model_state;
     saved->time = inst->time;
     saved->experiment_start = s->experiment_start;
+    saved->stop_time = inst->stop_time;
     saved->started = s->started;
     saved->state = inst->state;
     if (saved != *state) { /* a new one: the instance frees it if the host does not */
@@ -528,6 +533,7 @@ int fw_set_state(Instance *inst, void *state)
     memcpy(s->state, saved->model_state, fw_c_model.state_size);
     s->started = saved->started;
     s->experiment_start = saved->experiment_start;
+    inst->stop_time = saved->stop_time;
     s->time = inst->time = saved->time;
     inst->state = saved->state;
     return OK;
