@@ -368,7 +368,7 @@ def _problems(evaluation, label, full=False):
         out.append(f"{MONTE_CARLO}: {mc['runs'] - mc['counts'].get('completed', 0)} of "
                    f"{mc['runs']} runs did not complete")
     for m in e.get("margins", []):
-        if m.get("status") == "error" or (m.get("gain_margin") is None and m.get("notes")):
+        if m.get("status") == "error" or m.get("verdict") in ("unstable", "failed"):
             out.append(f"margins at {m.get('speed', '?')} m/s: "
                        f"{cut('; '.join(m.get('notes') or [m.get('message', '')]))}")
     return out

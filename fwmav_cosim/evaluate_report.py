@@ -95,6 +95,13 @@ def report_table(evaluation):
                 if m.get("status") == "error":
                     cells.append("**error**")
                     continue
+                beyond = (m.get("beyond") or {}).get(key)
+                if beyond is not None:      # the search's cap reached: stable throughout
+                    from .margins import DELAY_CAP_BEATS, GAIN_CAP
+                    cells.append({"gain_margin": f"> {GAIN_CAP:g}",
+                                  "gain_margin_lower": f"< 1/{GAIN_CAP:g}",
+                                  "delay_margin_s": f"> {DELAY_CAP_BEATS:g} wingbeats"}[key])
+                    continue
                 cell = _fmt(m.get(key), fmt, scale)
                 res = (m.get("resolution") or {}).get(key)
                 if res is not None and cell != "-":

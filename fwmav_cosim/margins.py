@@ -229,6 +229,9 @@ class MarginSearch:
     notes: list = field(default_factory=list)
     probes: dict = field(default_factory=dict)
     flights: int = 0
+    verdict: str = "stable"
+    """``stable`` (the margins found, or beyond the search's caps), ``unstable`` (at gain 1,
+    no delay: no margins) or ``failed`` (the nominal flight failed)."""
 
     def to_dict(self):
         def finite(v):
@@ -237,7 +240,11 @@ class MarginSearch:
                     gain_margin_lower=finite(self.gain_margin_lower),
                     delay_margin_s=finite(self.delay_margin_s), resolution=self.resolution,
                     spectral_radius=self.radius, u0=self.u0, notes=self.notes,
-                    flights=self.flights,
+                    flights=self.flights, verdict=self.verdict,
+                    beyond={k: v for k, v in (("gain_margin", self.gain_margin),
+                                              ("gain_margin_lower", self.gain_margin_lower),
+                                              ("delay_margin_s", self.delay_margin_s))
+                            if v is not None and (v == 0.0 or not math.isfinite(v))},
                     probes={k: [p.to_dict() for p in v] for k, v in self.probes.items()})
 
 
@@ -280,6 +287,7 @@ def margins_at(speed, fly, wingbeat_period, resolution=DEFAULT_RESOLUTION,
     out.flights += 1
     if nominal.status == "failed":
         out.notes.append(f"the nominal flight at {speed:g} m/s failed: {nominal.message}")
+        out.verdict = "failed"
         return out
     if nominal.status == "completed":
         out.u0 = {c: float(nominal.column(f"controller.{c}")[-1]) for c in COMMANDS}
@@ -300,6 +308,7 @@ def margins_at(speed, fly, wingbeat_period, resolution=DEFAULT_RESOLUTION,
             f"{base.status} at its nominal gain: {base.message}" if base.status != "completed"
             else f"growth {base.growth:+.4g} per wingbeat, largest multiplier "
                  f"{base.radius:.5f}") + "): no margins")
+        out.verdict = "unstable"
         return out
     doublings = int(round(math.log2(GAIN_CAP)))
     if "gain" in which:
