@@ -4,13 +4,15 @@ One wing is computed and X, Z, M doubled (longitudinal flight is symmetric). Bod
 b: x forward, y right wing, z down; all vectors below are body-frame components.
 
 Geometry (docs/model.md section 2): the stroke plane contains y_b and is inclined at
-beta = stroke_plane_angle to x_b, so it is horizontal at chi = beta.
+beta = stroke_plane_angle to x_b, so it is horizontal at chi = beta::
+
     e_fwd = ( cos b, 0, sin b)    forward in the stroke plane
     n_sp  = (-sin b, 0, cos b)    stroke-plane normal, down at hover
     e_span = cos(phi) y_b - sin(phi) e_fwd          (phi > 0 swings the wing back)
     e_phi  = d e_span / d phi
     c_hat  = -cos(alpha) e_phi - sin(alpha) n_sp    (leading-edge direction)
     n      = e_span x c_hat                          (chord-plane normal)
+
 The element at radius r sits on the feathering axis, p = hinge + r e_span.
 """
 import math

@@ -9,7 +9,7 @@ counterpart of eig(A) of the cycle-averaged model (paper Eq. 5, 8).
 
 Closed loop. The controller (paper Eq. 17, ``control_law``) updates at every crossing of a
 multiple of pi from the wingbeat means and holds its commands in between. Its state at an
-update instant (just after the update at psi = 2 pi k) is
+update instant (just after the update at psi = 2 pi k) is::
 
     z = (u, w, q, chi,                 plant state
          H (6),  D,                    the mean filter: integrals of (u, w, q, chi, vx, vz)

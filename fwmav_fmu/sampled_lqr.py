@@ -78,7 +78,9 @@ BLOCKS = (("controls", (3,)), ("mean", (6,)), ("K", (2, 3, 7)), ("Rm", (2, 4, 6)
 class HalfBeatMaps:
     """Jacobians of one half wingbeat of parity p (0, 1) with the commands held.
 
-    Attributes (lists indexed by p)
+    Every attribute is a list indexed by p.
+
+    Attributes
     ----------
     Phi, Gamma : d x_end / d (x, c), 4x4, 4x3
     Hx, Hc : d (integrals of u, w, q, chi, vx, vz over the half) / d (x, c), 6x4, 6x3

@@ -464,16 +464,20 @@ def test_the_plant_says_it_runs_on_stand_in_data(tmp_path):
 
 # 12 ------------------------------------------------------------------------------------
 
-def test_readme_quick_start_time_is_a_measured_one():
-    """The quick start no longer claims "about a quarter of a second" (measured 0.9-1.4 s of
-    printed wall time): it states the measured range and the command that measures it."""
+def test_quick_start_time_is_a_measured_one():
+    """The quick start (docs/getting-started.md; the README points there) no longer claims
+    "about a quarter of a second" (measured 0.9-1.4 s of printed wall time): it states the
+    measured range, the command that measures it and the machine."""
     import re
-    text = (ROOT / "README.md").read_text()
-    assert "quarter of a second" not in text
+    readme = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "getting-started.md").read_text()
+    assert "quarter of a second" not in readme + text
     m = re.search(r"`run` prints the flight's wall time \(FMU loading and\s+initialisation "
-                  r"included\): ([\d.]+) to ([\d.]+) s here, ([\d.]+) to ([\d.]+) s for the "
-                  r"whole command", text)
-    assert m and float(m[1]) < float(m[2]) < float(m[4]) and "/usr/bin/time" in text
+                  r"included\): ([\d.]+) to\s+([\d.]+) s, and the whole command takes "
+                  r"([\d.]+) to ([\d.]+) s, figures drawn \(3 runs of\s+`/usr/bin/time python "
+                  r"-m fwmav_cosim run speed_profile` on a shared 2-core x86_64 machine,\s+"
+                  r"Debian 12", text)
+    assert m and float(m[1]) < float(m[2]) < float(m[3]) < float(m[4]), m
 
 
 def test_the_build_log_rounds_the_sampled_data_margins():

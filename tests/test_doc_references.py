@@ -11,8 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 SKIP_DIRS = {".git", ".venv", "fmus", "results", "build", "__pycache__", ".pytest_cache",
-             ".hypothesis"}
-GENERATED = {"fmus", "results", "build"}        # written by build.py and runs, not tracked
+             ".hypothesis", "_build"}          # _build: the manual built by Sphinx (docs/_build)
+GENERATED = {"fmus", "results", "build", "_build"}  # written by build.py, runs, Sphinx; untracked
 TEXT_SUFFIXES = {".py", ".md", ".toml", ".sh", ".csv", ".txt", ".cfg"}
 PROJECT_DIRS = ("docs", "fwmav_cosim", "fwmav_fmu", "tests", "bench", "examples", ".ci")
 # the spec files of the project's authors, which a clone does not have (spelled in parts

@@ -257,7 +257,7 @@ def test_fmucontainer_closed_loop_tracks_like_speed_profile(tmp_path, fmi_versio
     for name in ("vx_mean", "chi_mean"):
         np.testing.assert_allclose(out[name], reference.column(f"plant.{name}")[index],
                                    rtol=0, atol=1e-9, err_msg=name)
-    # and it tracks: the README's speed_profile figures (fixed 1 ms) are 0.040 m/s, 1.10 deg
+    # and it tracks: docs/scenarios.md's speed_profile figures (fixed 1 ms) are 0.040 m/s, 1.10 deg
     settled = out["time"] >= 1.0
     vx_error = np.abs(out["vx_mean"] - out["vx_ref"])[settled]
     chi_error = np.degrees(np.abs(out["chi_mean"] - out["chi_ref"]))[settled]

@@ -371,8 +371,9 @@ def run_campaign(scenario, design, mds, target, workers=2, scheduler=None, clien
         By role (:func:`fwmav_cosim.master.prepare`).
     target : pathlib.Path
         The campaign's folder (:func:`store.campaign_folder`).
-    workers, scheduler, client, progress, resume, resume_command, batch_size, tls,
-    flush_seconds, connect_timeout
+    workers, scheduler, client, progress, resume, resume_command
+        As for :func:`fwmav_cosim.campaign.montecarlo.run_montecarlo`.
+    batch_size, tls, flush_seconds, connect_timeout
         As for :func:`fwmav_cosim.campaign.montecarlo.run_montecarlo`.
     t_start : float, optional
         ``time.perf_counter()`` when the command started (for ``time_to_first_run``).

@@ -13,7 +13,7 @@ A scenario's ``[montecarlo]`` table declares uncertain start values::
 
 Every run's values are drawn up front in the client (:mod:`.plans`), run by
 :func:`.execute.run_campaign` (the cluster, the store, resume), and reduced by
-:mod:`.summary` and :mod:`.figures`.
+:mod:`.summary` and :mod:`~fwmav_cosim.campaign.figures`.
 """
 
 import json
