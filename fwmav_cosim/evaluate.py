@@ -218,11 +218,15 @@ def _bundle(scenario, blobs):
 
 # ---------------------------------------------------------------- the evaluation
 def _check_controller(path):
-    """(FMI version, warnings) of a controller FMU; ContractError if it breaks the contract."""
+    """(FMI version, warnings) of a controller FMU; ContractError if it breaks the contract,
+    OrchestratorError (exit 2) if it is no FMU that can be read."""
+    path = Path(path)
+    if not path.is_file():
+        raise OrchestratorError(f"{path}: no such FMU file")
     try:
         md = read_description(path)
     except Exception as exc:        # noqa: BLE001 - fmpy raises plain exceptions
-        raise ContractError(f"{path}: cannot read its modelDescription.xml: {exc}") from None
+        raise OrchestratorError(f"{path}: not an FMU that can be read ({exc})") from None
     warnings = [str(p) for p in check_fmu(path, "controller", md)]
     return fmi_major(md), warnings
 

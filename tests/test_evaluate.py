@@ -222,6 +222,8 @@ def test_a_controller_without_units_is_refused_by_the_contract(controllers, tmp_
 
 @pytest.mark.parametrize("argv, message", [
     (["nope.fmu"], "no such FMU file"),
+    (["README.md"], "not an FMU that can be read"),
+    (["fmus/FwmavController.fmu", "--against", "nope.fmu"], "nope.fmu: no such FMU file"),
     (["fmus/FwmavController.fmu", "--resolution", "0.7"], "--resolution 0.7"),
     (["fmus/FwmavController.fmu", "--alone", "--against", "fmus/FwmavController.fmu"],
      "exclude each other"),
