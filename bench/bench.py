@@ -29,6 +29,13 @@ Sections
             the build time they add, warm runs alternated (event and fixed 1 ms stepping),
             whole `fwmav-cosim run` commands; bench/hosts.py and bench/montecarlo_scale.py
             (--kinds-only) set them side by side in other hosts and in Monte Carlo
+  fmicost   the FMI cost of the Python FMUs (bench/fmicost.py, each tree in its own process):
+            warm speed_profile in-process and through the Python FMUs, their ratio; one
+            montecarlo_hover run as a worker flies it against the physics alone, and (with
+            --fmicost-cluster N) runs/s of an N-run campaign on a 2-worker LocalCluster.
+            With --before DIR (a checkout with its own built fmus/, e.g. `git worktree add
+            /tmp/before HEAD && (cd /tmp/before && python build.py)`), the same for DIR, the
+            two trees' processes alternated, side by side
   native    the native layer from C hosts (tests/native_host/): fmi2GetReal of the plant's
             outputs and fmi2SetReal of its inputs from the thread that started Python and
             from another thread (median ns a call), memory per unload/reload cycle (VmRSS,
@@ -496,6 +503,8 @@ def bench_export(repeat):
 
 
 BASELINE = None       # --baseline: a folder of FMUs of another build, for the native section
+BEFORE = None         # --before: another source tree (its fmus/ built), for the fmicost section
+FMICOST_CLUSTER = 0   # --fmicost-cluster: runs of a LocalCluster campaign in the fmicost section
 
 
 def _compile_host(source, out_dir):
@@ -535,6 +544,66 @@ def _native_figures(fmu_dir, hosts, repeat):
         if 100 in rss and 200 in rss:       # after warm-up (tests/test_native_layer.py)
             growth[mode] = (rss[200] - rss[100]) / 100
     return costs, growth
+
+
+def bench_fmicost(repeat):
+    """The FMI cost of the Python FMUs for this tree and, with --before DIR, for DIR too
+    (bench/fmicost.py in one process per tree and round, the trees alternated)."""
+    import json
+    trees = [("now", ROOT)] + ([("before", Path(BEFORE).resolve())] if BEFORE else [])
+    for label, tree in trees:
+        if not (tree / "fmus" / "FwmavPlant.fmu").exists():
+            sys.exit(f"bench: {tree}/fmus missing: run `python build.py` there first")
+    rounds = 3
+    per = max(2, repeat // 2)
+    got = {label: [] for label, _ in trees}
+    for r in range(rounds):
+        for label, tree in trees:
+            cmd = [sys.executable, str(ROOT / "bench" / "fmicost.py"), "--root", str(tree),
+                   "--repeat", str(per), "--mc-runs", "12"]
+            if FMICOST_CLUSTER and r == rounds - 1:
+                cmd += ["--cluster-runs", str(FMICOST_CLUSTER)]
+            env = dict(os.environ)
+            env.pop("PYTHONPATH", None)
+            out = subprocess.run(cmd, text=True, capture_output=True, env=env, cwd=tree)
+            if out.returncode:
+                sys.exit(f"bench: fmicost in {tree} failed:\n{out.stderr[-3000:]}")
+            got[label].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    med = {}
+    for label, runs in got.items():
+        pick = lambda key: statistics.median(x for run in runs for x in run[key])  # noqa: E731
+        m = {"inproc": pick("inproc_all"), "fmu": pick("fmu_all"),
+             "mc_run": statistics.median(run["mc_run"] for run in runs),
+             "mc_physics": statistics.median(run["mc_physics"] for run in runs),
+             "steps": runs[0]["steps"]}
+        cluster = [run for run in runs if "cluster_rate" in run]
+        if cluster:
+            m["cluster_rate"] = cluster[-1]["cluster_rate"]
+            m["cluster_median_run"] = cluster[-1]["cluster_median_run"]
+        med[label] = m
+        n = rounds * per
+        row("fmicost", f"[{label}] speed_profile warm in-process (events)", m["inproc"], "s",
+            f"median of {n}")
+        row("fmicost", f"[{label}] speed_profile warm, Python FMUs (events)", m["fmu"], "s",
+            f"median of {n}; {m['steps']} communication steps")
+        row("fmicost", f"[{label}] FMI cost: FMU run / in-process run", m["fmu"] / m["inproc"], "x",
+            f"overhead {(m['fmu'] - m['inproc']) / m['steps'] * 1e6:.0f} us a step (all "
+            "per-run costs included)")
+        row("fmicost", f"[{label}] montecarlo_hover run, kept FMUs + fmi2Reset", m["mc_run"] * 1e3,
+            "ms", f"median of {rounds * per * 12}")
+        row("fmicost", f"[{label}] the same 4 s hover in-process (physics alone)",
+            m["mc_physics"] * 1e3, "ms", "plant + controller, no FMI, no gust")
+        row("fmicost", f"[{label}] Monte Carlo run / physics alone", m["mc_run"] / m["mc_physics"],
+            "x")
+        if "cluster_rate" in m:
+            row("fmicost", f"[{label}] {FMICOST_CLUSTER}-run campaign, 2-worker LocalCluster",
+                m["cluster_rate"], "runs/s",
+                f"median run {m['cluster_median_run'] * 1e3:.0f} ms (workers' wall time)")
+    if "before" in med:
+        now, before = med["now"], med["before"]
+        row("fmicost", "now / before: warm FMU run", now["fmu"] / before["fmu"], "x")
+        row("fmicost", "now / before: in-process run", now["inproc"] / before["inproc"], "x")
+        row("fmicost", "now / before: Monte Carlo run", now["mc_run"] / before["mc_run"], "x")
 
 
 def bench_native(repeat):
@@ -624,7 +693,7 @@ SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_n
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
             "profile": bench_profile, "montecarlo": bench_montecarlo,
             "sensitivity": bench_sensitivity, "export": bench_export,
-            "native": bench_native, "portable": bench_portable}
+            "native": bench_native, "portable": bench_portable, "fmicost": bench_fmicost}
 
 
 def main(argv=None):
@@ -633,9 +702,15 @@ def main(argv=None):
     parser.add_argument("--repeat", type=int, default=5, help="repetitions per measurement (median taken)")
     parser.add_argument("--baseline", metavar="DIR", help="native section: also measure the FMUs "
                         "in DIR (another build), side by side")
+    parser.add_argument("--before", metavar="DIR", help="fmicost section: also measure the "
+                        "source tree DIR (another checkout, its fmus/ built), side by side")
+    parser.add_argument("--fmicost-cluster", metavar="N", type=int, default=0,
+                        help="fmicost section: also an N-run Monte Carlo campaign on a "
+                        "2-worker LocalCluster per tree")
     args = parser.parse_args(argv)
-    global BASELINE
+    global BASELINE, BEFORE, FMICOST_CLUSTER
     BASELINE = args.baseline
+    BEFORE, FMICOST_CLUSTER = args.before, args.fmicost_cluster
     chosen = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in chosen if s not in SECTIONS]
     if unknown:

@@ -16,13 +16,30 @@ def fmi_major(model_description):
     return int(str(model_description.fmiVersion).split(".")[0])
 
 
+_CACHE = {}
+"""(real path, size, mtime) -> model description: a run reads each FMU's description once
+per process while the file is unchanged (prepare() at every run read and parsed the three
+XML files again: about 9 ms of a 0.15 s speed_profile run)."""
+
+
 def read_description(path):
     """fmpy's model description of the FMU at ``path``; an FMI 3.0 one with its variables'
     types named as in FMI 2.0 (Float64 -> Real, Int32 -> Integer; the FMI calls of an FMI
-    3.0 instance use the FMI 3.0 names again)."""
+    3.0 instance use the FMI 3.0 names again).
+
+    Read once per process while the file is unchanged (its path, size and modification
+    time): the object returned is shared by every caller, read-only."""
+    import os
     from fmpy import read_model_description
-    md = read_model_description(str(path))
-    if fmi_major(md) == 3:
-        for var in md.modelVariables:
-            var.type = _FMI3_TYPES.get(var.type, var.type)
+    stat = os.stat(path)
+    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+    md = _CACHE.get(key)
+    if md is None:
+        md = read_model_description(str(path))
+        if fmi_major(md) == 3:
+            for var in md.modelVariables:
+                var.type = _FMI3_TYPES.get(var.type, var.type)
+        if len(_CACHE) > 256:
+            _CACHE.clear()
+        _CACHE[key] = md
     return md

@@ -21,6 +21,11 @@ import warnings
 
 import numpy as np
 
+try:        # numpy >= 2: the error state is a context variable holding an "extobj"
+    from numpy._core._ufunc_config import _extobj_contextvar, _make_extobj
+except ImportError:     # numpy 1.x: np.errstate (per thread)
+    _extobj_contextvar = _make_extobj = None
+
 __all__ = ["warn", "collecting"]
 
 _collector = contextvars.ContextVar("fwmav_fmu_warnings", default=None)
@@ -37,28 +42,48 @@ def warn(message, stacklevel=1):
         sink.append(str(message))
 
 
+def _numpy_error(kind, flag):
+    """numpy's error callback while collecting: into the enclosing collector's list."""
+    sink = _collector.get()
+    if sink is not None:
+        sink.append(f"floating-point {kind} in the physics")
+
+
+_ERRSTATE = dict(over="call", invalid="call", divide="call", under="ignore", call=_numpy_error)
+_extobj = None          # numpy >= 2: the error state of _ERRSTATE, made once
+
+
 class collecting:
     """``with collecting() as caught:`` the physics' warnings of the block, as strings in
     the list ``caught``, with numpy's overflow, invalid-value and divide-by-zero errors
     ("floating-point overflow in the physics"); underflow is ignored, as numpy's default.
-    An inner ``np.errstate`` still wins. Nestable; only this thread (context) is affected."""
+    An inner ``np.errstate`` still wins. Nestable; only this thread (context) is affected.
+
+    Every FMU call enters one (three times a communication step in speed_profile): with
+    numpy >= 2 the error state is made once per process and entering is two context-variable
+    sets (about 1 us; ``np.errstate`` rebuilt it at each call, 6 us with the collector)."""
 
     __slots__ = ("caught", "_token", "_errstate")
 
     def __enter__(self):
+        global _extobj
         self.caught = caught = []
         self._token = _collector.set(caught)
-        self._errstate = np.errstate(over="call", invalid="call", divide="call",
-                                     under="ignore", call=self._numpy_error)
-        self._errstate.__enter__()
+        if _extobj_contextvar is not None:
+            if _extobj is None:
+                _extobj = _make_extobj(**_ERRSTATE)
+            self._errstate = _extobj_contextvar.set(_extobj)
+        else:
+            self._errstate = np.errstate(**_ERRSTATE)
+            self._errstate.__enter__()
         return caught
-
-    def _numpy_error(self, kind, flag):
-        self.caught.append(f"floating-point {kind} in the physics")
 
     def __exit__(self, *exc):
         try:
-            self._errstate.__exit__(*exc)
+            if _extobj_contextvar is not None:
+                _extobj_contextvar.reset(self._errstate)
+            else:
+                self._errstate.__exit__(*exc)
         finally:
             _collector.reset(self._token)
         return False

@@ -91,6 +91,10 @@ class PlantAdapter:
             self.plant.set_state(state)
 
 
+_SCHEDULES = {}
+"""(load_schedule, real path, size, mtime) -> schedule (ControllerAdapter._schedule)."""
+
+
 class ControllerAdapter:
     """The controllers over :class:`fwmav_fmu.control_law.HalfWingbeatClock` laws; a law
     mixin chooses the law with ``make_controller(schedule)``.
@@ -112,12 +116,33 @@ class ControllerAdapter:
         from fwmav_fmu.control_law import GainSchedule
         return GainSchedule.from_json(path)
 
+    def _schedule(self, path):
+        """``load_schedule(path)``, parsed once per process while the file is unchanged: a
+        slave is made again at every fmi2Reset (each run of a Monte Carlo worker), and the
+        schedule's JSON took 5 ms of a 4 s hover run to parse."""
+        import copy
+        import os
+        try:
+            stat = os.stat(path)
+        except OSError:
+            return self.load_schedule(path)     # its own message
+        key = (type(self).load_schedule, os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+        schedule = _SCHEDULES.get(key)
+        if schedule is None:
+            schedule = self.load_schedule(path)
+            if len(_SCHEDULES) > 64:
+                _SCHEDULES.clear()
+            _SCHEDULES[key] = schedule
+        # a shallow copy each: the tables are shared (read-only), a schedule's own state
+        # (its warned-once flag for a speed outside it) is the instance's
+        return copy.copy(schedule)
+
     def initialize(self):
         from fwmav_fmu.errors import FwmavError
         from fwmav_fmu.reference import chi_reference
         self.require_finite(CONTROLLER_INPUTS)
         try:
-            schedule = self.load_schedule(self.resources_dir / self.config["schedule"])
+            schedule = self._schedule(self.resources_dir / self.config["schedule"])
         except FwmavError as exc:
             self.fail(str(exc))
         self.controller = self.make_controller(schedule)

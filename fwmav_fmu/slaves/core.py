@@ -49,6 +49,8 @@ class SlaveCore:
             self.register_variable(self.FAMILY.real(name, causality, description, start))
         self.started = False
         self._outputs = tuple(name for name, causality, *_ in table if causality == "output")
+        # all outputs in one C call (check_outputs runs after every step)
+        self._output_values = operator.attrgetter(*self._outputs) if len(self._outputs) > 1 else None
         self.register_extra_ports()
         self._warn_if_another_build_runs()
 
@@ -139,7 +141,8 @@ class SlaveCore:
     def check_outputs(self):
         """fmi2Error unless every Real output is finite (a finite but absurd input can
         overflow the computation; the importer must not receive NaN or inf)."""
-        values = [getattr(self, name) for name in self._outputs]
+        values = (self._output_values(self) if self._output_values is not None
+                  else [getattr(self, name) for name in self._outputs])
         if math.isfinite(sum(values)):
             return
         for name, value in zip(self._outputs, values):

@@ -173,3 +173,35 @@ def install(entries: dict, model_identifier: str, library: Path, fmi_version=2) 
     entries[f"resources/{RUNTIME_NAME}"] = RUNTIME.read_bytes()
     entries[f"resources/{CONFIG_NAME}"] = python_config().encode()
     entries[f"resources/{MODEL_NAME}"] = model_table(entries["modelDescription.xml"]).encode()
+    add_bytecode(entries)
+
+
+def add_bytecode(entries: dict) -> None:
+    """Put the compiled bytecode of the Python files at the top of ``resources/`` (the
+    bridge, the slave script, ``fwmav_boot.py``) into ``resources/__pycache__/``, as
+    checked-hash ``.pyc`` files of the Python building the FMU (PEP 552).
+
+    The C layer loads the bridge and the bridge the slave script at the first instantiation
+    after the binary's last instance was freed, so at every run of a host that frees its
+    instances; an FMU's extraction folder has no bytecode, and under ``-B`` or
+    ``PYTHONDONTWRITEBYTECODE`` (dask's workers) none is ever written: each run compiled
+    the three files again (about 15 ms a run of three FMUs). A checked-hash file is used
+    only if the source's hash matches (extraction does not keep modification times), and
+    only by the same Python version (its cache tag is in the name); any other Python, or an
+    edited source, compiles the source as before."""
+    import importlib.util
+    import marshal
+    tag = sys.implementation.cache_tag
+    if tag is None:
+        return
+    for name in [n for n in entries if n.startswith("resources/") and n.endswith(".py")
+                 and n.count("/") == 1]:
+        source = entries[name]
+        stem = name[len("resources/"):-len(".py")]
+        try:
+            code = compile(source, stem + ".py", "exec", dont_inherit=True)
+        except SyntaxError:
+            continue                    # the layer reports it when the FMU loads it
+        header = (importlib.util.MAGIC_NUMBER + (0b11).to_bytes(4, "little")  # hash, checked
+                  + importlib.util.source_hash(source))
+        entries[f"resources/__pycache__/{stem}.{tag}.pyc"] = header + marshal.dumps(code)
