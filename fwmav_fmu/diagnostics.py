@@ -21,11 +21,6 @@ import warnings
 
 import numpy as np
 
-try:        # numpy >= 2: the error state is a context variable holding an "extobj"
-    from numpy._core._ufunc_config import _extobj_contextvar, _make_extobj
-except ImportError:     # numpy 1.x: np.errstate (per thread)
-    _extobj_contextvar = _make_extobj = None
-
 __all__ = ["warn", "collecting"]
 
 _collector = contextvars.ContextVar("fwmav_fmu_warnings", default=None)
@@ -50,7 +45,11 @@ def _numpy_error(kind, flag):
 
 
 _ERRSTATE = dict(over="call", invalid="call", divide="call", under="ignore", call=_numpy_error)
-_extobj = None          # numpy >= 2: the error state of _ERRSTATE, made once
+try:        # numpy >= 2: the error state is a context variable holding an "extobj", made once
+    from numpy._core._ufunc_config import _extobj_contextvar, _make_extobj
+    _extobj = _make_extobj(**_ERRSTATE)
+except Exception:       # numpy 1.x, or numpy's private helpers changed: np.errstate
+    _extobj_contextvar = _extobj = None
 
 
 class collecting:
@@ -66,12 +65,9 @@ class collecting:
     __slots__ = ("caught", "_token", "_errstate")
 
     def __enter__(self):
-        global _extobj
         self.caught = caught = []
         self._token = _collector.set(caught)
         if _extobj_contextvar is not None:
-            if _extobj is None:
-                _extobj = _make_extobj(**_ERRSTATE)
             self._errstate = _extobj_contextvar.set(_extobj)
         else:
             self._errstate = np.errstate(**_ERRSTATE)
