@@ -24,8 +24,8 @@ computed: at hover the paper's controller flies 0.99720 against 0.99720.
 **Margins.** Each margin is the value where the growth rate crosses 0: bracketed (gain
 doubled from 1 up to :data:`GAIN_CAP`, halved down to 1 / GAIN_CAP; delay in steps of a
 quarter wingbeat up to :data:`DELAY_CAP_BEATS` wingbeats), then the bracket narrowed by
-regula falsi on the growth rate (Illinois variant; bisection where a flight diverged) until it
-is narrower than the resolution asked. The margin is the linear interpolation of the growth
+Brent's method on the growth rate (a flight that left its bounds counts as growing fast)
+until it is narrower than the resolution asked. The margin is the linear interpolation of the growth
 rate between the bracket's ends, reported with the bracket's half-width as its resolution.
 """
 
@@ -193,10 +193,12 @@ def find_margin(probe, start, steps, resolution, scale=None):
             p = probe(value)
             probes.append(p)
             ends[value] = p
-        return p.growth if math.isfinite(p.growth) else _DIVERGED_GROWTH
+        if math.isfinite(p.growth):
+            return p.growth
+        return math.copysign(_DIVERGED_GROWTH, p.growth)    # -inf: a flight with no motion
     width = resolution * (scale or max(abs(stable.value), abs(unstable.value)))
-    root, info = brentq(growth, stable.value, unstable.value, xtol=width / 2, rtol=1e-12,
-                        full_output=True, disp=False)
+    root = brentq(growth, stable.value, unstable.value, xtol=width / 2, rtol=1e-12)
+
     def closest():                      # the final bracket: the closest probes either side
         below = [p for p in ends.values() if p.growth < 0]
         above = [p for p in ends.values() if p.growth >= 0]
