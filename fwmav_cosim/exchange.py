@@ -33,7 +33,8 @@ class Actuation:
     gain : float
         Factor on the command's deviation from ``offset`` (1: the command as issued).
     delay : float
-        s, >= 0. The command in force at the start of the run acts from the start.
+        s, >= 0. Until the first command arrives the plant flies ``offset`` (u0) where it is
+        given, else the command written at initialisation.
     offset : dict of str to float, optional
         u0 of each of the plant's connected command inputs (``f``, ``phi0``, ``alpha0``);
         needed when ``gain != 1``.
@@ -217,7 +218,8 @@ class Exchange:
                 port.values[:] = values[index]
                 port()
                 continue
-            command = u0 + self.actuation.gain * (values[index] - u0)
+            gain = self.actuation.gain
+            command = values[index].copy() if gain == 1.0 else u0 + gain * (values[index] - u0)
             if not (self.delaying and self.actuation.delay > 0):
                 port.values[:] = command
                 port()
