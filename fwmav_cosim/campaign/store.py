@@ -7,9 +7,15 @@
   per session (a command that ran part of it: start, runs finished, wall time, workers,
   interrupted or not).
 - ``parts/part-SSS-NNNNNN.parquet``: the finished runs, one file per batch (session SSS,
-  batch NNNNNN), each written to a temporary name and renamed, so a file on disk is whole.
-  A batch is written at most ``flush_seconds`` (1 s) after its first run finished; the first
-  finished run of a session is written at once.
+  batch NNNNNN), each written to a temporary name, fsynced, renamed and its folder fsynced
+  before ``campaign.json`` (written the same way) counts its runs: a run counts as done only
+  once it is on the disk, not only in the page cache, so a power cut or a crash of the machine
+  leaves whole parts. A batch is written at most ``flush_seconds`` (1 s) after its first run
+  finished; the first finished run of a session is written at once.
+- ``parts/part-SSS-NNNNNN.parquet.corrupt``: a part that did not read back on ``--resume``
+  (truncated, empty, not Parquet, other columns), set aside with a warning line naming it and
+  the reason (and listed under the session's ``set_aside`` in ``campaign.json``); its runs
+  are flown again, so the final table is the one of an uninterrupted campaign.
 - ``runs.parquet`` and ``runs.csv``: the final table, one row per run sorted by index, with
   the units in the Parquet schema's metadata (per field ``unit``, and ``fwmav.units`` for the
   whole table as JSON).
@@ -19,9 +25,11 @@ are not results, and ``--resume`` runs them again. They appear in the final tabl
 """
 
 import csv
+import io
 import json
 import math
 import os
+import sys
 import time as _time
 from pathlib import Path
 
@@ -87,6 +95,43 @@ def table_schema(columns, units, metadata=None):
     return pa.schema(fields, metadata=meta)
 
 
+def _fsync_file(fh):
+    """Flush the open file ``fh`` to the disk."""
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+def _fsync_folder(folder):
+    """Make the names in ``folder`` (a rename into it) durable: fsync the folder itself.
+    Where a folder cannot be opened or fsynced (Windows, some file systems refuse it with
+    EINVAL) there is nothing more to do."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        import errno
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
+
+
+def _write_durably(path, write):
+    """Write ``path`` through ``write(fh)`` into ``<path>.tmp``, fsync it, rename it over
+    ``path`` and fsync the folder: afterwards the whole file is on the disk under its
+    name."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        write(fh)
+        _fsync_file(fh)
+    os.replace(tmp, path)
+    _fsync_folder(path.parent)
+
+
 def _clean(row, columns):
     out = {}
     for c in columns:
@@ -140,6 +185,8 @@ class RunStore:
         self.written = 0
         self.batches = 0
         self.duplicates = 0
+        self.set_aside = []
+        """Parts set aside on resume: dicts ``part`` (the file's new name), ``reason``."""
         state_file = self.target / "campaign.json"
         old = None
         if state_file.is_file():
@@ -166,7 +213,7 @@ class RunStore:
                         "--plan, --method, --stop-time), or "
                         "choose another --out")
             self.sessions = list(old.get("sessions", []))
-            for index in self._stored_indices():
+            for index in self._stored_indices(set_aside=True):
                 self.done[index] = True
         else:
             if old is not None and not old.get("complete", False):
@@ -187,7 +234,12 @@ class RunStore:
         self.session = len(self.sessions)
         self.sessions.append(dict(started=_time.strftime("%Y-%m-%dT%H:%M:%S%z"), runs=0,
                                   wall_time_s=None, workers=None, interrupted=False))
-        self.parts.mkdir(parents=True, exist_ok=True)
+        if self.set_aside:
+            self.sessions[-1]["set_aside"] = list(self.set_aside)
+        self.target.mkdir(parents=True, exist_ok=True)
+        if not self.parts.is_dir():
+            self.parts.mkdir()
+            _fsync_folder(self.target)
         self._save_state(complete=False)
         self.begun = True
 
@@ -198,11 +250,36 @@ class RunStore:
         return sorted(p for p in self.parts.iterdir()
                       if p.name.startswith("part-") and p.suffix == ".parquet")
 
-    def _stored_indices(self):
+    def _stored_indices(self, set_aside=False):
+        """The run indices in the parts. A part that does not read back whole (with this
+        campaign's schema) counts for nothing; with ``set_aside`` it is renamed to
+        ``<part>.corrupt``, with a warning line on stderr, so its runs are flown again."""
         import pyarrow.parquet as pq
         indices = []
+        moved = False
         for path in self._part_files():
-            indices += pq.read_table(path, columns=["index"]).column("index").to_pylist()
+            try:
+                indices += pq.read_table(path, schema=self.schema).column("index").to_pylist()
+                continue
+            except Exception as exc:        # pyarrow's ArrowInvalid, OSError, ...
+                if not set_aside:
+                    continue
+                reason = f"{type(exc).__name__}: {exc}".strip()
+            aside = path.with_name(path.name + ".corrupt")
+            n = 1
+            while aside.exists():
+                n += 1
+                aside = path.with_name(f"{path.name}.corrupt{n}")
+            os.replace(path, aside)
+            moved = True
+            reason = " ".join(reason.split())
+            if len(reason) > 300:
+                reason = reason[:297] + "..."
+            self.set_aside.append(dict(part=aside.name, reason=reason))
+            print(f"warning: {path} does not read back ({reason}): set aside as "
+                  f"{aside.name}; its runs are flown again", file=sys.stderr)
+        if moved:
+            _fsync_folder(self.parts)
         return [i for i in indices if 0 <= i < self.runs]
 
     def read_rows(self):
@@ -222,8 +299,10 @@ class RunStore:
 
     # -- writing --------------------------------------------------------------------------
     def _remove_old(self):
-        for path in self._part_files():
-            path.unlink()
+        if self.parts.is_dir():             # parts, and parts set aside or half written
+            for path in self.parts.iterdir():
+                if path.name.startswith("part-") and path.is_file():
+                    path.unlink()
         for name in ("runs.parquet", "runs.csv", "summary.json", "sensitivity.json"):
             (self.target / name).unlink(missing_ok=True)
 
@@ -253,9 +332,7 @@ class RunStore:
         table = pa.Table.from_pylist(self.pending, schema=self.schema)
         path = self.parts / f"part-{self.session:03d}-{self.batches:06d}.parquet"
         self.batches += 1
-        tmp = path.with_suffix(".tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        _write_durably(path, lambda fh: pq.write_table(table, fh))
         self.written += len(self.pending)
         self.sessions[-1]["runs"] = self.written
         self.pending = []
@@ -271,10 +348,9 @@ class RunStore:
     def _save_state(self, complete):
         state = dict(format=FORMAT, **self.identity, complete=bool(complete),
                      sessions=self.sessions)
-        tmp = self.target / "campaign.json.tmp"
         self.target.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(state, indent=2) + "\n")
-        os.replace(tmp, self.target / "campaign.json")
+        text = (json.dumps(state, indent=2) + "\n").encode()
+        _write_durably(self.target / "campaign.json", lambda fh: fh.write(text))
 
     @property
     def n_done(self):
@@ -296,14 +372,13 @@ def write_table_files(rows, target, schema):
     import pyarrow.parquet as pq
     columns = schema.names
     table = pa.Table.from_pylist([_clean(r, columns) for r in rows], schema=schema)
-    tmp = Path(target) / "runs.parquet.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, Path(target) / "runs.parquet")
-    with open(Path(target) / "runs.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(columns)
-        for r in rows:
-            writer.writerow([_cell(r.get(c)) for c in columns])
+    _write_durably(Path(target) / "runs.parquet", lambda fh: pq.write_table(table, fh))
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(columns)
+    for r in rows:
+        writer.writerow([_cell(r.get(c)) for c in columns])
+    _write_durably(Path(target) / "runs.csv", lambda fh: fh.write(text.getvalue().encode()))
 
 
 def read_parquet_rows(path):

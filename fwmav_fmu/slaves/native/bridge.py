@@ -60,6 +60,18 @@ _classes = {}  # resources folder -> slave class (one module load per FMU extrac
 _loaded = {}   # resources folder -> names of the modules its load put into sys.modules
 
 
+def fs_path(text):
+    """The resources folder the C layer hands over (its UTF-8 bytes decoded as UTF-8, a byte
+    that is not UTF-8 as a lone surrogate: never through the host's locale) as this
+    interpreter's file-system text: the same text when the file-system encoding is UTF-8
+    (an interpreter the layer started runs in UTF-8 mode), else the text that encodes back
+    to the folder's bytes. Applied once, where the text comes in from C."""
+    text = str(text)
+    if sys.getfilesystemencoding().lower().replace("-", "") == "utf8":
+        return text
+    return os.fsdecode(text.encode("utf-8", "surrogateescape"))
+
+
 def _inside(path, folder):
     try:
         return os.path.commonpath([os.path.realpath(path), folder]) == folder
@@ -116,8 +128,9 @@ def load_slave_class(resources, fmi_version=2):
 def release(resources):
     """The FMU's last instance is gone: take out of the interpreter what loading it put in
     (the slave class, the modules its load imported from ``resources``, its ``sys.path``
-    entry). Modules another FMU loaded stay, even from this folder."""
-    resources = str(resources)
+    entry). Modules another FMU loaded stay, even from this folder. ``resources`` as the C
+    layer hands it over (:func:`fs_path`)."""
+    resources = fs_path(resources)
     _classes.pop(resources, None)
     for name in _loaded.pop(resources, ()):
         sys.modules.pop(name, None)
@@ -148,6 +161,7 @@ class Instance:
         self._real_vrs = list(struct.unpack(f"={n}I", real_vrs))
         self._reals = struct.Struct(f"={n}d")
         try:
+            resources = fs_path(resources)
             self._class = load_slave_class(resources, fmi_version)
             self._kwargs = {"instance_name": instance_name, "resources": resources,
                             "visible": bool(visible)}

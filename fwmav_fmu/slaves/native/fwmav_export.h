@@ -67,6 +67,7 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
     X(PyObject *, PyObject_Str, (PyObject *))                                                \
     X(PyObject *, PyUnicode_InternFromString, (const char *))                                \
     X(PyObject *, PyUnicode_FromString, (const char *))                                      \
+    X(PyObject *, PyUnicode_DecodeUTF8, (const char *, Py_ssize_t_, const char *))           \
     X(const char *, PyUnicode_AsUTF8, (PyObject *))                                          \
     X(PyObject *, PyBytes_FromStringAndSize, (const char *, Py_ssize_t_))                    \
     X(int, PyBytes_AsStringAndSize, (PyObject *, char **, Py_ssize_t_ *))                    \

@@ -161,9 +161,21 @@ static struct { METHODS(DECLARE_NAME) } method;
 static PyObject *bridge_module;
 static size_t live_instances; /* instances of this binary, and instances being made */
 
+/* A path from the host (UTF-8 bytes: an FMI 2.0 URI is percent-decoded to them, an FMI 3.0
+ * resourcePath is UTF-8) as Python text, whatever the host's locale: decoded as UTF-8,
+ * a byte that is not UTF-8 kept as a lone surrogate (surrogateescape), as an interpreter in
+ * UTF-8 mode decodes file names. Never through the locale (PyUnicode_DecodeFSDefault would
+ * give '\udcc3\udcbc' for 'ü' under LANG=C). The Python side (BOOT, bridge.fs_path) turns
+ * it into the running interpreter's file-system text, the same text in UTF-8 mode. */
+static PyObject *path_text(const char *path)
+{
+    return py.PyUnicode_DecodeUTF8(path, (Py_ssize_t_)strlen(path), "surrogateescape");
+}
+
 static const char BOOT[] =
     "def load(path, name):\n"
-    "    import importlib.util\n"
+    "    import importlib.util, os\n"
+    "    path = os.fsdecode(path.encode('utf-8', 'surrogateescape'))\n"
     "    spec = importlib.util.spec_from_file_location(name, path)\n"
     "    module = importlib.util.module_from_spec(spec)\n"
     "    spec.loader.exec_module(module)\n"
@@ -185,7 +197,7 @@ static PyObject *load_bridge(const char *resources, char *why, size_t nwhy)
     PyObject *code = globals ? py.Py_CompileString(BOOT, "<fwmav-fmi2-boot>", PY_FILE_INPUT) : NULL;
     PyObject *done = code ? py.PyEval_EvalCode(code, globals, globals) : NULL;
     PyObject *load = done ? py.PyDict_GetItemString(globals, "load") : NULL; /* borrowed */
-    PyObject *args[2] = {py.PyUnicode_FromString(path), py.PyUnicode_FromString(name)};
+    PyObject *args[2] = {path_text(path), py.PyUnicode_FromString(name)};
     PyObject *module = load && args[0] && args[1]
                            ? py.PyObject_CallFunctionObjArgs(load, args[0], args[1], NULL) : NULL;
     if (!module) {
@@ -225,7 +237,7 @@ static void release_bridge(const char *resources)
     PyObject *module = bridge_module;
     bridge_module = NULL;
     if (!module) return;
-    PyObject *where = py.PyUnicode_FromString(resources);
+    PyObject *where = path_text(resources);
     PyObject *r = where ? py.PyObject_CallMethodObjArgs(module, method.release, where, NULL) : NULL;
     if (r) py.Py_DecRef(r);
     if (where) py.Py_DecRef(where);
@@ -429,7 +441,7 @@ static int create_slave(Instance *inst, const char *resources, int visible, int 
     }
     /* Instance(...) raises nothing: on failure it queues the reason and sets .failed */
     const Model *model = inst->model;
-    PyObject *args[7] = {py.PyUnicode_FromString(resources), py.PyUnicode_FromString(inst->name),
+    PyObject *args[7] = {path_text(resources), py.PyUnicode_FromString(inst->name),
                          py.PyLong_FromLong(visible), py.PyLong_FromLong(logging_on),
                          bytes_of(model->real_vrs, model->n_reals * sizeof(unsigned)),
                          py.PyLong_FromLong(model->fmi_version),

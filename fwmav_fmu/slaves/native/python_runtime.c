@@ -13,8 +13,10 @@
  * whatever binary, version or thread asks). After dlopen, libpython is asked whether it is
  * initialised (a host may have started it privately); it is started isolated from the
  * host's PYTHON* variables (Py_IgnoreEnvironmentFlag: $PYTHONHOME=/nonexistent would end
- * the process inside Py_InitializeEx), and only after checking that its standard library is
- * where the configuration says. No lock of ours is ever waited for while holding the GIL.
+ * the process inside Py_InitializeEx), in UTF-8 mode (file names, the resource location
+ * among them, are UTF-8 whatever the host's locale), and only after checking that its
+ * standard library is where the configuration says. No lock of ours is ever waited for
+ * while holding the GIL.
  *
  * Lifetime. An interpreter started here is never finalised (numpy and numba cannot be
  * initialised twice in a process). The only code of ours that runs at unload is a
@@ -241,6 +243,13 @@ static int initialize(void *lib, const char *libpath, const char *resources, Pyt
         ok = ok && resolve_start_api(lib, why, nwhy);
         if (ok) {
             if (ignore_environment) *ignore_environment = 1; /* the host's PYTHON* are not ours */
+            /* UTF-8 mode (PEP 540) whatever the host's locale: file names, the resource
+             * location among them, are UTF-8 (under LANG=C the file-system encoding would
+             * be ASCII and a folder named 'ü' could not be opened). The legacy start API
+             * reads the flag (PEP 587's compat configuration); PEP 741's PyInitConfig
+             * ("utf8_mode") would set it on 3.14+. */
+            int *utf8_mode = (int *)dlsym(lib, "Py_UTF8Mode");
+            if (utf8_mode) *utf8_mode = 1;
             /* The program name makes the interpreter find its prefix and, for a venv, the
              * venv's site-packages (pyvenv.cfg beside it), as that executable would.
              * Py_SetProgramName copies it. */
