@@ -172,7 +172,9 @@ class _Dispatcher:
         from dask.distributed import wait
         queue = deque(todo[i:i + batch_size] for i in range(0, len(todo), batch_size))
         slots, slots_at = 0, -math.inf
-        poll = min(flush_seconds, _POLL_SECONDS)
+        # at least 10 ms: with a zero timeout dask's wait() gives up before the results it
+        # waits for are delivered, and a campaign with flush_seconds = 0 never progressed
+        poll = max(0.01, min(flush_seconds, _POLL_SECONDS))
         try:
             while queue or self.inflight:
                 self.stop.check()
