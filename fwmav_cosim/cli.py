@@ -139,6 +139,11 @@ def _add_fmu_options(parser, overrides=True):
                              "needed; DIR/portable/ beside each FMU found, as 'build' writes "
                              "them), 'python' (the Python FMUs), or 'auto' (default: portable "
                              "where built, else the FMU as found; docs/portable.md)")
+    parser.add_argument("--max-unpacked-bytes", type=_positive_number, default=None,
+                        metavar="N",
+                        help="refuse an FMU whose zip entries would unpack to more than N "
+                             "bytes, before extracting it (default 1 GiB = 1073741824; the "
+                             "workers of the local cluster inherit it)")
     if not overrides:
         return
     parser.add_argument("--fmu", action="append", default=None, metavar="ROLE=PATH",
@@ -985,6 +990,10 @@ def main(argv=None):
         The exit code.
     """
     args = build_parser().parse_args(argv)
+    if getattr(args, "max_unpacked_bytes", None) is not None:
+        import os
+        from .fmu import MAX_UNPACKED_ENV
+        os.environ[MAX_UNPACKED_ENV] = str(int(args.max_unpacked_bytes))
     try:
         return args.func(args)
     except OrchestratorError as exc:

@@ -72,7 +72,26 @@ _PINNED = []
 
 MAX_UNPACKED_BYTES = 1 << 30
 """An FMU whose zip entries declare more than this in all, unpacked, is refused before
-extraction (:func:`check_archive`): ours unpack to about 3 MB (Python) and 0.3 MB (portable)."""
+extraction (:func:`check_archive`): ours unpack to about 3 MB (Python) and 0.3 MB (portable).
+``$FWMAV_MAX_UNPACKED_BYTES`` (set by the command line's ``--max-unpacked-bytes``, and
+inherited by the workers of a local cluster) replaces it."""
+MAX_UNPACKED_ENV = "FWMAV_MAX_UNPACKED_BYTES"
+
+
+def max_unpacked_bytes():
+    """The limit of :func:`check_archive`: ``$FWMAV_MAX_UNPACKED_BYTES`` if set (a positive
+    integer), else :data:`MAX_UNPACKED_BYTES`."""
+    text = os.environ.get(MAX_UNPACKED_ENV)
+    if not text:
+        return MAX_UNPACKED_BYTES
+    try:
+        value = int(float(text))
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise ScenarioError(f"${MAX_UNPACKED_ENV} = {text!r}: must be a positive number of "
+                            "bytes, e.g. 2e9")
+    return value
 MAX_COMPRESSION_RATIO = 1000
 RATIO_CHECKED_FROM = 4 << 20
 """An entry that unpacks to more than ``RATIO_CHECKED_FROM`` bytes at more than
@@ -85,7 +104,7 @@ def check_archive(path, max_bytes=None, max_ratio=None):
     sizes its central directory declares (nothing is unpacked; None: the module's
     constants). ScenarioError (exit 2) with the sizes; an unreadable zip is left to the
     reader of the modelDescription."""
-    max_bytes = MAX_UNPACKED_BYTES if max_bytes is None else max_bytes
+    max_bytes = max_unpacked_bytes() if max_bytes is None else max_bytes
     max_ratio = MAX_COMPRESSION_RATIO if max_ratio is None else max_ratio
     try:
         with zipfile.ZipFile(path) as archive:
@@ -96,7 +115,7 @@ def check_archive(path, max_bytes=None, max_ratio=None):
     if total > max_bytes:
         raise ScenarioError(f"{path}: its {len(entries)} zip entries unpack to {total} bytes "
                             f"({total / 2**30:.3g} GiB), over the limit of {max_bytes} bytes "
-                            f"({max_bytes / 2**30:.3g} GiB; fwmav_cosim.fmu.MAX_UNPACKED_BYTES): "
+                            f"({max_bytes / 2**30:.3g} GiB; --max-unpacked-bytes raises it): "
                             "not extracted")
     for e in entries:
         if e.file_size > RATIO_CHECKED_FROM and e.file_size > max_ratio * max(e.compress_size, 1):

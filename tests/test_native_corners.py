@@ -271,3 +271,22 @@ def test_an_fmu_that_would_unpack_to_too_much_is_refused_before_extraction(tmp_p
     with pytest.raises(Exception, match="over the limit"):
         fmu.extracted(bomb)                                  # the orchestrator's one way in
     assert extractions == []
+
+
+def test_the_unpacked_limit_is_an_option(tmp_path, capsys, monkeypatch):
+    """--max-unpacked-bytes lowers (or raises) the limit, for this process and, through
+    $FWMAV_MAX_UNPACKED_BYTES, the workers it starts; a bad value of the variable is named."""
+    from fwmav_cosim import fmu
+    monkeypatch.delenv(fmu.MAX_UNPACKED_ENV, raising=False)   # restored after the test
+    monkeypatch.setattr(fmu, "MAX_COMPRESSION_RATIO", 10 ** 6)
+    bomb = _bomb(tmp_path, 8 << 20)
+    args = ["run", "hover_disturbed", "--fmu-dir", FMU_DIR, "--fmu", f"plant={bomb}",
+            "--stop-time", "0.1", "--out", tmp_path, "--no-plots", "--quiet"]
+    code, err = _main(args + ["--max-unpacked-bytes", "4e6"], capsys)
+    assert code == 2 and "over the limit of 4000000 bytes" in err, err
+    assert "--max-unpacked-bytes raises it" in err
+    code, err = _main(args + ["--max-unpacked-bytes", "2e9"], capsys)
+    assert code == 0, err
+    monkeypatch.setenv(fmu.MAX_UNPACKED_ENV, "lots")
+    with pytest.raises(Exception, match="FWMAV_MAX_UNPACKED_BYTES = 'lots': must be a positive"):
+        fmu.check_archive(bomb)
