@@ -350,9 +350,50 @@ def stand_in_notes(scenario, model_descriptions):
             if md.description and "stand-in" in md.description.lower()]
 
 
+class _LogProgress:
+    """Progress of a long run where stderr is no terminal (a log, a CI job): nothing for a
+    run that ends within :data:`LOG_AFTER_S`; past it one line with the share done and an
+    estimate of the time to go, then one every :data:`LOG_EVERY_S`."""
+
+    LOG_AFTER_S, LOG_EVERY_S = 10.0, 60.0
+
+    def __init__(self, scenario):
+        self.name, self.total = scenario.name, scenario.stop_time - scenario.start_time
+        self.done, self.started = 0.0, _time.perf_counter()
+        self.next_line = self.started + self.LOG_AFTER_S
+
+    def update(self, simulated):
+        self.done += simulated
+        now = _time.perf_counter()
+        if now < self.next_line or self.total <= 0:
+            return
+        self.next_line = now + self.LOG_EVERY_S
+        share = min(self.done / self.total, 1.0)
+        wall = now - self.started
+        left = wall * (1.0 - share) / share if share > 0 else math.inf
+        print(f"{self.name}: {100 * share:.1f} % of {self.total:g} s simulated after "
+              f"{wall:.0f} s; about {_duration(left)} to go", file=sys.stderr, flush=True)
+
+    def close(self):
+        pass
+
+
+def _duration(seconds):
+    if not math.isfinite(seconds):
+        return "an unknown time"
+    for unit, size in (("d", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.1f} {unit}"
+    return f"{seconds:.0f} s"
+
+
 def _progress_bar(scenario, enabled):
+    """A tqdm bar (``enabled`` True, or None and stderr a terminal), the log lines of
+    :class:`_LogProgress` (None and stderr no terminal), or nothing (False)."""
     if enabled is False:
         return None
+    if enabled is None and not sys.stderr.isatty():
+        return _LogProgress(scenario)
     from tqdm import tqdm
     return tqdm(disable=None if enabled is None else False,
                 total=scenario.stop_time - scenario.start_time, unit="s", file=sys.stderr,
