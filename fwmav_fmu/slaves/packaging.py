@@ -291,6 +291,8 @@ def complete_model_description(fmu: Path, structure, stop_time: float, step: flo
             sv.set("initial", "calculated") if sv.get("initial") is None else None
         if ranges:
             _set_range(sv)
+    # FMU states serialize (serial.c): a blob of another model, build or size is refused
+    root.find("CoSimulation").set("canSerializeFMUstate", "true")
     _units_and_experiment(root, root.find("CoSimulation"), model_variables, used_units,
                           stop_time, step)
     spec = structure(indexed)
@@ -346,6 +348,7 @@ def complete_model_description3(fmu: Path, structure, stop_time: float, step: fl
     cosim = root.find("CoSimulation")
     cosim.set("hasEventMode", "true" if event_mode else "false")
     cosim.set("canHandleVariableCommunicationStepSize", "true")
+    cosim.set("canSerializeFMUState", "true")          # serial.c
     if root.get("modelName") in RETURNS_EARLY:
         cosim.set("mightReturnEarlyFromDoStep", "true")
     model_variables = root.find("ModelVariables")

@@ -28,7 +28,8 @@ from . import python_runtime
 
 HERE = Path(__file__).resolve().parent
 SOURCES = tuple(HERE / name for name in ("fmi2_functions.c", "fmi3_functions.c", "checks.c",
-                                          "instance.c", "model.c", "python_runtime.c", "log.c"))
+                                          "instance.c", "model.c", "python_runtime.c", "log.c",
+                                          "serial.c"))
 HEADER = HERE / "fwmav_export.h"
 BRIDGE = HERE / "bridge.py"
 RUNTIME = HERE / "python_runtime.py"

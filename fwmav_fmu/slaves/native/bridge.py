@@ -30,7 +30,9 @@ is passed on to the host's main thread (``_thread.interrupt_main``).
 """
 import importlib.util
 import inspect
+import io
 import os
+import pickle
 import struct
 import sys
 import traceback
@@ -51,7 +53,9 @@ API = {
                   "fmi2SetupExperiment": "fmi3EnterInitializationMode",
                   "fmi2GetReal": "fmi3GetFloat64", "fmi2SetReal": "fmi3SetFloat64",
                   "fmi2GetInteger": "fmi3GetInt32", "fmi2SetInteger": "fmi3SetInt32",
-                  "fmi2GetFMUstate": "fmi3GetFMUState", "fmi2SetFMUstate": "fmi3SetFMUState"}},
+                  "fmi2GetFMUstate": "fmi3GetFMUState", "fmi2SetFMUstate": "fmi3SetFMUState",
+                  "fmi2SerializeFMUstate": "fmi3SerializeFMUState",
+                  "fmi2DeSerializeFMUstate": "fmi3DeserializeFMUState"}},
 }
 """FMI major version -> the slave base class and the slave methods of each call; ``names``:
 the version's name of a call (messages say ``fmi3GetFloat64`` to an FMI 3.0 host)."""
@@ -391,6 +395,41 @@ class Instance:
     def set_state(self, state):
         return self._status("fmi2SetFMUstate", self.slave._set_fmu_state, state.value)
 
+    # ---- serialized FMU states: the C layer writes the blob's header (serial.c) and asks
+    # for the slave state's bytes: a small header of this bridge's, then the state pickled
+    def _refuse(self, call, why):
+        where = self._api["names"].get(call, call.replace("fmi2", "fmi3") if self.fmi3 else call)
+        self._queue(ERROR, "logStatusError", f"{where}: refused: {why}")
+
+    def serialize_state(self, state):
+        """The bytes of an FMU state (``get_state``'s), or None (the reason queued)."""
+        try:
+            body = pickle.dumps(state.value, protocol=4)
+        except BaseException as exc:    # noqa: BLE001
+            self._report("fmi2SerializeFMUstate", exc)
+            return None
+        return _serial_header(self._class.__name__) + body
+
+    def deserialize_state(self, data):
+        """The FMU state of ``serialize_state``'s bytes, or None (the reason queued). The C
+        layer has checked the blob's header (model, build, size, checksum): only a blob of
+        this FMU's build is unpickled, and only classes of fwmav_fmu, numpy and plain Python
+        data are rebuilt."""
+        call = "fmi2DeSerializeFMUstate"
+        why = _serial_mismatch(data, self._class.__name__)
+        if why:
+            self._refuse(call, why)
+            return None
+        try:
+            value = _StateUnpickler(io.BytesIO(data[_SERIAL_HEAD.size + _serial_text_size(data):])).load()
+        except BaseException as exc:    # noqa: BLE001
+            self._refuse(call, f"its state does not unpickle: {type(exc).__name__}: {exc}")
+            return None
+        if not (isinstance(value, dict) and {"values", "started", "time", "objects", "core"} <= set(value)):
+            self._refuse(call, "its state is not a slave state of these FMUs")
+            return None
+        return _State(value)
+
 
 def _integers(int32, packed):
     return list(int32.unpack(packed))
@@ -402,6 +441,72 @@ def _booleans(int32, packed):
 
 def _strings(int32, values):
     return list(values)
+
+
+_SERIAL_HEAD = struct.Struct("<4sII")
+"""The bridge's part of a serialized state: b"FWPY", its format version, the length of the
+text that follows ("<slave class>\n<fwmav_fmu build stamp or ->"), then the pickle."""
+_SERIAL_VERSION = 1
+
+
+def _build_stamp():
+    """The stamp of the fwmav_fmu this process runs (an FMU's copy has one; a checkout none)."""
+    import fwmav_fmu
+    stamp = Path(fwmav_fmu.__file__).parent / "_stamp.txt"
+    try:
+        return stamp.read_text().strip() or "-"
+    except OSError:
+        return "-"
+
+
+def _serial_header(class_name):
+    text = f"{class_name}\n{_build_stamp()}".encode()
+    return _SERIAL_HEAD.pack(b"FWPY", _SERIAL_VERSION, len(text)) + text
+
+
+def _serial_text_size(data):
+    return _SERIAL_HEAD.unpack_from(data)[2]
+
+
+def _serial_mismatch(data, class_name):
+    """Why ``data`` is not a state this slave class and fwmav_fmu build can read, or None."""
+    if len(data) < _SERIAL_HEAD.size:
+        return "its Python part is shorter than its header"
+    magic, version, size = _SERIAL_HEAD.unpack_from(data)
+    if magic != b"FWPY" or version != _SERIAL_VERSION:
+        return f"its Python part has magic {magic!r} version {version}, not b'FWPY' {_SERIAL_VERSION}"
+    if size > len(data) - _SERIAL_HEAD.size:
+        return "its Python part is shorter than its header"
+    try:
+        theirs, stamp = data[_SERIAL_HEAD.size:_SERIAL_HEAD.size + size].decode().split("\n")
+    except ValueError:
+        return "its Python part's header is not readable"
+    if theirs != class_name:
+        return f"it is a state of {theirs}, this FMU is {class_name}"
+    own = _build_stamp()
+    if "-" not in (stamp, own) and stamp != own:
+        return (f"it was made by fwmav_fmu {stamp}, this process runs fwmav_fmu {own}: the "
+                "objects of the state are another build's")
+    return None
+
+
+_SAFE_BUILTINS = frozenset({"complex", "set", "frozenset", "slice", "range", "bytearray",
+                            "float", "int", "bool", "str", "bytes", "list", "dict", "tuple",
+                            "object"})
+
+
+class _StateUnpickler(pickle.Unpickler):
+    """Rebuilds only fwmav_fmu's classes and functions, numpy's arrays and plain data: a
+    blob is trusted like the FMU itself (its header matched this build), this refuses only
+    what no state of ours holds."""
+
+    def find_class(self, module, name):
+        top = module.split(".")[0]
+        if (top in ("fwmav_fmu", "numpy") or (module == "builtins" and name in _SAFE_BUILTINS)
+                or (module == "copyreg" and name == "_reconstructor")
+                or (module == "collections" and name == "OrderedDict")):
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"{module}.{name} is not a class of an FMU state")
 
 
 class _State:

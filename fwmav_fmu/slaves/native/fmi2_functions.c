@@ -289,7 +289,59 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     return fmi2OK;
 }
 
-/* ---- what a synchronous, non-serialising Co-Simulation FMU does not offer ------------- */
+/* ---- serialized FMU states (serial.c: the format; the back end: the payload) ----------- */
+
+static int foreign_state(Instance *inst, const char *fname, const void *state)
+{
+    if (state && fw_state_is_mine(inst, state)) return 0;
+    fw_log(inst, fmi2Error, "%s: FMUstate is %s", fname, state ? "not an FMU state of this "
+           "instance (one its fmi2GetFMUstate or fmi2DeSerializeFMUstate made and "
+           "fmi2FreeFMUstate has not freed)" : "NULL");
+    return 1;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    INSTANCE(c, MASK_fmi2FMUstate, "fmi2SerializedFMUstateSize")
+    if (foreign_state(inst, "fmi2SerializedFMUstateSize", FMUstate)) return fmi2Error;
+    if (!size) {
+        fw_log(inst, fmi2Error, "fmi2SerializedFMUstateSize: size is NULL");
+        return fmi2Error;
+    }
+    return (fmi2Status)fw_serialized_size(inst, FMUstate, size);
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                 size_t size)
+{
+    INSTANCE(c, MASK_fmi2FMUstate, "fmi2SerializeFMUstate")
+    if (foreign_state(inst, "fmi2SerializeFMUstate", FMUstate)) return fmi2Error;
+    if (!serializedState) {
+        fw_log(inst, fmi2Error, "fmi2SerializeFMUstate: serializedState is NULL");
+        return fmi2Error;
+    }
+    return (fmi2Status)fw_serialize_state(inst, FMUstate, (unsigned char *)serializedState, size);
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    INSTANCE(c, MASK_fmi2FMUstate, "fmi2DeSerializeFMUstate")
+    if (!serializedState || !FMUstate) {
+        fw_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: %s is NULL",
+               serializedState ? "FMUstate" : "serializedState");
+        return fmi2Error;
+    }
+    if (*FMUstate && !fw_state_is_mine(inst, *FMUstate)) {
+        fw_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: *FMUstate is not an FMU state of this "
+               "instance: pass NULL for a new one");
+        return fmi2Error;
+    }
+    return (fmi2Status)fw_deserialize_state(inst, (const unsigned char *)serializedState, size,
+                                            FMUstate);
+}
+
+/* ---- what a synchronous Co-Simulation FMU does not offer ---------------------------------- */
 
 static fmi2Status unsupported(fmi2Component c, const char *what)
 {
@@ -297,21 +349,6 @@ static fmi2Status unsupported(fmi2Component c, const char *what)
     return fmi2Error;
 }
 
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *size)
-{
-    (void)s, (void)size;
-    return unsupported(c, "fmi2SerializedFMUstateSize (canSerializeFMUstate is false)");
-}
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n)
-{
-    (void)s, (void)b, (void)n;
-    return unsupported(c, "fmi2SerializeFMUstate (canSerializeFMUstate is false)");
-}
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s)
-{
-    (void)s, (void)b, (void)n;
-    return unsupported(c, "fmi2DeSerializeFMUstate (canSerializeFMUstate is false)");
-}
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
                                         const fmi2ValueReference z[], size_t nz,
                                         const fmi2Real du[], fmi2Real dz[])

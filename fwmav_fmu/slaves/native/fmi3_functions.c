@@ -513,6 +513,17 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
     return fmi3OK;
 }
 
+/* ---- serialized FMU states (serial.c: the format; the back end: the payload) ----------- */
+
+static int foreign_state(Instance *inst, const char *fname, const void *state)
+{
+    if (state && fw_state_is_mine(inst, state)) return 0;
+    fw_log(inst, fmi3Error, "%s: FMUState is %s", fname, state ? "not an FMU state of this "
+           "instance (one its fmi3GetFMUState or fmi3DeserializeFMUState made and "
+           "fmi3FreeFMUState has not freed)" : "NULL");
+    return 1;
+}
+
 /* ---- what this Co-Simulation FMU does not offer ------------------------------------------ */
 
 static fmi3Status unsupported(fmi3Instance instance, const char *what)
@@ -521,21 +532,45 @@ static fmi3Status unsupported(fmi3Instance instance, const char *what)
     return fmi3Error;
 }
 
-fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState s, size_t *size)
+fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size)
 {
-    (void)s, (void)size;
-    return unsupported(instance, "fmi3SerializedFMUStateSize (canSerializeFMUState is false)");
+    INSTANCE(instance, MASK_fmi3FMUState, "fmi3SerializedFMUStateSize")
+    if (foreign_state(inst, "fmi3SerializedFMUStateSize", FMUState)) return fmi3Error;
+    if (!size) {
+        fw_log(inst, fmi3Error, "fmi3SerializedFMUStateSize: size is NULL");
+        return fmi3Error;
+    }
+    return (fmi3Status)fw_serialized_size(inst, FMUState, size);
 }
-fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState s, fmi3Byte b[], size_t n)
+
+fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
+                                 fmi3Byte serializedState[], size_t size)
 {
-    (void)s, (void)b, (void)n;
-    return unsupported(instance, "fmi3SerializeFMUState (canSerializeFMUState is false)");
+    INSTANCE(instance, MASK_fmi3FMUState, "fmi3SerializeFMUState")
+    if (foreign_state(inst, "fmi3SerializeFMUState", FMUState)) return fmi3Error;
+    if (!serializedState) {
+        fw_log(inst, fmi3Error, "fmi3SerializeFMUState: serializedState is NULL");
+        return fmi3Error;
+    }
+    return (fmi3Status)fw_serialize_state(inst, FMUState, (unsigned char *)serializedState, size);
 }
-fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte b[], size_t n,
-                                   fmi3FMUState *s)
+
+fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[],
+                                   size_t size, fmi3FMUState *FMUState)
 {
-    (void)b, (void)n, (void)s;
-    return unsupported(instance, "fmi3DeserializeFMUState (canSerializeFMUState is false)");
+    INSTANCE(instance, MASK_fmi3FMUState, "fmi3DeserializeFMUState")
+    if (!serializedState || !FMUState) {
+        fw_log(inst, fmi3Error, "fmi3DeserializeFMUState: %s is NULL",
+               serializedState ? "FMUState" : "serializedState");
+        return fmi3Error;
+    }
+    if (*FMUState && !fw_state_is_mine(inst, *FMUState)) {
+        fw_log(inst, fmi3Error, "fmi3DeserializeFMUState: *FMUState is not an FMU state of this "
+               "instance: pass NULL for a new one");
+        return fmi3Error;
+    }
+    return (fmi3Status)fw_deserialize_state(inst, (const unsigned char *)serializedState, size,
+                                            FMUState);
 }
 fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                         fmi3Clock values[])

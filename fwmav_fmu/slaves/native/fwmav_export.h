@@ -9,6 +9,7 @@
  *   instance.c        one instance: its state machine, its log, its value cache, and the
  *                     calls into the Python bridge (bridge.py)
  *   checks.c          the argument checks both API files make
+ *   serial.c          the serialized FMU state's format (both back ends)
  *   log.c             logging to the host, shared with the C back end (cmodel/c_instance.c,
  *                     the portable FMUs' instance core over a C model instead of Python)
  *   fmi2_functions.c  the FMI 2.0 Co-Simulation API: argument and state checks, then the core
@@ -19,6 +20,7 @@
 
 #include <stdarg.h>
 #include <stddef.h>
+#include <stdint.h>
 
 /* printf-style checks of the log functions (mingw-w64 with __USE_MINGW_ANSI_STDIO formats
  * as C99 says, which its default "printf" attribute does not know) */
@@ -242,6 +244,47 @@ void fw_free_state(Instance *inst, void *state);
  * pointers are compared, never followed, so a state of another instance or a freed one is
  * refused before it is touched. */
 int fw_state_is_mine(const Instance *inst, const void *state);
+
+/* Serialized FMU states (serial.c: the format, shared by both back ends). The API file has
+ * checked the instance's state, the pointers and that `state` is one of the instance's. */
+int fw_serialized_size(Instance *inst, void *state, size_t *size);
+int fw_serialize_state(Instance *inst, void *state, unsigned char out[], size_t n);
+/* A new FMU state of the instance (or *state overwritten, if it is one of its) from a blob
+ * fw_blob_check accepts; refused with Error and one log line naming why. */
+int fw_deserialize_state(Instance *inst, const unsigned char blob[], size_t n, void **state);
+
+#define FW_BLOB_VERSION 1
+enum { FW_BACKEND_PYTHON = 1, FW_BACKEND_C = 2 };
+enum { FW_SERIAL_SIZE, FW_SERIAL_WRITE, FW_SERIAL_READ }; /* fw_serial_name */
+/* A writer that only counts while out is NULL; a reader that turns bad past its end. */
+typedef struct {
+    unsigned char *out;
+    size_t pos, cap;
+    int overflow;
+} FwWriter;
+typedef struct {
+    const unsigned char *in;
+    size_t pos, n;
+    int bad;
+} FwReader;
+void fw_put(FwWriter *w, const void *data, size_t n);
+void fw_put_u32(FwWriter *w, uint32_t v);
+void fw_put_u64(FwWriter *w, uint64_t v);
+void fw_put_f64(FwWriter *w, double v);
+int fw_take(FwReader *r, void *out, size_t n);
+uint32_t fw_take_u32(FwReader *r);
+uint64_t fw_take_u64(FwReader *r);
+double fw_take_f64(FwReader *r);
+uint64_t fw_fnv1a(const void *data, size_t n);
+const char *fw_serial_name(const Model *model, int which);
+size_t fw_blob_header_size(const Model *model);
+/* The header; its checksum from `payload` (or 0 if NULL: fw_blob_seal fills it in later). */
+void fw_blob_write_header(FwWriter *w, const Model *model, int backend, const void *payload,
+                          size_t payload_size);
+void fw_blob_seal(unsigned char *blob, size_t header_size, size_t payload_size);
+/* 1 and the payload if `blob` is a state of this model, back end and build; else 0 and why. */
+int fw_blob_check(const Model *model, int backend, const unsigned char *blob, size_t n,
+                  const unsigned char **payload, size_t *payload_size, char *why, size_t nwhy);
 
 /* ---- the argument checks of both API files (checks.c); each logs why and returns 1 ------ */
 

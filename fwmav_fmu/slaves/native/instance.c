@@ -36,6 +36,9 @@ static const char *const API_NAMES[][2] = {
     {"fmi2GetBoolean", "fmi3GetBoolean"}, {"fmi2SetBoolean", "fmi3SetBoolean"},
     {"fmi2GetString", "fmi3GetString"}, {"fmi2SetString", "fmi3SetString"},
     {"fmi2GetFMUstate", "fmi3GetFMUState"}, {"fmi2SetFMUstate", "fmi3SetFMUState"},
+    {"fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"},
+    {"fmi2SerializeFMUstate", "fmi3SerializeFMUState"},
+    {"fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"},
 };
 
 static const char *api_name(int fmi_version, const char *fmi2_name)
@@ -83,6 +86,7 @@ struct Pending {
 
 typedef struct SavedState {
     PyObject *value;
+    PyObject *payload;    /* its serialized form (bytes), made by the first size query */
     double time, stop_time;
     State state;
     struct SavedState *prev, *next; /* the instance's list of live states */
@@ -153,7 +157,8 @@ double fw_stop_time(const Instance *inst) { return inst->stop_time; }
     X(Instance) X(release) X(free) X(set_debug_logging) X(setup_experiment)                  \
     X(enter_initialization_mode) X(exit_initialization_mode) X(terminate) X(reset) X(step)   \
     X(get_reals) X(set_reals) X(get_integer) X(get_boolean) X(get_string) X(set_integer)     \
-    X(set_boolean) X(set_string) X(get_state) X(set_state) X(update_discrete_states)
+    X(set_boolean) X(set_string) X(get_state) X(set_state) X(update_discrete_states)          \
+    X(serialize_state) X(deserialize_state)
 #define DECLARE_NAME(name) PyObject *name;
 static struct { METHODS(DECLARE_NAME) } method;
 #undef DECLARE_NAME
@@ -523,7 +528,7 @@ void fw_free(Instance *inst)
         while (inst->states) { /* states the host did not free */
             SavedState *saved = inst->states;
             inst->states = saved->next;
-            if (saved->value) py.Py_DecRef(saved->value);
+            release2(saved->value, saved->payload);
             free(saved);
         }
         PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.free, NULL);
@@ -861,8 +866,10 @@ int fw_get_state(Instance *inst, void **state)
                 status = ERROR;
                 drain(inst);
             } else {
-                if (saved->value) py.Py_DecRef(saved->value); /* the host asked to overwrite it */
+                /* the host asked to overwrite it */
+                release2(saved->value, saved->payload);
                 saved->value = value;
+                saved->payload = NULL;
                 drain(inst);
             }
         });
@@ -920,10 +927,143 @@ void fw_free_state(Instance *inst, void *state)
     if (saved->prev) saved->prev->next = saved->next;
     else if (inst->states == saved) inst->states = saved->next;
     if (saved->next) saved->next->prev = saved->prev;
-    if (saved->value && py.Py_IsInitialized()) {
+    if ((saved->value || saved->payload) && py.Py_IsInitialized()) {
         Gil gil = fw_gil_take();
-        py.Py_DecRef(saved->value);
+        release2(saved->value, saved->payload);
         fw_gil_give(gil);
     }
     free(saved);
+}
+
+/* ---- serialized FMU states (serial.c: the header) -------------------------------------------
+ * payload: f64 time, f64 stop time, u32 the instance state (the C side's part of a state),
+ * then the bridge's bytes (bridge.py, Instance.serialize_state: the slave's state, pickled
+ * after a header of its own that names the fwmav_fmu build and the slave class). */
+
+#define C_PART 20 /* two doubles and a uint32 */
+#define KNOWN_STATES (S_INSTANTIATED | S_INITIALIZATION | S_STEP_COMPLETE | S_STEP_FAILED | \
+                      S_TERMINATED | S_ERROR | S_EVENT)
+
+/* The bridge's bytes of saved (made once, kept with it). GIL held. */
+static int bridge_payload(Instance *inst, SavedState *saved, const char *where, char **data,
+                          Py_ssize_t_ *n)
+{
+    if (!saved->payload) {
+        PyObject *bytes = py.PyObject_CallMethodObjArgs(inst->bridge, method.serialize_state,
+                                                        saved->value, NULL);
+        if (!bytes) return internal_error(inst, where);
+        drain(inst);
+        if (bytes == py.None) {
+            py.Py_DecRef(bytes);
+            return ERROR;
+        }
+        saved->payload = bytes;
+    }
+    if (py.PyBytes_AsStringAndSize(saved->payload, data, n) != 0) return internal_error(inst, where);
+    return OK;
+}
+
+int fw_serialized_size(Instance *inst, void *state, size_t *size)
+{
+    const char *where = fw_serial_name(inst->model, FW_SERIAL_SIZE);
+    int status = ERROR;
+    WITH_GIL(inst, where, {
+        char *data;
+        Py_ssize_t_ n;
+        status = bridge_payload(inst, state, where, &data, &n);
+        if (status < ERROR) *size = fw_blob_header_size(inst->model) + C_PART + (size_t)n;
+    });
+    return status;
+}
+
+int fw_serialize_state(Instance *inst, void *state, unsigned char out[], size_t n)
+{
+    const Model *m = inst->model;
+    const char *where = fw_serial_name(m, FW_SERIAL_WRITE);
+    SavedState *saved = state;
+    int status = ERROR;
+    WITH_GIL(inst, where, {
+        char *data;
+        Py_ssize_t_ size;
+        status = bridge_payload(inst, saved, where, &data, &size);
+        size_t header = fw_blob_header_size(m), need = header + C_PART + (size_t)size;
+        if (status < ERROR && n < need) {
+            fw_log(inst, ERROR, "%s: size = %zu: the state needs %zu bytes (%s)", where, n, need,
+                   fw_serial_name(m, FW_SERIAL_SIZE));
+            status = ERROR;
+        }
+        if (status < ERROR) {
+            FwWriter w = {out, 0, n, 0};
+            fw_blob_write_header(&w, m, FW_BACKEND_PYTHON, NULL, need - header);
+            fw_put_f64(&w, saved->time);
+            fw_put_f64(&w, saved->stop_time);
+            fw_put_u32(&w, (uint32_t)saved->state);
+            fw_put(&w, data, (size_t)size);
+            fw_blob_seal(out, header, need - header);
+            if (n > need) memset(out + need, 0, n - need);
+        }
+    });
+    return status;
+}
+
+int fw_deserialize_state(Instance *inst, const unsigned char blob[], size_t n, void **state)
+{
+    const Model *m = inst->model;
+    const char *where = fw_serial_name(m, FW_SERIAL_READ);
+    char why[512];
+    const unsigned char *payload;
+    size_t payload_size;
+    if (!fw_blob_check(m, FW_BACKEND_PYTHON, blob, n, &payload, &payload_size, why, sizeof why)) {
+        fw_log(inst, ERROR, "%s: refused: %s", where, why);
+        return ERROR;
+    }
+    FwReader r = {payload, 0, payload_size, 0};
+    double time = fw_take_f64(&r), stop_time = fw_take_f64(&r);
+    uint32_t mode = fw_take_u32(&r);
+    if (r.bad || !mode || (mode & (mode - 1)) || (mode & ~(uint32_t)KNOWN_STATES) ||
+        (m->fmi_version != 3 && mode == S_EVENT)) {
+        fw_log(inst, ERROR, "%s: refused: %s", where, r.bad ? "its payload is shorter than its "
+               "fields" : "its instance state is not one of FMI's");
+        return ERROR;
+    }
+    SavedState *saved = *state ? (SavedState *)*state : calloc(1, sizeof *saved);
+    if (!saved) {
+        fw_log(inst, ERROR, "%s: out of memory", where);
+        return ERROR;
+    }
+    int status = ERROR;
+    WITH_GIL_OR(inst, where, fw_log(inst, ERROR, "%s: the host's Python is shutting down", where);
+                if (saved != *state) free(saved); return ERROR, {
+        PyObject *bytes = bytes_of(payload + C_PART, payload_size - C_PART);
+        PyObject *value = bytes ? py.PyObject_CallMethodObjArgs(inst->bridge, method.deserialize_state,
+                                                                 bytes, NULL) : NULL;
+        if (!value) {
+            status = internal_error(inst, where);
+        } else if (value == py.None) { /* refused: the bridge said why */
+            py.Py_DecRef(value);
+            drain(inst);
+        } else {
+            drain(inst);
+            release2(saved->value, saved->payload);
+            saved->value = value;
+            saved->payload = bytes;
+            bytes = NULL;
+            status = OK;
+        }
+        if (bytes) py.Py_DecRef(bytes);
+    });
+    if (status < ERROR) {
+        saved->time = time;
+        saved->stop_time = stop_time;
+        saved->state = (State)mode;
+        if (saved != *state) {
+            saved->next = inst->states;
+            if (inst->states) inst->states->prev = saved;
+            inst->states = saved;
+        }
+        *state = saved;
+    } else if (saved != *state) {
+        free(saved);
+    }
+    return status;
 }

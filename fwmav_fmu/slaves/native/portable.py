@@ -224,7 +224,8 @@ def source_files(identifier: str, fmi_version: int) -> list[Path]:
     kind = KINDS[identifier]
     api = HERE / ("fmi3_functions.c" if fmi_version == 3 else "fmi2_functions.c")
     glue = _GLUE.get(kind, _CONTROLLER)
-    return [api, HERE / "checks.c", HERE / "log.c", CMODEL / "c_instance.c",
+    return [api, HERE / "checks.c", HERE / "log.c", HERE / "serial.c",
+            CMODEL / "c_instance.c",
             CMODEL / "pyformat.c", *(CMODEL / name for name in glue)]
 
 

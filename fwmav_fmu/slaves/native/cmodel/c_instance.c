@@ -554,3 +554,137 @@ void fw_free_state(Instance *inst, void *state)
     if (saved->next) saved->next->prev = saved->prev;
     free_saved(saved, inst->model->n_vars);
 }
+
+/* ---- serialized FMU states: the saved copy, field by field (serial.c: the header) ----------- *
+ * payload: u32 state_size, n_reals, n_vars (the shape, checked again); f64 time,
+ * experiment_start, stop_time; u32 the instance state, started; n_reals f64; n_vars int32;
+ * n_vars strings (u32 length, 0xffffffff for none, then the bytes); the model's state block
+ * (state_size bytes, no pointers: the same binary reads it). */
+
+#define NO_STRING 0xffffffffu
+#define KNOWN_STATES (S_INSTANTIATED | S_INITIALIZATION | S_STEP_COMPLETE | S_STEP_FAILED | \
+                      S_TERMINATED | S_ERROR | S_EVENT)
+
+static void write_payload(FwWriter *w, const Model *m, const SavedState *saved)
+{
+    fw_put_u32(w, (uint32_t)fw_c_model.state_size);
+    fw_put_u32(w, (uint32_t)m->n_reals);
+    fw_put_u32(w, (uint32_t)m->n_vars);
+    fw_put_f64(w, saved->time);
+    fw_put_f64(w, saved->experiment_start);
+    fw_put_f64(w, saved->stop_time);
+    fw_put_u32(w, (uint32_t)saved->state);
+    fw_put_u32(w, (uint32_t)saved->started);
+    for (size_t i = 0; i < m->n_reals; i++) fw_put_f64(w, saved->reals[i]);
+    for (size_t i = 0; i < m->n_vars; i++) fw_put_u32(w, (uint32_t)saved->ints[i]);
+    for (size_t i = 0; i < m->n_vars; i++) {
+        const char *text = saved->strings[i];
+        size_t len = text ? strlen(text) : 0;
+        fw_put_u32(w, text ? (uint32_t)len : NO_STRING);
+        fw_put(w, text, len);
+    }
+    fw_put(w, saved->model_state, fw_c_model.state_size);
+}
+
+static size_t blob_size(const Model *m, const SavedState *saved)
+{
+    FwWriter count = {0};
+    write_payload(&count, m, saved);
+    return fw_blob_header_size(m) + count.pos;
+}
+
+int fw_serialized_size(Instance *inst, void *state, size_t *size)
+{
+    *size = blob_size(inst->model, state);
+    return OK;
+}
+
+int fw_serialize_state(Instance *inst, void *state, unsigned char out[], size_t n)
+{
+    const Model *m = inst->model;
+    size_t need = blob_size(m, state), header = fw_blob_header_size(m);
+    if (n < need) {
+        fw_log(inst, ERROR, "%s: size = %zu: the state needs %zu bytes (%s)",
+               fw_serial_name(m, FW_SERIAL_WRITE), n, need, fw_serial_name(m, FW_SERIAL_SIZE));
+        return ERROR;
+    }
+    FwWriter w = {out, 0, n, 0};
+    fw_blob_write_header(&w, m, FW_BACKEND_C, NULL, need - header);
+    write_payload(&w, m, state);
+    fw_blob_seal(out, header, need - header);
+    if (n > need) memset(out + need, 0, n - need);
+    return OK;
+}
+
+static const char *read_payload(FwReader *r, const Model *m, SavedState *saved)
+{
+    if (fw_take_u32(r) != fw_c_model.state_size || fw_take_u32(r) != m->n_reals ||
+        fw_take_u32(r) != m->n_vars)
+        return "its model state has another shape than this FMU's";
+    saved->time = fw_take_f64(r);
+    saved->experiment_start = fw_take_f64(r);
+    saved->stop_time = fw_take_f64(r);
+    uint32_t state = fw_take_u32(r);
+    saved->started = fw_take_u32(r) != 0;
+    if (!state || (state & (state - 1)) || (state & ~(uint32_t)KNOWN_STATES) ||
+        (m->fmi_version != 3 && state == S_EVENT))
+        return "its instance state is not one of FMI's";
+    saved->state = (State)state;
+    saved->reals = malloc((m->n_reals ? m->n_reals : 1) * sizeof *saved->reals);
+    saved->ints = malloc((m->n_vars ? m->n_vars : 1) * sizeof *saved->ints);
+    saved->strings = calloc(m->n_vars ? m->n_vars : 1, sizeof *saved->strings);
+    saved->model_state = malloc(fw_c_model.state_size ? fw_c_model.state_size : 1);
+    if (!saved->reals || !saved->ints || !saved->strings || !saved->model_state) return "out of memory";
+    for (size_t i = 0; i < m->n_reals; i++) saved->reals[i] = fw_take_f64(r);
+    for (size_t i = 0; i < m->n_vars; i++) saved->ints[i] = (int)fw_take_u32(r);
+    for (size_t i = 0; i < m->n_vars && !r->bad; i++) {
+        uint32_t len = fw_take_u32(r);
+        if (len == NO_STRING) continue;
+        if (len > r->n - r->pos) return "its payload ends inside a string";
+        if (!(saved->strings[i] = malloc((size_t)len + 1))) return "out of memory";
+        fw_take(r, saved->strings[i], len);
+        saved->strings[i][len] = 0;
+        if (strlen(saved->strings[i]) != len) return "a string of it holds a NUL byte";
+    }
+    fw_take(r, saved->model_state, fw_c_model.state_size);
+    if (r->bad) return "its payload is shorter than its fields";
+    if (r->pos != r->n) return "its payload is longer than its fields";
+    return NULL;
+}
+
+int fw_deserialize_state(Instance *inst, const unsigned char blob[], size_t n, void **state)
+{
+    const Model *m = inst->model;
+    const char *fname = fw_serial_name(m, FW_SERIAL_READ);
+    char why[512];
+    const unsigned char *payload;
+    size_t payload_size;
+    if (!fw_blob_check(m, FW_BACKEND_C, blob, n, &payload, &payload_size, why, sizeof why)) {
+        fw_log(inst, ERROR, "%s: refused: %s", fname, why);
+        return ERROR;
+    }
+    SavedState *saved = calloc(1, sizeof *saved);
+    FwReader r = {payload, 0, payload_size, 0};
+    const char *bad = saved ? read_payload(&r, m, saved) : "out of memory";
+    if (bad) {
+        fw_log(inst, ERROR, "%s: refused: %s", fname, bad);
+        if (saved) free_saved(saved, m->n_vars);
+        return ERROR;
+    }
+    SavedState *old = *state;
+    if (old) { /* the host asked to overwrite one of ours: keep its place in the list */
+        saved->prev = old->prev;
+        saved->next = old->next;
+        if (old->prev) old->prev->next = saved;
+        else inst->states = saved;
+        if (old->next) old->next->prev = saved;
+        old->prev = old->next = NULL;
+        free_saved(old, m->n_vars);
+    } else {
+        saved->next = inst->states;
+        if (inst->states) inst->states->prev = saved;
+        inst->states = saved;
+    }
+    *state = saved;
+    return OK;
+}
