@@ -203,19 +203,6 @@ def run_task(kind, scenario, digests, blobs, args):
         return dict(status="error", message=f"{type(exc).__name__}: {exc}")
 
 
-def _bundle(scenario, blobs):
-    """The scenario with bare FMU file names, and its FMUs' digests (bytes into ``blobs``)."""
-    import hashlib
-    digests, fmus = {}, {}
-    for role, spec in scenario.fmus.items():
-        data = Path(spec.path).read_bytes()
-        sha = hashlib.sha256(data).hexdigest()
-        blobs.setdefault(sha, data)
-        digests[role] = sha
-        fmus[role] = dataclasses.replace(spec, path=Path(Path(spec.path).name))
-    return dataclasses.replace(scenario, fmus=fmus), digests
-
-
 # ---------------------------------------------------------------- the evaluation
 def _check_controller(path):
     """(FMI version, warnings) of a controller FMU; ContractError if it breaks the contract,
@@ -280,35 +267,9 @@ def evaluate(controller, against=None, out_dir="results", quick=False, workers=2
     evaluation = dict(controller=str(controller), quick=quick, resolution=resolution,
                       controllers={}, suite=[s.name for s in SUITE
                                              if not quick or s.name in QUICK_SUITE])
-    under_test = Controller(_label(controller, set()), controller, True)
-    entry = evaluation["controllers"].setdefault(under_test.label, dict(path=str(controller),
-                                                                       under_test=True))
-    try:
-        fmi_version, warnings = _check_controller(controller)
-        entry["warnings"] = warnings
-        entry["fmi_version"] = fmi_version
-    except ContractError as exc:
-        fmi_version = 2
-        entry["contract"] = str(exc)
-    controllers = [under_test]
-    if against is None:
-        others = shipped_controllers(fmu_dir, fmu_kind, fmi_version)
-    else:
-        others = [Controller(_label(p, set()), Path(p)) for p in against]
-    taken = {under_test.label}
-    for c in others:
-        if c.path.resolve() == controller.resolve():
-            continue
-        if against is not None:
-            c.label = _label(c.path, taken)
-        taken.add(c.label)
-        controllers.append(c)
-        e = evaluation["controllers"].setdefault(c.label, dict(path=str(c.path),
-                                                               under_test=False))
-        try:
-            e["fmi_version"], e["warnings"] = _check_controller(c.path)
-        except ContractError as exc:
-            e["contract"] = str(exc)
+    controllers, fmi_version = _controllers(evaluation, controller, against, fmu_dir,
+                                            fmu_kind)
+    under_test = controllers[0]
     evaluation["data"] = _data_notes(fmu_dir, fmu_kind, fmi_version)
     target = Path(out_dir) / f"{controller.stem}_evaluation"
     try:
@@ -336,6 +297,40 @@ def evaluate(controller, against=None, out_dir="results", quick=False, workers=2
     write_report(evaluation, target)
     return evaluation, target, (EXIT_FAILED if _problems(evaluation, under_test.label)
                                 else EXIT_PASSED)
+
+
+def _register(evaluation, c):
+    """Enter controller ``c`` into the evaluation with its contract check; its FMI version,
+    or None if it breaks the contract."""
+    e = evaluation["controllers"].setdefault(c.label, dict(path=str(c.path),
+                                                           under_test=c.under_test))
+    try:
+        e["fmi_version"], e["warnings"] = _check_controller(c.path)
+    except ContractError as exc:
+        e["contract"] = str(exc)
+        return None
+    return e["fmi_version"]
+
+
+def _controllers(evaluation, controller, against, fmu_dir, fmu_kind):
+    """The controllers of the evaluation, the one under test first, registered; and the FMI
+    version of the run (the one under test's; 2 if it breaks the contract)."""
+    under_test = Controller(_label(controller, set()), controller, True)
+    fmi_version = _register(evaluation, under_test) or 2
+    if against is None:
+        others = shipped_controllers(fmu_dir, fmu_kind, fmi_version)
+    else:
+        others = [Controller(_label(p, set()), Path(p)) for p in against]
+    controllers, taken = [under_test], {under_test.label}
+    for c in others:
+        if c.path.resolve() == controller.resolve():
+            continue
+        if against is not None:
+            c.label = _label(c.path, taken)
+        taken.add(c.label)
+        controllers.append(c)
+        _register(evaluation, c)
+    return controllers, fmi_version
 
 
 def _data_notes(fmu_dir, fmu_kind, fmi_version):
@@ -381,6 +376,7 @@ def _problems(evaluation, label, full=False):
 def _run_suite(evaluation, controllers, suite, speeds, runs, resolution, fmu_dir, fmu_kind,
                fmi_version, target, client, progress):
     from distributed import as_completed
+    from .campaign.cluster import portable_scenario
     blobs, futures, meta = {}, [], {}
     plant_design = None
     for c in controllers:
@@ -394,7 +390,7 @@ def _run_suite(evaluation, controllers, suite, speeds, runs, resolution, fmu_dir
             except OrchestratorError as exc:
                 e["tests"][item.name] = dict(status="error", message=str(exc))
                 continue
-            meta[("run", c.label, item.name)] = _bundle(sc, blobs)
+            meta[("run", c.label, item.name)] = portable_scenario(sc, blobs)
         try:
             margin_scs, plant_design = _margins_plan(c, speeds, fmu_dir, fmu_kind, fmi_version,
                                                      plant_design)
@@ -402,7 +398,8 @@ def _run_suite(evaluation, controllers, suite, speeds, runs, resolution, fmu_dir
             e["margins"] = [dict(speed=s, status="error", message=str(exc)) for s in speeds]
             margin_scs = {}
         for speed, (sc, period) in margin_scs.items():
-            meta[("margins", c.label, speed)] = (*_bundle(sc, blobs), (speed, period, resolution))
+            meta[("margins", c.label, speed)] = (*portable_scenario(sc, blobs),
+                                                  (speed, period, resolution))
         design = _design_margins(c.path, speeds)
         if design:
             e["design_margins"] = design

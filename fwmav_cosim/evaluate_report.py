@@ -159,22 +159,31 @@ def write_report(evaluation, target):
 
 # ---------------------------------------------------------------- figures
 def _figures(evaluation, target):
+    """Draw :data:`FIGURES` that have data into ``target``; their names."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     note = " ".join(evaluation.get("data") or [])
     done = []
-    labels = list(evaluation["controllers"])
-    ctrl = evaluation["controllers"]
-
-    def finish(fig, name):
+    for name, make in zip(FIGURES, (_tracking_figure, _gusts_figure, _montecarlo_figure,
+                                    _margins_figure)):
+        fig = make(evaluation, plt)
+        if fig is None:
+            continue
         if note:
             fig.text(0.01, 0.005, note, fontsize=6, color="0.4", va="bottom", wrap=True)
         fig.tight_layout(rect=(0, 0.03 if note else 0, 1, 1))
         fig.savefig(target / name, dpi=110)
         plt.close(fig)
         done.append(name)
+    return done
 
+
+def _tracking_figure(evaluation, plt):
+    """speed_profile overlaid: the wingbeat-mean vx with vx_ref, chi - chi_ref.
+    None if there is nothing to draw."""
+    labels = list(evaluation["controllers"])
+    ctrl = evaluation["controllers"]
     traces = [(lab, (ctrl[lab].get("tests", {}).get("speed_profile") or {}).get("trace"))
               for lab in labels]
     if any(t for _, t in traces):
@@ -193,7 +202,15 @@ def _figures(evaluation, target):
         axes[1].set_xlabel("time [s]")
         axes[0].legend(fontsize=7)
         axes[0].set_title("speed_profile: tracking (wingbeat means)")
-        finish(fig, "tracking.png")
+        return fig
+    return None
+
+
+def _gusts_figure(evaluation, plt):
+    """vx - vx_ref of each gust scenario, the controllers overlaid.
+    None if there is nothing to draw."""
+    labels = list(evaluation["controllers"])
+    ctrl = evaluation["controllers"]
     gusts = [n for n in evaluation["suite"] if n.startswith("gust")]
     if gusts:
         fig, axes = plt.subplots(2, 2, figsize=(9, 6), squeeze=False)
@@ -209,26 +226,41 @@ def _figures(evaluation, target):
             ax.set_visible(False)
         if axes[0][0].get_legend_handles_labels()[0]:
             axes[0][0].legend(fontsize=7)
-        finish(fig, "gusts.png")
-    from .evaluate_report import _MC_ROWS as rows
+        return fig
+    return None
+
+
+def _montecarlo_figure(evaluation, plt):
+    """The spread of the Monte Carlo metrics, a box per controller.
+    None if there is nothing to draw."""
+    labels = list(evaluation["controllers"])
+    ctrl = evaluation["controllers"]
+    rows = _MC_ROWS
     stats = [(lab, (ctrl[lab].get("montecarlo") or {}).get("statistics")) for lab in labels]
     if any(s for _, s in stats):
         fig, axes = plt.subplots(1, len(rows), figsize=(10, 3.6))
         for ax, (key, name, unit, _) in zip(axes, rows):
-            boxes, names = [], []
+            boxes = []
             for lab, s in stats:
                 st = (s or {}).get(key) or {}
                 if st.get("n"):
                     boxes.append(dict(med=st["p50"], q1=st["p25"], q3=st["p75"],
                                       whislo=st["min"], whishi=st["max"], label=lab))
-                    names.append(lab)
             if boxes:
                 ax.bxp(boxes, showfliers=False)
                 ax.tick_params(axis="x", labelrotation=20, labelsize=7)
             ax.set_ylabel(f"{name.replace(chr(92), '')} [{unit}]", fontsize=8)
         fig.suptitle("hover Monte Carlo: the same samples for every controller "
                      "(box: quartiles, whiskers: min and max)", fontsize=9)
-        finish(fig, "montecarlo.png")
+        return fig
+    return None
+
+
+def _margins_figure(evaluation, plt):
+    """The margins against speed: by flight (filled), the design's (open).
+    None if there is nothing to draw."""
+    labels = list(evaluation["controllers"])
+    ctrl = evaluation["controllers"]
     if any(ctrl[lab].get("margins") for lab in labels):
         fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
         for k, (key, name, unit, _) in enumerate(_MARGIN_ROWS):
@@ -249,5 +281,5 @@ def _figures(evaluation, target):
             axes[0].legend(fontsize=6)
         fig.suptitle("stability margins measured by flight (filled) and the design's "
                      "Floquet analysis (open)", fontsize=9)
-        finish(fig, "margins.png")
-    return done
+        return fig
+    return None

@@ -235,70 +235,83 @@ def read_host_results(files, scenario):
     from .master import RunResult
     notes, cache, tables = [], {}, []
     for item in files:
-        given, path = _split_role(item, scenario.fmus)
-        header, rows = _read_rows(path)
-        parsed = [parse_column(h) for h in header]
-        time_col = next((j for j, (p, _) in enumerate(parsed)
-                         if len(p) >= 1 and p[-1].lower() in TIME_NAMES), None)
-        if time_col is None:
-            raise HostResultError(f"{path}: no time column (a column named "
-                                  f"{' or '.join(TIME_NAMES)}; header: "
-                                  f"{', '.join(header[:6])}{', ...' if len(header) > 6 else ''})")
-        data, usable = _table(path, header, rows, notes)
-        skipped = [header[j] for j in range(len(header)) if j not in usable]
-        if skipped:
-            notes.append(f"{path.name}: not read (text values): {', '.join(skipped)}")
-        bare = [p[-1] for j, (p, _) in enumerate(parsed) if j != time_col and len(p) == 1
-                and p[0].lower() not in _COUNTERS and j in usable]
-        role, how = _file_role(path, given, bare, scenario, cache)
-        if role and bare:
-            notes.append(f"{path.name}: bare column names read as role {role!r} ({how})")
-        columns, units, keep = [], [], []
-        for j, (parts, unit) in enumerate(parsed):
-            if j == time_col or not parts:
-                continue
-            if len(parts) == 1:
-                if parts[0].lower() in _COUNTERS or role is None:
-                    continue
-                r, var = role, parts[0]
-            else:
-                r, var = parts[-2], parts[-1]
-                if r not in scenario.fmus:
-                    continue
-            declared = _variables_of(scenario, r, cache)
-            if j not in usable:
-                kind = declared[var][2] if declared and var in declared else None
-                text = next((row[j] for row in rows if j < len(row)
-                             and not _parses(row[j])), None)
-                if kind not in (None, "String") and text is not None:
-                    raise HostResultError(f"{path}: column {header[j].strip()!r} ({r}.{var}, "
-                                          f"a {kind} of its FMU): {text!r} is not a number")
-                continue
-            fmu_unit = declared[var][0] if declared and var in declared else None
-            factor = 1.0
-            if unit and fmu_unit is not None and unit != fmu_unit:
-                if unit == "deg" and fmu_unit == "rad":
-                    factor = math.pi / 180.0
-                    notes.append(f"{path.name}: {header[j].strip()} converted from deg to rad")
-                else:
-                    raise HostResultError(f"{path}: column {header[j].strip()!r} is in "
-                                          f"{unit!r}, the FMU of {r!r} declares {var} in "
-                                          f"{fmu_unit!r}")
-            columns.append(f"{r}.{var}")
-            units.append(fmu_unit if fmu_unit is not None else unit)
-            keep.append((j, factor))
-        t = data[:, time_col]
-        if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
-            raise HostResultError(f"{path}: the time column is not finite and non-decreasing")
-        values = np.column_stack([data[:, j] * f for j, f in keep]) if keep else \
-            np.zeros((len(t), 0))
-        t, values, dropped = _keep_last_per_time(t, values)
-        if dropped:
-            notes.append(f"{path.name}: {dropped} rows at a repeated time dropped (a host "
-                         "writing a row before and after each communication point or event): "
-                         "the last row at each time kept")
-        tables.append((path, t, columns, units, values))
+        tables.append(_read_file(item, scenario, cache, notes))
     return _join(tables, scenario, notes, RunResult), notes
+
+
+def _read_file(item, scenario, cache, notes):
+    """One result file as (path, time, columns, units, values), its notes into ``notes``."""
+    given, path = _split_role(item, scenario.fmus)
+    header, rows = _read_rows(path)
+    parsed = [parse_column(h) for h in header]
+    time_col = next((j for j, (p, _) in enumerate(parsed)
+                     if len(p) >= 1 and p[-1].lower() in TIME_NAMES), None)
+    if time_col is None:
+        raise HostResultError(f"{path}: no time column (a column named "
+                              f"{' or '.join(TIME_NAMES)}; header: "
+                              f"{', '.join(header[:6])}{', ...' if len(header) > 6 else ''})")
+    data, usable = _table(path, header, rows, notes)
+    skipped = [header[j] for j in range(len(header)) if j not in usable]
+    if skipped:
+        notes.append(f"{path.name}: not read (text values): {', '.join(skipped)}")
+    bare = [p[-1] for j, (p, _) in enumerate(parsed) if j != time_col and len(p) == 1
+            and p[0].lower() not in _COUNTERS and j in usable]
+    role, how = _file_role(path, given, bare, scenario, cache)
+    if role and bare:
+        notes.append(f"{path.name}: bare column names read as role {role!r} ({how})")
+    columns, units, keep = [], [], []
+    for j, (parts, unit) in enumerate(parsed):
+        if j == time_col or not parts:
+            continue
+        read = _column(path, header[j], parts, unit, role, scenario, cache, notes,
+                       [row[j] for row in rows if j < len(row)] if j not in usable else None)
+        if read is not None:
+            columns.append(read[0])
+            units.append(read[1])
+            keep.append((j, read[2]))
+    t = data[:, time_col]
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise HostResultError(f"{path}: the time column is not finite and non-decreasing")
+    values = np.column_stack([data[:, j] * f for j, f in keep]) if keep else \
+        np.zeros((len(t), 0))
+    t, values, dropped = _keep_last_per_time(t, values)
+    if dropped:
+        notes.append(f"{path.name}: {dropped} rows at a repeated time dropped (a host "
+                     "writing a row before and after each communication point or event): "
+                     "the last row at each time kept")
+    return path, t, columns, units, values
+
+
+def _column(path, cell, parts, unit, role, scenario, cache, notes, text_cells):
+    """(``role.variable``, unit, factor to SI) of one header cell, or None for a column that
+    names no role of the scenario, a row counter or a String variable's text
+    (``text_cells``: the column's cells when it holds text, else None)."""
+    if len(parts) == 1:
+        if parts[0].lower() in _COUNTERS or role is None:
+            return None
+        r, var = role, parts[0]
+    else:
+        r, var = parts[-2], parts[-1]
+        if r not in scenario.fmus:
+            return None
+    declared = _variables_of(scenario, r, cache)
+    known = declared[var] if declared and var in declared else None
+    if text_cells is not None:
+        text = next((c for c in text_cells if not _parses(c)), None)
+        if known is not None and known[2] != "String" and text is not None:
+            raise HostResultError(f"{path}: column {cell.strip()!r} ({r}.{var}, a "
+                                  f"{known[2]} of its FMU): {text!r} is not a number")
+        return None
+    fmu_unit = known[0] if known is not None else None
+    factor = 1.0
+    if unit and fmu_unit is not None and unit != fmu_unit:
+        if unit == "deg" and fmu_unit == "rad":
+            factor = math.pi / 180.0
+            notes.append(f"{path.name}: {cell.strip()} converted from deg to rad")
+        else:
+            raise HostResultError(f"{path}: column {cell.strip()!r} is in {unit!r}, the FMU "
+                                  f"of {r!r} declares {var} in {fmu_unit!r}")
+    return f"{r}.{var}", (fmu_unit if fmu_unit is not None else unit), factor
 
 
 def _join(tables, scenario, notes, RunResult):

@@ -26,8 +26,8 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from ..errors import OrchestratorError
 from .runs import run_one
 
-__all__ = ["CampaignBundle", "materialize_fmus", "BundlePlugin", "open_client", "run_batch",
-           "cluster_threads", "check_address"]
+__all__ = ["CampaignBundle", "portable_scenario", "materialize_fmus", "BundlePlugin",
+           "open_client", "run_batch", "cluster_threads", "check_address"]
 
 _ADDRESS = re.compile(r"^(?:(tcp|tls)://)?(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})$")
 
@@ -67,15 +67,8 @@ class CampaignBundle:
     def from_scenario(cls, scenario, names, samples_digest, outputs=(), table="montecarlo"):
         """Read the scenario's FMU files; the token hashes the portable scenario, the FMUs'
         bytes, the parameter names and ``samples_digest``."""
-        blobs, digests, fmus = {}, {}, {}
-        for role, spec in scenario.fmus.items():
-            data = Path(spec.path).read_bytes()
-            sha = hashlib.sha256(data).hexdigest()
-            blobs[sha] = data
-            digests[role] = sha
-            fmus[role] = dataclasses.replace(spec, path=Path(Path(spec.path).name))
-        source = Path(scenario.source.name) if scenario.source is not None else None
-        portable = dataclasses.replace(scenario, fmus=fmus, source=source)
+        blobs = {}
+        portable, digests = portable_scenario(scenario, blobs)
         h = hashlib.sha256()
         h.update(repr(dataclasses.replace(portable, source=None)).encode())
         h.update(repr(sorted(digests.items())).encode())
@@ -113,6 +106,21 @@ class _IgnoreInterrupt(WorkerPlugin):
         import signal
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def portable_scenario(scenario, blobs):
+    """The scenario with every FMU path reduced to its file name and ``source`` to its file
+    name (no path of the client), and each role's SHA-256; the FMUs' bytes go into ``blobs``
+    by digest (:func:`materialize_fmus` undoes it on a worker)."""
+    digests, fmus = {}, {}
+    for role, spec in scenario.fmus.items():
+        data = Path(spec.path).read_bytes()
+        sha = hashlib.sha256(data).hexdigest()
+        blobs.setdefault(sha, data)
+        digests[role] = sha
+        fmus[role] = dataclasses.replace(spec, path=Path(Path(spec.path).name))
+    source = Path(scenario.source.name) if scenario.source is not None else None
+    return dataclasses.replace(scenario, fmus=fmus, source=source), digests
 
 
 def materialize_fmus(scenario, fmu_digests, blobs, local_directory):
