@@ -49,9 +49,9 @@ def parse_floats(text: str):
 
 
 def run_design(args) -> Path:
-    from fwmav_fmu.design import design_schedule, plot_design, write_schedule
-    from fwmav_fmu.errors import DataFileError
-    from fwmav_fmu.params import load_model
+    from .design import design_schedule, plot_design, write_schedule
+    from .errors import DataFileError
+    from .params import load_model
     try:
         model = load_model(args.vehicle, args.coefficients, n_nodes=args.nodes)
     except DataFileError as exc:
@@ -97,7 +97,7 @@ def run_sampled_design(design, args) -> list:
     """The sampled-data LQR on the periodic half-wingbeat maps (fwmav_fmu/sampled_lqr.py) at
     every scheduled speed, with the same Q, R; analysed (as gain_schedule.json's
     ``sampled_data``) unless --no-floquet. Writes sampled_lqr_schedule.json; returns figures."""
-    from fwmav_fmu.sampled_lqr import (SCHEDULE_FILE, design_sampled_schedule,
+    from .sampled_lqr import (SCHEDULE_FILE, design_sampled_schedule,
                                        plot_margin_comparison, write_sampled_schedule)
     content = design_sampled_schedule(design, analysis=not args.no_floquet,
                                       steps_per_beat=args.steps_per_beat)
@@ -122,7 +122,7 @@ def margins_text(sd):
 
 
 def run_fmus(args):
-    from fwmav_fmu.slaves.packaging import build_all_fmus
+    from .slaves.packaging import build_all_fmus
     schedule = args.out / "gain_schedule.json"
     if not schedule.exists():
         sys.exit(f"{args.prog} fmus: {schedule} not found: run `{args.prog} design` first")
@@ -151,7 +151,7 @@ def _remove_portable(dest):
 def _portable_fmus(args, python_fmus, dest):
     """The portable FMUs (no Python on the target; linux64 and win64 binaries and their C
     sources) of the Python FMUs just written: DEST/portable, DEST/portable/fmi3."""
-    from fwmav_fmu.slaves.native.portable import (PortableError, available_platforms,
+    from .slaves.native.portable import (PortableError, available_platforms,
                                                   build_portable_fmus)
     try:
         if not hasattr(args, "portable_platforms"):     # once a build (one warning)
@@ -199,7 +199,7 @@ def add_arguments(parser, default_dest):
 
 def build(args, prog="build.py"):
     """Run the stages ``args`` asks for (parsed with :func:`add_arguments`)."""
-    from fwmav_fmu.design import DEFAULT_Q, DEFAULT_R
+    from .design import DEFAULT_Q, DEFAULT_R
     parser = args.build_parser
     args.prog = prog
     args.Q = args.Q or list(DEFAULT_Q)
@@ -246,12 +246,12 @@ def _fmu_folders(args):
 def build_stamp(args) -> str:
     """What the build depends on: package sources and data, the data files named, options."""
     import hashlib
-    from fwmav_fmu.slaves.packaging import package_stamp
+    from .slaves.packaging import package_stamp
     digest = hashlib.sha256(package_stamp().encode())
     for path in (args.vehicle, args.coefficients):
         if path is not None and Path(path).exists():
             digest.update(Path(path).read_bytes())
-    from fwmav_fmu.slaves.native.portable import compilers_missing
+    from .slaves.native.portable import compilers_missing
     # the compilers at hand too: once mingw-w64 is installed, FMUs built without win64 are stale
     digest.update(repr((args.speeds, args.Q, args.R, args.steps_per_beat, args.nodes,
                         args.no_floquet, args.no_portable, compilers_missing())).encode())

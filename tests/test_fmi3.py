@@ -572,35 +572,6 @@ def test_a_users_fmi3_controller_without_event_mode_is_refused_for_event_steppin
     assert run_scenario(fixed).status == "completed"
 
 
-def test_an_fmu_of_another_build_in_the_same_process_warns_that_it_runs_the_first_ones_code(tmp_path):
-    """One fwmav_fmu per process (fwmav_boot): a second FMU whose package stamp differs says
-    at instantiation, with status warning, that it runs the loaded copy."""
-    import zipfile
-    first = FMU2 / "SpeedReference.fmu"
-    if not first.is_file():
-        pytest.skip("FMI 2.0 FMUs not built")
-    other = tmp_path / "Other.fmu"
-    with zipfile.ZipFile(first) as zin, zipfile.ZipFile(other, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            if item.filename == "resources/fwmav_fmu/_stamp.txt":
-                data = b"another-build\n"
-            zout.writestr(item, data)
-    code = f"""
-import sys
-from fmpy import simulate_fmu
-logged = []
-simulate_fmu({str(first)!r}, stop_time=0.1)
-simulate_fmu({str(other)!r}, stop_time=0.1, logger=lambda c, n, s, cat, m: logged.append((s, m)))
-print([m.decode() for s, m in logged if s == 1])
-"""
-    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                         text=True, timeout=300, env={**os.environ, "FWMAV_CACHE_DIR": str(tmp_path / "cache")})
-    assert run.returncode == 0, run.stderr[-2000:]
-    assert "built from fwmav_fmu another-build, but this process already runs" in run.stdout, \
-        run.stdout[-2000:]
-
-
 def test_a_warning_at_an_event_goes_to_the_fmi_log(folder3):
     """The controller acting in Event Mode on a reference outside its schedule logs the
     physics' warning once, with status warning, naming the event (fwmav_fmu.diagnostics)."""

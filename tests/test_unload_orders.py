@@ -9,6 +9,7 @@ FMUs, FMI 2.0."""
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -138,8 +139,8 @@ LEFT_BEHIND = """if True:
 
 def test_what_remains_in_a_python_host_after_the_last_unload_is_what_the_docs_list():
     """docs/limits.md, "After the last FMU is unloaded": the slave modules and sys.path
-    entries go; the physics package (fwmav_fmu.*, numba-compiled, not unloadable) and one
-    sys attribute, the entry queue, stay."""
+    entries go; the FMUs' build of the physics package (_fwmav_fmu_<stamp>.*, numba-compiled,
+    not unloadable) and one sys attribute, the entry queue, stay."""
     import json
     paths = [str(FMU_DIR / f"{n}.fmu") for n in ("FwmavPlant", "FwmavController",
                                                   "SpeedReference", "GustWind")]
@@ -147,8 +148,10 @@ def test_what_remains_in_a_python_host_after_the_last_unload_is_what_the_docs_li
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
     left = json.loads(run.stdout.strip().splitlines()[-1])
+    stamp = (zipfile.Path(paths[0]) / "resources" / "fwmav_fmu" / "_stamp.txt").read_text().strip()
+    package = f"_fwmav_fmu_{stamp}"
     ours = [m for m in left["modules"] if "fwmav" in m or m.startswith("_fmu")]
-    assert ours and all(m == "fwmav_fmu" or m.startswith("fwmav_fmu.") for m in ours), ours
-    assert not any(m.startswith("fwmav_fmu.slaves.native") or "bridge" in m for m in ours), ours
+    assert ours and all(m == package or m.startswith(package + ".") for m in ours), ours
+    assert not any(".slaves.native" in m or "bridge" in m or "boot" in m for m in ours), ours
     assert left["attrs"] == ["_fwmav_cosim_entry_queue_v2"]
     assert left["path"] == []

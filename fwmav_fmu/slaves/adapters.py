@@ -5,7 +5,7 @@ Each adapter is mixed with a family in the slave script that the packaging write
 FMU (:mod:`.scripts`): ``class FwmavPlant(PlantAdapter, ThinSlave)`` for FMI 2.0,
 ``class FwmavPlant(PlantAdapter, ThinSlave3)`` for FMI 3.0.
 """
-from fwmav_fmu.slaves.interface import (CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS, PLANT,
+from .interface import (CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS, PLANT,
                                         PLANT_INPUTS, PLANT_START, PLANT_STEPS_PER_BEAT,
                                         PLANT_VEHICLE, REFERENCE, REFERENCE_PROFILE, WIND,
                                         WIND_SHAPE)
@@ -25,15 +25,15 @@ class PlantAdapter:
         super().__init__(PLANT, **kwargs)
 
     def register_extra_ports(self):
-        from fwmav_fmu.plant import SIMULATION_STEPS_PER_BEAT
+        from ..plant import SIMULATION_STEPS_PER_BEAT
         self.register_integer_parameter(PLANT_STEPS_PER_BEAT,
                                         self.config.get("start", {}).get("steps_per_beat",
                                                                          SIMULATION_STEPS_PER_BEAT))
 
     def initialize(self):
-        from fwmav_fmu.errors import FwmavError
-        from fwmav_fmu.params import load_model
-        from fwmav_fmu.plant import Plant
+        from ..errors import FwmavError
+        from ..params import load_model
+        from ..plant import Plant
         self.require_finite(PLANT_START + PLANT_VEHICLE + ("aero_scale",) + PLANT_INPUTS)
         if self.steps_per_beat < 2 or self.steps_per_beat % 2:
             self.fail(f"steps_per_beat = {self.steps_per_beat}: must be an even integer >= 2")
@@ -113,7 +113,7 @@ class ControllerAdapter:
 
     def load_schedule(self, path):
         """The schedule file in the FMU's resources (default: ``gain_schedule.json``'s form)."""
-        from fwmav_fmu.control_law import GainSchedule
+        from ..control_law import GainSchedule
         return GainSchedule.from_json(path)
 
     def _schedule(self, path):
@@ -138,8 +138,8 @@ class ControllerAdapter:
         return copy.copy(schedule)
 
     def initialize(self):
-        from fwmav_fmu.errors import FwmavError
-        from fwmav_fmu.reference import chi_reference
+        from ..errors import FwmavError
+        from ..reference import chi_reference
         self.require_finite(CONTROLLER_INPUTS)
         try:
             schedule = self._schedule(self.resources_dir / self.config["schedule"])
@@ -187,7 +187,7 @@ class ScheduledLaw:
     description = "gain-scheduled LQR with integral action (paper Eq. 17)"
 
     def make_controller(self, schedule):
-        from fwmav_fmu.control_law import ScheduledController
+        from ..control_law import ScheduledController
         return ScheduledController(schedule)
 
 
@@ -196,7 +196,7 @@ class TrimLaw:
     description = "open loop: holds the scheduled trim controls, no feedback"
 
     def make_controller(self, schedule):
-        from fwmav_fmu.control_law import ScheduledController
+        from ..control_law import ScheduledController
         return ScheduledController(schedule, feedback=False)
 
 
@@ -205,7 +205,7 @@ class FixedGainLaw:
     description = "LQR with the hover gains at every speed (trims still scheduled)"
 
     def make_controller(self, schedule):
-        from fwmav_fmu.control_law import ScheduledController
+        from ..control_law import ScheduledController
         return ScheduledController(schedule.restricted_to(0.0))
 
 
@@ -215,11 +215,11 @@ class SampledLaw:
     description = "sampled-data LQR on the periodic half-wingbeat model (sampled_lqr_schedule.json)"
 
     def load_schedule(self, path):
-        from fwmav_fmu.sampled_lqr import SampledSchedule
+        from ..sampled_lqr import SampledSchedule
         return SampledSchedule.from_json(path)
 
     def make_controller(self, schedule):
-        from fwmav_fmu.sampled_lqr import SampledLQRController
+        from ..sampled_lqr import SampledLQRController
         return SampledLQRController(schedule)
 
 
@@ -236,7 +236,7 @@ class ReferenceAdapter:
         self.register_string_parameter(REFERENCE_PROFILE, self.config.get("profile", "0:0"))
 
     def initialize(self):
-        from fwmav_fmu.reference import ProfileError, parse_profile
+        from ..reference import ProfileError, parse_profile
         try:
             self.profile_points = parse_profile(self.profile)
         except ProfileError as exc:
@@ -275,7 +275,7 @@ class GustAdapter:
         self.experiment_start = float(start_time)
 
     def initialize(self):
-        from fwmav_fmu.gusts import Gust, GustError
+        from ..gusts import Gust, GustError
         self.require_finite(GUST_PARAMETERS)
         try:
             self.gust = Gust(self.shape, *(getattr(self, n) for n in GUST_PARAMETERS))

@@ -9,7 +9,7 @@ import math
 import operator
 from pathlib import Path
 
-from fwmav_fmu.diagnostics import collecting
+from ..diagnostics import collecting
 
 
 class SlaveError(Exception):
@@ -52,23 +52,6 @@ class SlaveCore:
         # all outputs in one C call (check_outputs runs after every step)
         self._output_values = operator.attrgetter(*self._outputs) if len(self._outputs) > 1 else None
         self.register_extra_ports()
-        self._warn_if_another_build_runs()
-
-    def _warn_if_another_build_runs(self):
-        """One copy of fwmav_fmu per process: the first FMU's (fwmav_boot). An FMU of another
-        build then runs that copy's physics; say so (an FMU built from this checkout, or the
-        build's own instantiation, has no stamp to compare)."""
-        import fwmav_fmu
-        own = self.resources_dir / "fwmav_fmu" / "_stamp.txt"
-        loaded = Path(fwmav_fmu.__file__).parent / "_stamp.txt"
-        if not (own.is_file() and loaded.is_file()):
-            return
-        mine, running = own.read_text().strip(), loaded.read_text().strip()
-        if mine != running:
-            self.warn(f"this FMU was built from fwmav_fmu {mine}, but this process already runs "
-                      f"fwmav_fmu {running} ({loaded.parent}, loaded by an FMU of another build): "
-                      "a process holds one copy, so this FMU runs that one's code; build the "
-                      "FMUs you combine together")
 
     def register_extra_ports(self):
         """The adapter's ports beyond its table (an Integer or String parameter), registered

@@ -9,7 +9,6 @@ layer (:mod:`.native`), not pythonfmu's: see that module for why.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import tempfile
@@ -19,7 +18,7 @@ from xml.etree import ElementTree as ET
 
 from ..plant import SIMULATION_STEPS_PER_BEAT
 from ..params import DEFAULT_COEFFICIENTS, DEFAULT_VEHICLE, load_coefficients, load_vehicle
-from . import interface, native
+from . import fwmav_boot, interface, native
 from .scripts import slave_script
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -32,13 +31,9 @@ DEFAULT_PROFILE = "0:0, 2:0, 6:1, 10:1, 14:0, 18:0"
 
 
 def package_stamp() -> str:
-    """Hash of the package's sources and data: names the stable import folder."""
-    digest = hashlib.sha256()
-    for path in sorted(PACKAGE_DIR.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".toml", ".csv", ".json", ".c", ".h"):
-            digest.update(str(path.relative_to(PACKAGE_DIR)).encode())
-            digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
+    """Hash of the package's sources and data: names its FMUs' copy of it in a process and
+    its stable import folder (:func:`.fwmav_boot.content_stamp`)."""
+    return fwmav_boot.content_stamp(PACKAGE_DIR)
 
 
 def _stage_package(staging: Path, stamp: str) -> Path:

@@ -13,24 +13,26 @@ SLAVES = {
 }
 """model name -> the mixins of its slave class, before the family (the MRO's order)."""
 
-FAMILIES = {2: ("fwmav_fmu.slaves.base", "ThinSlave"),
-            3: ("fwmav_fmu.slaves.fmi3_base", "ThinSlave3")}
-"""FMI major version -> (module, class) of the family a slave is mixed with."""
+FAMILIES = {2: ("slaves.base", "ThinSlave"),
+            3: ("slaves.fmi3_base", "ThinSlave3")}
+"""FMI major version -> (module in fwmav_fmu, class) of the family a slave is mixed with."""
 
 _TEMPLATE = '''"""{name}: the FMI {version}.0 Co-Simulation slave of this FMU, {bases_doc}
 (written by fwmav_fmu/slaves/scripts.py; the physics is in fwmav_fmu)."""
+import importlib.util
 from pathlib import Path
 
-import fwmav_boot
-
-fwmav_boot.activate(Path(__file__).parent)
-
-from fwmav_fmu.slaves.adapters import {mixins}  # noqa: E402
-from {family_module} import {family}  # noqa: E402
+_here = Path(__file__).parent
+# fwmav_boot.py by path, never from sys.modules (where another FMU's build could be): it
+# imports this FMU's own build of fwmav_fmu
+_spec = importlib.util.spec_from_file_location("fwmav_boot", _here / "fwmav_boot.py")
+fwmav_boot = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(fwmav_boot)
+adapters, family = fwmav_boot.modules(_here, "slaves.adapters", "{family_module}")
 
 
 class {name}({bases}{builder_note}):
-    description = {first}.description
+    description = adapters.{first}.description
 '''
 
 _PYTHONFMU3_NOTE = (",\n        # a pythonfmu3 Fmi3Slave: its builder finds the slave class by that word"
@@ -47,8 +49,8 @@ def slave_script(name, fmi_version=2):
         raise ValueError(f"fmi_version = {fmi_version!r}: must be 2 or 3")
     mixins = SLAVES[name]
     family_module, family = FAMILIES[fmi_version]
-    bases = ", ".join((*mixins, family))
-    return _TEMPLATE.format(name=name, version=fmi_version, mixins=", ".join(mixins),
-                            family_module=family_module, family=family, bases=bases,
+    bases = ", ".join((*(f"adapters.{m}" for m in mixins), f"family.{family}"))
+    return _TEMPLATE.format(name=name, version=fmi_version,
+                            family_module=family_module, bases=bases,
                             bases_doc=" over ".join(mixins + (family,)), first=mixins[0],
                             builder_note=_PYTHONFMU3_NOTE if fmi_version == 3 else "")

@@ -160,6 +160,7 @@ class Instance:
         self.name = instance_name
         self.slave = None
         self.failed = True
+        self._stamp, self._package = "-", None
         self._requests = {}             # value-reference bytes -> (list of ints, packer)
         n = len(real_vrs) // 4
         self._real_vrs = list(struct.unpack(f"={n}I", real_vrs))
@@ -167,6 +168,8 @@ class Instance:
         try:
             resources = fs_path(resources)
             self._class = load_slave_class(resources, fmi_version)
+            self._stamp = _fmu_build_stamp(resources)
+            self._package = _package_of(self._class)
             self._kwargs = {"instance_name": instance_name, "resources": resources,
                             "visible": bool(visible)}
             self.slave = self._make_slave()
@@ -408,7 +411,7 @@ class Instance:
         except BaseException as exc:    # noqa: BLE001
             self._report("fmi2SerializeFMUstate", exc)
             return None
-        return _serial_header(self._class.__name__) + body
+        return _serial_header(self._class.__name__, self._stamp) + body
 
     def deserialize_state(self, data):
         """The FMU state of ``serialize_state``'s bytes, or None (the reason queued). The C
@@ -416,12 +419,13 @@ class Instance:
         this FMU's build is unpickled, and only classes of fwmav_fmu, numpy and plain Python
         data are rebuilt."""
         call = "fmi2DeSerializeFMUstate"
-        why = _serial_mismatch(data, self._class.__name__)
+        why = _serial_mismatch(data, self._class.__name__, self._stamp)
         if why:
             self._refuse(call, why)
             return None
         try:
-            value = _StateUnpickler(io.BytesIO(data[_SERIAL_HEAD.size + _serial_text_size(data):])).load()
+            body = io.BytesIO(data[_SERIAL_HEAD.size + _serial_text_size(data):])
+            value = _StateUnpickler(body, self._package).load()
         except BaseException as exc:    # noqa: BLE001
             self._refuse(call, f"its state does not unpickle: {type(exc).__name__}: {exc}")
             return None
@@ -449,18 +453,31 @@ text that follows ("<slave class>\n<fwmav_fmu build stamp or ->"), then the pick
 _SERIAL_VERSION = 1
 
 
-def _build_stamp():
-    """The stamp of the fwmav_fmu this process runs (an FMU's copy has one; a checkout none)."""
-    import fwmav_fmu
-    stamp = Path(fwmav_fmu.__file__).parent / "_stamp.txt"
+def _fmu_build_stamp(resources):
+    """The stamp of the fwmav_fmu build an FMU ships and runs (fwmav_boot), or "-" (an FMU
+    made without fwmav_fmu: a user's pythonfmu controller)."""
     try:
-        return stamp.read_text().strip() or "-"
+        return (Path(resources) / "fwmav_fmu" / "_stamp.txt").read_text().strip() or "-"
     except OSError:
         return "-"
 
 
-def _serial_header(class_name):
-    text = f"{class_name}\n{_build_stamp()}".encode()
+def _is_package_name(top):
+    """``fwmav_fmu`` (the host's own import) or ``_fwmav_fmu_<stamp>`` (an FMU's build)."""
+    return top == "fwmav_fmu" or top.startswith("_fwmav_fmu_")
+
+
+def _package_of(cls):
+    """The name under which the slave class's fwmav_fmu build is imported, or None."""
+    for klass in cls.__mro__:
+        top = klass.__module__.split(".")[0]
+        if _is_package_name(top):
+            return top
+    return None
+
+
+def _serial_header(class_name, stamp):
+    text = f"{class_name}\n{stamp}".encode()
     return _SERIAL_HEAD.pack(b"FWPY", _SERIAL_VERSION, len(text)) + text
 
 
@@ -468,8 +485,9 @@ def _serial_text_size(data):
     return _SERIAL_HEAD.unpack_from(data)[2]
 
 
-def _serial_mismatch(data, class_name):
-    """Why ``data`` is not a state this slave class and fwmav_fmu build can read, or None."""
+def _serial_mismatch(data, class_name, own):
+    """Why ``data`` is not a state this slave class and fwmav_fmu build (stamp ``own``) can
+    read, or None."""
     if len(data) < _SERIAL_HEAD.size:
         return "its Python part is shorter than its header"
     magic, version, size = _SERIAL_HEAD.unpack_from(data)
@@ -483,10 +501,9 @@ def _serial_mismatch(data, class_name):
         return "its Python part's header is not readable"
     if theirs != class_name:
         return f"it is a state of {theirs}, this FMU is {class_name}"
-    own = _build_stamp()
-    if "-" not in (stamp, own) and stamp != own:
-        return (f"it was made by fwmav_fmu {stamp}, this process runs fwmav_fmu {own}: the "
-                "objects of the state are another build's")
+    if stamp != own:
+        return (f"it was made by an FMU of fwmav_fmu build {stamp}, this FMU is of build "
+                f"{own}: the objects of the state are another build's")
     return None
 
 
@@ -498,11 +515,21 @@ _SAFE_BUILTINS = frozenset({"complex", "set", "frozenset", "slice", "range", "by
 class _StateUnpickler(pickle.Unpickler):
     """Rebuilds only fwmav_fmu's classes and functions, numpy's arrays and plain data: a
     blob is trusted like the FMU itself (its header matched this build), this refuses only
-    what no state of ours holds."""
+    what no state of ours holds. fwmav_fmu's classes are those of this FMU's build, under
+    the name it is imported as in this process (``package``): the process that made the
+    blob may have imported the same build under the other name (fwmav_boot)."""
+
+    def __init__(self, file, package):
+        super().__init__(file)
+        self.package = package
 
     def find_class(self, module, name):
         top = module.split(".")[0]
-        if (top in ("fwmav_fmu", "numpy") or (module == "builtins" and name in _SAFE_BUILTINS)
+        if _is_package_name(top):
+            if self.package is None:
+                raise pickle.UnpicklingError(f"{module}.{name}: this FMU runs no fwmav_fmu")
+            return super().find_class(self.package + module[len(top):], name)
+        if (top == "numpy" or (module == "builtins" and name in _SAFE_BUILTINS)
                 or (module == "copyreg" and name == "_reconstructor")
                 or (module == "collections" and name == "OrderedDict")):
             return super().find_class(module, name)

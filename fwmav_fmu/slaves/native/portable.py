@@ -160,7 +160,7 @@ def _start_values(variables, root, config) -> str:
 def _plant_data(resources: Path, config) -> str:
     """params.Model.arrays() of the vehicle and table the Python FMU loads (aero_scale and the
     vehicle parameters are the FMU's parameters, set at initialisation)."""
-    from fwmav_fmu.params import load_model
+    from ...params import load_model
     model = load_model(resources / config["vehicle"], resources / config["coefficients"])
     p, r, cw, c2w, J, K = model.arrays()
     if len(r) > 64 or len(J) > 1024:
@@ -176,8 +176,8 @@ def _plant_data(resources: Path, config) -> str:
 
 def _schedule_data(kind: str, resources: Path, config) -> str:
     """The schedule as the Python controller interpolates it (its ``_table`` rows)."""
-    from fwmav_fmu.control_law import GainSchedule
-    from fwmav_fmu.sampled_lqr import SampledSchedule
+    from ...control_law import GainSchedule
+    from ...sampled_lqr import SampledSchedule
     path = resources / config["schedule"]
     schedule = (SampledSchedule if kind == "sampled" else GainSchedule).from_json(path)
     if kind == "fixed_gain":
