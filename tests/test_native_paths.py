@@ -181,3 +181,47 @@ def test_fmi2_in_a_python_host_not_in_utf8_mode(tmp_path, kind):
                                tmp_path / FOLDERS["u-umlaut"] / PLANT])
     assert "encoding ascii 0" in out, tail          # the case this test is about
     assert code == 0 and "joined: done" in out, tail
+
+
+DELETED = """if True:
+    import shutil, sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+    fmu, version, alive = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "alive"
+    md = read_model_description(fmu)
+    folder = extract(fmu)
+    def slave():
+        common = dict(unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="x")
+        if version == 3:
+            return FMU3Slave(guid=md.instantiationToken, **common)
+        return FMU2Slave(guid=md.guid, **common)
+    first = slave()
+    second = slave() if alive else first     # the binary loaded (the same handle twice)
+    if alive:                                # an instance alive while its folder goes
+        first.instantiate(loggingOn=True)
+    shutil.rmtree(folder)
+    try:
+        second.instantiate(loggingOn=True)   # fmpy's logger prints the FMU's lines
+        print("INSTANTIATED", flush=True)
+    except Exception as exc:
+        print("REFUSED", exc, flush=True)
+"""
+
+
+@pytest.mark.parametrize("alive", ["none", "alive"])
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_deleted_extraction_folder_is_named_as_such(version, alive, tmp_path):
+    """The folder an FMU was extracted to is deleted, then an instance is made (with none
+    alive: the layer's first read of its table; with one alive: the slave's): no instance,
+    and the message names the folder and says it is gone (before: "not packaged by
+    fwmav-cosim's export layer: repackage it", or with an instance alive an instance made
+    with no start values)."""
+    fmu = _fmu("python", version)
+    run = subprocess.run([sys.executable, "-c", DELETED, str(fmu), str(version), alive],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "REFUSED" in run.stdout and "INSTANTIATED" not in run.stdout, run.stdout[-3000:]
+    assert "resources folder" in run.stdout and "does not exist" in run.stdout, run.stdout[-3000:]
+    assert "extract the FMU again" in run.stdout and "repackage" not in run.stdout, run.stdout[-3000:]

@@ -1057,6 +1057,28 @@ def test_a_state_of_another_instance_is_refused_and_stays_its_owners(kind, versi
         s.close()
 
 
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_state_passed_to_free_in_place_of_its_address_is_freed(kind, version):
+    """fmusim 0.0.39 (FMIUtil.c) passes the FMU state itself to fmi2FreeFMUstate /
+    fmi3FreeFMUState where its address belongs; a state of ours cannot hold a host's
+    variable, so the layer frees that state (OK: fmusim stops at a warning) and says so in
+    the log when logging is on. The state is gone after (setting it is refused), the
+    instance goes on, and the standard call still frees a second state."""
+    s = Session(kind, version, "SpeedReference")
+    s.init()
+    first, second = s.get_state(), s.get_state()
+    name = "FMUState" if version == 3 else "FMUstate"
+    as_address = ctypes.cast(first, ctypes.POINTER(c_void_p))   # the state, not its address
+    assert s.call(f"Free{name}", as_address) == OK, s.last
+    assert first.value is not None                            # the host's pointer as it was
+    assert s.set_state(first) == ERROR and "not an FMU state of this instance" in s.last[0]
+    assert s.set_state(second) == OK, s.last
+    assert s.free_state(second) == OK and second.value is None
+    assert s.call(f"Free{name}", byref(c_void_p(12345))) == ERROR  # a pointer to no state of ours
+    s.close()
+
+
 @pytest.mark.parametrize("version,model", CASES, ids=CASE_IDS)
 def test_reset_restores_the_start_values_and_a_rerun_is_the_first_run(version, model):
     """Fly, reset, set the host's start values again, fly: the same numbers. After the reset

@@ -36,6 +36,10 @@ class SlaveCore:
     def __init__(self, table, **kwargs):
         super().__init__(**kwargs)
         self.resources_dir = Path(self.resources) if self.resources else Path(__file__).parent
+        if self.resources and not self.resources_dir.is_dir():
+            self.fail(f"the FMU's resources folder {self.resources_dir} does not exist (the "
+                      "folder the FMU was extracted to was deleted or moved since: extract the "
+                      "FMU again)")
         config_file = self.resources_dir / "fwmav_config.json"
         self.config = json.loads(config_file.read_text()) if config_file.exists() else {}
         starts = self.config.get("start", {})

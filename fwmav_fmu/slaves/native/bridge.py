@@ -175,7 +175,12 @@ class Instance:
             self.slave = self._make_slave()
             self.failed = False
         except BaseException as exc:    # noqa: BLE001 - reported to the host, never raised
-            self._report("fmi2Instantiate", exc, hint=_environment_hint(exc, fmi_version))
+            if getattr(exc, "fmi_logged", False):
+                # the slave's own message (SlaveCore.fail) went to the log queue of a slave
+                # that was never made: say it here
+                self._queue(ERROR, "logStatusError", f"{instance_name}: {exc}")
+            else:
+                self._report("fmi2Instantiate", exc, hint=_environment_hint(exc, fmi_version))
         self._drain()
 
     def _make_slave(self):

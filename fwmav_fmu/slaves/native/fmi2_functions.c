@@ -277,6 +277,15 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
     INSTANCE(c, MASK_fmi2FMUstate, "fmi2FreeFMUstate")
+    if (FMUstate && fw_state_is_mine(inst, FMUstate)) {
+        /* the state itself where its address belongs (fmusim 0.0.39's FMIUtil.c does): no
+         * host variable can lie inside a state of ours, so it is unambiguous; freed, the
+         * host's own pointer left as it was (docs/fmus.md) */
+        fw_log(inst, fmi2OK, "fmi2FreeFMUstate: was passed an FMU state itself, not the address of "
+               "one (as fmusim 0.0.39 does): freed that state");
+        fw_free_state(inst, (void *)FMUstate);
+        return fmi2OK;
+    }
     if (FMUstate && *FMUstate) {
         if (!fw_state_is_mine(inst, *FMUstate)) {
             fw_log(inst, fmi2Error, "fmi2FreeFMUstate: not an FMU state of this instance (free "

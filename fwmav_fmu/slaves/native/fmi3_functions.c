@@ -501,6 +501,15 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
     INSTANCE(instance, MASK_fmi3FMUState, "fmi3FreeFMUState")
+    if (FMUState && fw_state_is_mine(inst, FMUState)) {
+        /* the state itself where its address belongs (fmusim 0.0.39's FMIUtil.c does): no
+         * host variable can lie inside a state of ours, so it is unambiguous; freed, the
+         * host's own pointer left as it was (docs/fmus.md) */
+        fw_log(inst, fmi3OK, "fmi3FreeFMUState: was passed an FMU state itself, not the address of "
+               "one (as fmusim 0.0.39 does): freed that state");
+        fw_free_state(inst, (void *)FMUState);
+        return fmi3OK;
+    }
     if (FMUState && *FMUState) {
         if (!fw_state_is_mine(inst, *FMUState)) {
             fw_log(inst, fmi3Error, "fmi3FreeFMUState: not an FMU state of this instance (free "

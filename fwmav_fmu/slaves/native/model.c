@@ -12,11 +12,13 @@
  * its own (pure C: never held with the GIL).
  */
 #define _GNU_SOURCE
+#include <errno.h>
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <math.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "fwmav_export.h"
 
@@ -90,12 +92,29 @@ static int set_range(Model *m, const char *rest)
     return 1;
 }
 
-static Model *read_model(const char *path, char *why, size_t nwhy)
+/* Why the table cannot be opened: the resources folder is gone (a host deleted the folder
+ * it extracted the FMU to), the table is missing from it (the FMU was not packaged by our
+ * layer), or the system's reason. */
+static void explain_missing(const char *resources, const char *path, int err, char *why,
+                            size_t nwhy)
+{
+    struct stat st;
+    if (stat(resources, &st) != 0 || !S_ISDIR(st.st_mode))
+        snprintf(why, nwhy, "the FMU's resources folder %s %s (the folder the FMU was "
+                 "extracted to was deleted or moved since: extract the FMU again)", resources,
+                 stat(resources, &st) != 0 ? "does not exist" : "is not a folder");
+    else if (err == ENOENT)
+        snprintf(why, nwhy, "%s: no such file (the FMU was not packaged by fwmav-cosim's "
+                 "export layer: repackage it)", path);
+    else
+        snprintf(why, nwhy, "%s: cannot open it: %s", path, strerror(err));
+}
+
+static Model *read_model(const char *resources, const char *path, char *why, size_t nwhy)
 {
     FILE *in = fopen(path, "r");
     if (!in) {
-        snprintf(why, nwhy, "%s: cannot open it (the FMU was not packaged by fwmav-cosim's "
-                 "export layer: repackage it)", path);
+        explain_missing(resources, path, errno, why, nwhy);
         return NULL;
     }
     Model *m = calloc(1, sizeof *m);
@@ -156,7 +175,7 @@ const Model *fw_model_acquire(const char *resources, char *why, size_t nwhy)
     if (!model) {
         char *path = NULL;
         if (asprintf(&path, "%s/fwmav_model.txt", resources) < 0) path = NULL;
-        model = path ? read_model(path, why, nwhy) : NULL;
+        model = path ? read_model(resources, path, why, nwhy) : NULL;
         if (!path) snprintf(why, nwhy, "out of memory");
         free(path);
     }
