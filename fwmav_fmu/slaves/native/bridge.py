@@ -143,6 +143,19 @@ def release(resources):
     sys.path_importer_cache.pop(resources, None)
 
 
+def discard():
+    """The C layer drops this module (its binary's last instance is gone, :func:`release`
+    has run): take the methods out of its classes, so that they and their code go by
+    reference counting. A class object is always in a cycle (its ``__mro__`` holds it), so
+    it waits for the gc's next full collection, and its dict, the methods and their code
+    with it. The C layer then clears the module's namespace. Only for a module no instance
+    of which is left."""
+    for cls in (Instance, _StateUnpickler, _State):
+        for name, value in list(vars(cls).items()):
+            if inspect.isfunction(value):
+                delattr(cls, name)
+
+
 class Instance:
     """One FMU instance: the slave, its status mapping and its message queue.
 
@@ -327,11 +340,13 @@ class Instance:
             return ERROR
         self._requests.clear()
         self._drain()
+        _dispose(old)
         return OK
 
     def free(self):
         if self.slave is not None:
             self._drain()
+        _dispose(self.slave)
         self.slave = None
         self._requests.clear()
         return OK
@@ -438,6 +453,27 @@ class Instance:
             self._refuse(call, "its state is not a slave state of these FMUs")
             return None
         return _State(value)
+
+
+def _dispose(slave):
+    """Break the reference cycles pythonfmu makes in every slave, so that a freed slave goes
+    at once, by reference counting, not at the next full collection of the host's gc (a C
+    host's interpreter may run none for thousands of instances: about 2 kB kept a freed
+    plant until then). ``register_variable`` gives each variable a getter and a setter,
+    lambdas whose closure holds the variable and the slave: slave -> vars -> variable ->
+    lambda -> slave. Only those references are dropped; the slave object is otherwise left
+    as it was (a slave of the host's own script may still be referenced elsewhere)."""
+    variables = getattr(slave, "vars", None) if slave is not None else None
+    if not isinstance(variables, dict):
+        return
+    try:
+        for var in variables.values():
+            if getattr(var, "getter", None) is not None:
+                var.getter = None
+            if getattr(var, "setter", None) is not None:
+                var.setter = None
+    except Exception:   # noqa: BLE001 - a slave of a host's script: at worst the gc frees it
+        pass
 
 
 def _integers(int32, packed):

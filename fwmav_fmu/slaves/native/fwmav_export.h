@@ -63,6 +63,8 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
     X(PyObject *, PyEval_EvalCode, (PyObject *, PyObject *, PyObject *))                     \
     X(PyObject *, PyDict_New, (void))                                                        \
     X(PyObject *, PyDict_GetItemString, (PyObject *, const char *))                          \
+    X(void, PyDict_Clear, (PyObject *))                                                      \
+    X(PyObject *, PyModule_GetDict, (PyObject *))                                            \
     X(PyObject *, PyObject_GetAttrString, (PyObject *, const char *))                        \
     X(PyObject *, PyObject_CallMethodObjArgs, (PyObject *, PyObject *, ...))                 \
     X(PyObject *, PyObject_CallFunctionObjArgs, (PyObject *, ...))                           \

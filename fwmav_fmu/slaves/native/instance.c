@@ -154,7 +154,7 @@ double fw_stop_time(const Instance *inst) { return inst->stop_time; }
 /* ---- the bridge module (per binary, GIL held) --------------------------------------------- */
 
 #define METHODS(X)                                                                            \
-    X(Instance) X(release) X(free) X(set_debug_logging) X(setup_experiment)                  \
+    X(Instance) X(release) X(discard) X(free) X(set_debug_logging) X(setup_experiment)     \
     X(enter_initialization_mode) X(exit_initialization_mode) X(terminate) X(reset) X(step)   \
     X(get_reals) X(set_reals) X(get_integer) X(get_boolean) X(get_string) X(set_integer)     \
     X(set_boolean) X(set_string) X(get_state) X(set_state) X(update_discrete_states)          \
@@ -214,7 +214,10 @@ static PyObject *load_bridge(const char *resources, char *why, size_t nwhy)
         if (args[i]) py.Py_DecRef(args[i]);
     if (done) py.Py_DecRef(done);
     if (code) py.Py_DecRef(code);
-    if (globals) py.Py_DecRef(globals);
+    if (globals) {
+        py.PyDict_Clear(globals); /* load's globals hold load: a cycle, left to the gc else */
+        py.Py_DecRef(globals);
+    }
     free(path);
     if (!module) return NULL;
     if (bridge_module) { /* another thread loaded it meanwhile */
@@ -236,7 +239,16 @@ static PyObject *load_bridge(const char *resources, char *why, size_t nwhy)
 }
 
 /* The last instance is gone: the bridge takes the FMU's modules and sys.path entry out of
- * the interpreter, and the module goes. GIL held. */
+ * the interpreter, and the module goes. GIL held.
+ *
+ * Its objects are taken apart first (bridge.discard, then its namespace cleared): each
+ * function of the module holds the module's dict, which holds the functions, and each
+ * class holds its methods; such cycles wait for the gc's full collection once they have
+ * lived long enough to be in its oldest generation, which a host's interpreter may not
+ * run for thousands of unloads (the bridge's code, about 1.5 kB a reload, kept until
+ * then). Nothing refers to the bridge's objects once its last instance is freed (the
+ * instances and their FMU states are gone), so they go at once, by reference counting;
+ * only its three class objects are left to the gc. */
 static void release_bridge(const char *resources)
 {
     PyObject *module = bridge_module;
@@ -246,6 +258,12 @@ static void release_bridge(const char *resources)
     PyObject *r = where ? py.PyObject_CallMethodObjArgs(module, method.release, where, NULL) : NULL;
     if (r) py.Py_DecRef(r);
     if (where) py.Py_DecRef(where);
+    py.PyErr_Clear();
+    r = py.PyObject_CallMethodObjArgs(module, method.discard, NULL);
+    if (r) py.Py_DecRef(r);
+    py.PyErr_Clear();
+    PyObject *namespace = py.PyModule_GetDict(module); /* borrowed */
+    if (namespace) py.PyDict_Clear(namespace);
     py.PyErr_Clear();
     py.Py_DecRef(module);
 }
