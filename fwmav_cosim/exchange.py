@@ -12,11 +12,11 @@ through fmpy, one value at a time.
 
 import math
 from collections import deque
-from ctypes import c_double, c_uint
+from ctypes import c_double, c_size_t, c_uint, c_void_p, sizeof
 
 import numpy as np
 
-from .fmu import FmuCallError, status_label
+from .fmu import FmuCallError, raw_function, status_label
 
 __all__ = ["RealPort", "Actuation", "Exchange"]
 
@@ -51,26 +51,42 @@ class Actuation:
 
 class RealPort:
     """Real variables of one instance read or written with one raw ``fmi2GetReal`` /
-    ``fmi2SetReal`` call into a preallocated buffer (``values``, a numpy view)."""
+    ``fmi2SetReal`` call into a preallocated buffer (``values``, a numpy view).
 
-    def __init__(self, inst, names, write=False):
+    ``buffer``: a ctypes double array of ``len(names)`` to use (a slice of a larger one,
+    :class:`Exchange`'s), else one of its own. The call goes through the binary's function
+    without ctypes argument types, with every argument prebuilt (the instance pointer, the
+    count): fmpy's prototypes convert each pointer argument at each call (``from_param``),
+    about 2 us of a 2.6 us ``fmi2GetReal``. Bound to the instance's slave at the first call
+    after it changed (a new instance)."""
+
+    def __init__(self, inst, names, write=False, buffer=None):
         self.inst = inst
         self.names = list(names)
         self.n = len(self.names)
         self.vrs = (c_uint * self.n)(*[inst.vars[v].valueReference for v in self.names])
-        self.buffer = (c_double * self.n)()
+        self.buffer = (c_double * self.n)() if buffer is None else buffer
         self.values = np.ctypeslib.as_array(self.buffer) if self.n else np.zeros(0)
         self.write = write
+        self._slave = None              # the slave _args are bound to
+        self._call = self._args = None
+
+    def _bind(self, slave):
+        fmi3 = self.inst.fmi3
+        name = ("fmi3SetFloat64" if self.write else "fmi3GetFloat64") if fmi3 \
+            else ("fmi2SetReal" if self.write else "fmi2GetReal")
+        self._call = raw_function(slave, name)
+        count = c_size_t(self.n)
+        self._args = (c_void_p(slave.component), self.vrs, count, self.buffer) + \
+            ((count,) if fmi3 else ())   # FMI 3.0: Float64, with nValues
+        self._slave = slave
 
     def __call__(self):
         if self.n:
             slave = self.inst.slave
-            if self.inst.fmi3:          # FMI 3.0: Float64, with nValues
-                call = slave.dll.fmi3SetFloat64 if self.write else slave.dll.fmi3GetFloat64
-                status = call(slave.component, self.vrs, self.n, self.buffer, self.n)
-            else:
-                call = slave.dll.fmi2SetReal if self.write else slave.dll.fmi2GetReal
-                status = call(slave.component, self.vrs, self.n, self.buffer)
+            if slave is not self._slave:    # an fmpy slave is instantiated once (fmu.py)
+                self._bind(slave)
+            status = self._call(*self._args)
             if status > 1:
                 self.inst.failed = True
                 what = ("fmi3SetFloat64" if self.write else "fmi3GetFloat64") if self.inst.fmi3 \
@@ -126,9 +142,24 @@ class Exchange:
             else:
                 read(role, var)
                 self._columns.append(("output", role, reads[role].index(var)))
-        self.read = {role: RealPort(instances[role], names) for role, names in reads.items()}
-        self.inputs_read = {role: RealPort(instances[role], names)
+        # every port read here fills a slice of one buffer, so that row() gathers the
+        # recorded columns with one index
+        layout = [("output", role, names) for role, names in reads.items()] + \
+            [("input", role, names) for role, names in recorded_inputs.items() if names]
+        self._all = (c_double * max(1, sum(len(names) for *_, names in layout)))()
+        ports, offset = {}, 0
+        for kind, role, names in layout:
+            view = (c_double * len(names)).from_buffer(self._all, offset * sizeof(c_double))
+            ports[(kind, role)] = (RealPort(instances[role], names, buffer=view), offset)
+            offset += len(names)
+        self.read = {role: ports[("output", role)][0] for role in reads}
+        self.inputs_read = {role: ports[("input", role)][0]
                             for role, names in recorded_inputs.items() if names}
+        self._offsets = {key[0] + "." + key[1]: offset for key, (_, offset) in ports.items()}
+        self._index = {}                # (role, output) -> position in its read port
+        for role, port in self.read.items():
+            for k, var in enumerate(port.names):
+                self._index[(role, var)] = k
         self.writes = {role: [] for role in instances}
         self.other_connections = []
         pairs = {}
@@ -138,21 +169,36 @@ class Exchange:
             else:
                 self.other_connections.append(c)
         self._written = {}              # (role, input) -> (port, position): its last value
+        # a port whose values are a run of its source's read port (and that no actuation
+        # changes) writes them from there: the push is the call alone (_direct)
+        self._direct = set()
         for (src, dst), conns in pairs.items():
-            port = RealPort(instances[dst], [c.dst_var for c in conns], write=True)
             index = np.array([self.read[src].names.index(c.src_var) for c in conns])
+            first = int(index[0])
+            direct = (list(index) == list(range(first, first + len(index)))
+                      and not (actuation is not None and (src, dst) == ("controller", "plant")))
+            view = (c_double * len(index)).from_buffer(self.read[src].buffer,
+                                                       first * sizeof(c_double)) if direct else None
+            port = RealPort(instances[dst], [c.dst_var for c in conns], write=True, buffer=view)
+            if direct:
+                self._direct.add(id(port))
             self.writes[src].append((port, index))
             for k, c in enumerate(conns):
                 self._written[(dst, c.dst_var)] = (port, k)
         self._actuate_ports(actuation)
-        # row(): per port, the columns it fills and the buffer positions it fills them from
-        self._gather = []
-        for kind, ports in (("output", self.read), ("input", self.inputs_read)):
-            for role, port in ports.items():
-                cols = [i for i, (k, r, _) in enumerate(self._columns) if k == kind and r == role]
-                if cols:
-                    self._gather.append((port, np.array(cols),
-                                         np.array([self._columns[i][2] for i in cols])))
+        # push(): per role, its write ports and what each needs
+        self._pushes = {role: [(port, index, id(port) in self._direct, self._actuated.get(id(port)))
+                               for port, index in ports] for role, ports in self.writes.items()}
+        self._other_from = {role: [c for c in self.other_connections if c.src_role == role]
+                            for role in instances}
+        # row(): the position in the buffer of every recorded Real column
+        self._all_values = np.ctypeslib.as_array(self._all)
+        self._real_columns = np.array([i for i, (k, _, _) in enumerate(self._columns)
+                                       if k != "other"], dtype=np.intp)
+        self._positions = np.array([self._offsets[f"{k}.{role}"] + j
+                                    for k, role, j in self._columns if k != "other"],
+                                   dtype=np.intp)
+        self._all_real = len(self._real_columns) == len(self._columns)
         self._other = [(i, role, var) for i, (k, role, var) in enumerate(self._columns)
                        if k == "other"]
 
@@ -212,10 +258,10 @@ class Exchange:
         """Write the instance's last fetched outputs to the inputs connected to them
         (through the actuation for the controller's commands to the plant)."""
         values = self.read[role].values
-        for port, index in self.writes[role]:
-            u0 = self._actuated.get(id(port))
+        for port, index, direct, u0 in self._pushes[role]:
             if u0 is None:
-                port.values[:] = values[index]
+                if not direct:          # else its buffer is where the values were read to
+                    port.values[:] = values[index]
                 port()
                 continue
             gain = self.actuation.gain
@@ -228,35 +274,35 @@ class Exchange:
             if last is None or not np.array_equal(last, command):   # a new command
                 self._last_issued[id(port)] = command
                 self._pending.append((self.clock + self.actuation.delay, port, command))
-        for c in self.other_connections:
-            if c.src_role == role:
-                self.instances[c.dst_role].set(c.dst_var, self.instances[role].get(c.src_var))
+        for c in self._other_from[role]:
+            self.instances[c.dst_role].set(c.dst_var, self.instances[role].get(c.src_var))
 
     def transfer(self, role):
         """:meth:`fetch`, then :meth:`push`."""
-        self.fetch(role)
+        self.read[role]()
         self.push(role)
 
     def output(self, role, var):
-        """The last fetched value of a read output (see ``also_read``)."""
-        port = self.read[role]
-        return port.values[port.names.index(var)]
+        """The last fetched value of a read output (see ``also_read``), a float."""
+        return self.read[role].buffer[self._index[(role, var)]]
 
     def input(self, role, var):
-        """The value of a Real input: the last one written to it if it is connected, else
-        read from the FMU."""
-        if (role, var) in self._written:
-            port, k = self._written[(role, var)]
-            return port.values[k]
+        """The value of a Real input (a float): the last one written to it if it is
+        connected, else read from the FMU."""
+        written = self._written.get((role, var))
+        if written is not None:
+            port, k = written
+            return port.buffer[k]
         return self.instances[role].get(var)
 
     def row(self):
         """The recorded columns now: outputs as last fetched, inputs read back."""
         for port in self.inputs_read.values():
             port()
+        if self._all_real:
+            return self._all_values[self._positions]
         out = np.empty(len(self._columns))
-        for port, columns, positions in self._gather:
-            out[columns] = port.values[positions]
+        out[self._real_columns] = self._all_values[self._positions]
         for i, role, var in self._other:
             out[i] = self.instances[role].get(var)
         return out

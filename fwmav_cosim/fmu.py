@@ -25,7 +25,7 @@ import os
 import shutil
 import zipfile
 from collections import deque
-from ctypes import byref
+from ctypes import byref, c_double, c_int, c_void_p
 
 from fmpy import calloc, extract, free, platform, sharedLibraryExtension
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
@@ -38,6 +38,8 @@ from .scenario import effective_start
 
 __all__ = ["FmuInstance", "FmuCallError", "status_label", "variable_unit", "extracted",
            "release_process_resources", "read_description", "fmi_major"]
+
+_TRUE = c_int(1)                # fmi2DoStep's noSetFMUStatePriorToCurrentPoint
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
@@ -106,24 +108,51 @@ def check_archive(path, max_bytes=None, max_ratio=None):
     reader of the modelDescription."""
     max_bytes = max_unpacked_bytes() if max_bytes is None else max_bytes
     max_ratio = MAX_COMPRESSION_RATIO if max_ratio is None else max_ratio
-    try:
-        with zipfile.ZipFile(path) as archive:
-            entries = archive.infolist()
-    except (OSError, zipfile.BadZipFile):
+    entries = _zip_entries(path)
+    if entries is None:
         return
-    total = sum(e.file_size for e in entries)
+    total = sum(size for _, size, _ in entries)
     if total > max_bytes:
         raise ScenarioError(f"{path}: its {len(entries)} zip entries unpack to {total} bytes "
                             f"({total / 2**30:.3g} GiB), over the limit of {max_bytes} bytes "
                             f"({max_bytes / 2**30:.3g} GiB; --max-unpacked-bytes raises it): "
                             "not extracted")
-    for e in entries:
-        if e.file_size > RATIO_CHECKED_FROM and e.file_size > max_ratio * max(e.compress_size, 1):
-            raise ScenarioError(f"{path}: zip entry {e.filename!r} unpacks to {e.file_size} "
-                                f"bytes from {e.compress_size}, a compression ratio of "
-                                f"{e.file_size / max(e.compress_size, 1):.0f}, over the limit "
+    for filename, size, compressed in entries:
+        if size > RATIO_CHECKED_FROM and size > max_ratio * max(compressed, 1):
+            raise ScenarioError(f"{path}: zip entry {filename!r} unpacks to {size} "
+                                f"bytes from {compressed}, a compression ratio of "
+                                f"{size / max(compressed, 1):.0f}, over the limit "
                                 f"of {max_ratio} (fwmav_cosim.fmu.MAX_COMPRESSION_RATIO): not "
                                 "extracted")
+
+
+_ZIP_ENTRIES = {}
+"""(real path, size, mtime) -> (name, file size, compressed size) of each zip entry: a run
+checks each FMU's archive (prepare() at every run read its central directory again: about
+0.5 ms an FMU)."""
+
+
+def _zip_entries(path):
+    """The zip entries' (name, size, compressed size) as the central directory declares
+    them, read once per process while the file is unchanged; None if it is no readable
+    zip (left to the reader of the modelDescription)."""
+    try:
+        stat = os.stat(path)
+    except OSError:
+        return None
+    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+    entries = _ZIP_ENTRIES.get(key)
+    if entries is None:
+        try:
+            with zipfile.ZipFile(path) as archive:
+                entries = tuple((e.filename, e.file_size, e.compress_size)
+                                for e in archive.infolist())
+        except (OSError, zipfile.BadZipFile):
+            return None
+        if len(_ZIP_ENTRIES) > 256:
+            _ZIP_ENTRIES.clear()
+        _ZIP_ENTRIES[key] = entries
+    return entries
 
 
 def extracted(path):
@@ -149,6 +178,66 @@ def _pin_binary(folder):
             _PINNED.append(ctypes.CDLL(os.path.join(binaries, name)))
         except OSError:
             pass                 # fmpy reports a binary that cannot load when it loads it
+
+
+_PROTOTYPES = {}
+"""(fmpy slave class, library path) -> (the pinned CDLL, fmpy's ``_functions``) of a
+binary this process keeps loaded (:func:`_pin_binary`)."""
+
+
+def _pinned(path):
+    """The CDLL that keeps the binary at ``path`` loaded, or None."""
+    path = os.path.abspath(path)
+    for dll in _PINNED:
+        if os.path.abspath(dll._name) == path:
+            return dll
+    return None
+
+
+class _CachedPrototypes:
+    """fmpy's slave whose FMI function prototypes are made once per pinned binary and
+    class: fmpy's ``_loadFunctions`` inspects the signature of every API method at every
+    instantiation (about 1.5 ms). A binary that is not pinned gets fmpy's own. The
+    functions are those of the very same loaded library (a pinned binary is never
+    unloaded, and fmpy's handle is the pinned one's: dlopen of a loaded library)."""
+
+    def _loadFunctions(self):
+        key = (type(self), os.path.abspath(self.dll._name))
+        cached = _PROTOTYPES.get(key)
+        if cached is not None and cached[0]._handle == self.dll._handle:
+            self._functions = dict(cached[1])
+            for name, function in self._functions.items():
+                setattr(self.dll, name, function)   # what ``dll.<name>`` gives (CDLL caches so)
+            return
+        super()._loadFunctions()
+        pinned = _pinned(self.dll._name)
+        if pinned is not None and pinned._handle == self.dll._handle:
+            _PROTOTYPES[key] = (pinned, dict(self._functions))
+
+
+class FMU2SlaveCached(_CachedPrototypes, FMU2Slave):
+    """fmpy's FMU2Slave with :class:`_CachedPrototypes` (the name: fmpy picks the API by it)."""
+
+
+_SLAVE3 = []
+
+
+def _slave3():
+    if not _SLAVE3:
+        from fmpy.fmi3 import FMU3Slave
+
+        class FMU3SlaveCached(_CachedPrototypes, FMU3Slave):
+            pass
+        _SLAVE3.append(FMU3SlaveCached)
+    return _SLAVE3[0]
+
+
+def raw_function(slave, name):
+    """The binary's function ``name`` of an fmpy slave, without ctypes argument types
+    (restype int, the FMI status): for the hot path, whose callers pass prebuilt ctypes
+    arguments of the exact C types (c_void_p, c_size_t, c_double, arrays)."""
+    function = getattr(slave, "_functions", {}).get(name) or getattr(slave.dll, name)
+    return ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(function, ctypes.c_void_p).value)
 
 
 def extraction_folders():
@@ -204,6 +293,7 @@ class FmuInstance:
         self.failed = False
         self.initialized = False        # past exitInitializationMode: terminate is allowed
         self._callbacks = None
+        self._hot = None                # do_step's bound call (_bind_hot)
 
     def problem_log(self):
         """The FMU's warning-or-worse log messages, newest last."""
@@ -263,7 +353,7 @@ class FmuInstance:
     def _instantiate(self):
         if self.fmi3:
             return self._instantiate3()
-        self._load(FMU2Slave)
+        self._load(FMU2SlaveCached)
         callbacks = fmi2CallbackFunctions()
         _LOG_ROUTES[self.role] = self
         callbacks.logger = _LOG_ROUTER
@@ -288,8 +378,7 @@ class FmuInstance:
             self.call("enterStepMode")
 
     def _instantiate3(self):
-        from fmpy.fmi3 import FMU3Slave
-        self._load(FMU3Slave)
+        self._load(_slave3())
         log = self.log
 
         def log_message(env, status, category, message):
@@ -340,11 +429,20 @@ class FmuInstance:
                 raise FmuCallError(self, f"fmi3DoStep(t = {t:.9g}, h = {h:.6g}) returned early "
                                          f"at {reached:.9g} s, though it steps to its end here")
             return
-        status = self.slave.dll.fmi2DoStep(self.slave.component, t, h, 1)
+        slave = self.slave
+        hot = self._hot
+        if hot is None or hot[0] is not slave:   # an fmpy slave is instantiated once
+            hot = self._bind_hot(slave)
+        status = hot[1](hot[2], c_double(t), c_double(h), _TRUE)
         if status > 1:
             self.failed = True
             raise FmuCallError(self, f"fmi2DoStep(t = {t:.9g}, h = {h:.6g}) returned status "
                                      f"{status} ({status_label(status)})")
+
+    def _bind_hot(self, slave):
+        """(slave, fmi2DoStep without argument types, the instance pointer) for do_step."""
+        self._hot = (slave, raw_function(slave, "fmi2DoStep"), c_void_p(slave.component))
+        return self._hot
 
     def do_step_events(self, t, h):
         """``fmi3DoStep(t, h)``: (eventHandlingNeeded, the time reached: lastSuccessfulTime

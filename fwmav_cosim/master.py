@@ -176,10 +176,16 @@ class _BoundsCheck:
         self.vx_ref = ix.get("reference.vx_ref", ix.get("controller.vx_ref"))
 
     def __call__(self, t, row):
-        if not math.isfinite(row.sum()):        # one test for the common, finite case
-            bad = [c for c, v in zip(self.columns, row) if not math.isfinite(v)]
-            return f"non-finite recorded value at t = {t:.6g} s ({', '.join(bad)})"
+        values = row.tolist()           # floats: the same values, cheaper arithmetic
+        # the common case without numpy (its first reduction after the FMUs stepped took
+        # 2 to 3 us): a Euclidean norm below 1e300 means every value is finite and below
+        # 1e300, whose sum cannot overflow in any order, so numpy's test would pass too
+        if not math.hypot(*values) < 1e300:
+            if not math.isfinite(np.add.reduce(row)):   # one test for the finite case
+                bad = [c for c, v in zip(self.columns, row) if not math.isfinite(v)]
+                return f"non-finite recorded value at t = {t:.6g} s ({', '.join(bad)})"
         b = self.bounds
+        row = values
         if b.max_speed is not None and self.vx is not None and self.vz is not None:
             speed = math.hypot(row[self.vx], row[self.vz])
             if speed > b.max_speed:

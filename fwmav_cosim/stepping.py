@@ -215,8 +215,9 @@ class StepPolicy:
                 exchange.push(inst.role)
         else:
             exchange.clock = t          # the controller's commands hold from the step's start
+            delayed = exchange.delayed
             for inst in order:
-                if inst.role == "plant" and exchange.delayed:
+                if delayed and inst.role == "plant":
                     step_plant(inst, exchange, t, t + h)
                 else:
                     inst.do_step(t, h)

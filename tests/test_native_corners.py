@@ -15,6 +15,7 @@ through their C API (the raw calls of tests/test_portable_fmus.py's :class:`Sess
 Each test failed before the change it tests (the FMUs of that build:
 ``FWMAV_TEST_FMU_DIR=/tmp/before/fmus``).
 """
+import gc
 import math
 import os
 import tracemalloc
@@ -140,10 +141,17 @@ def test_a_plant_steps_memory_does_not_depend_on_its_length():
     for length in (2.0, 200.0):
         plant = Plant(model)
         plant.advance(1e-3)                                 # compiled, buffers made
-        tracemalloc.start()
-        plant.advance(1e-3 + length)
-        peaks[length] = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
+        # the plant's own allocations only: no collection of earlier tests' garbage (whose
+        # finalizers allocate) inside the window
+        gc.collect()
+        gc.disable()
+        try:
+            tracemalloc.start()
+            plant.advance(1e-3 + length)
+            peaks[length] = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+        finally:
+            gc.enable()
         assert plant.half_wingbeats() == pytest.approx(2 * 25.0 * length, abs=2)
     assert peaks[200.0] < 16_000 and peaks[200.0] <= peaks[2.0] + 1024, peaks
     # one long call against the same flight in calls of 0.3 s: the history of the last

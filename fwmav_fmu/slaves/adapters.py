@@ -11,6 +11,31 @@ from .interface import (CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS, PLANT,
                                         WIND_SHAPE)
 
 
+_MODELS = {}
+"""(vehicle file, coefficient file (real path, size, mtime each), aero_scale) -> Model
+(PlantAdapter.initialize): a slave is made again at every fmi2Reset (each run of a Monte
+Carlo worker), and reading the vehicle TOML and the coefficient table took 3 ms of a 4 s
+hover run. A Model is frozen; the plant copies what it integrates."""
+
+
+def _model(load_model, vehicle, coefficients, aero_scale):
+    """``load_model(vehicle, coefficients, aero_scale=aero_scale)``, read once per process
+    while the files are unchanged (errors are not kept: each call raises its own)."""
+    import os
+    try:
+        key = tuple((os.path.realpath(p), st.st_size, st.st_mtime_ns)
+                    for p in (vehicle, coefficients) for st in (os.stat(p),)) + (aero_scale,)
+    except (OSError, TypeError):
+        return load_model(vehicle, coefficients, aero_scale=aero_scale)
+    model = _MODELS.get(key)
+    if model is None:
+        model = load_model(vehicle, coefficients, aero_scale=aero_scale)
+        if len(_MODELS) > 64:
+            _MODELS.clear()
+        _MODELS[key] = model
+    return model
+
+
 class PlantAdapter:
     """FwmavPlant: aerodynamics + 3-DOF rigid body over :class:`fwmav_fmu.plant.Plant`.
 
@@ -40,9 +65,8 @@ class PlantAdapter:
         if not self.aero_scale > 0:
             self.fail(f"aero_scale = {self.aero_scale!r}: must be > 0")
         try:
-            model = load_model(self.resources_dir / self.config["vehicle"],
-                               self.resources_dir / self.config["coefficients"],
-                               aero_scale=self.aero_scale)
+            model = _model(load_model, self.resources_dir / self.config["vehicle"],
+                           self.resources_dir / self.config["coefficients"], self.aero_scale)
             model = model.with_(**{name: getattr(self, name) for name in PLANT_VEHICLE})
             self.plant = Plant(model, self.steps_per_beat)
         except FwmavError as exc:
@@ -56,9 +80,9 @@ class PlantAdapter:
 
     def _read_inputs(self):
         # checked by Plant.advance, whose message names the variable and the value
-        p = self.plant
-        p.controls[:] = (self.f, self.phi0, self.alpha0)
-        p.wind[:] = (self.wind_x, self.wind_z)
+        controls, wind = self.plant.controls, self.plant.wind
+        controls[0], controls[1], controls[2] = self.f, self.phi0, self.alpha0
+        wind[0], wind[1] = self.wind_x, self.wind_z
 
     def advance(self, t, h):
         if not self.started:
@@ -160,7 +184,7 @@ class ControllerAdapter:
 
     def _act(self, t):
         sampled = self.controller.last_half
-        self.controller.step(t, self.psi, [getattr(self, n) for n in CONTROLLER_MEANS], self.vx_ref)
+        self.controller.step(t, self.psi, self.values_of(CONTROLLER_MEANS), self.vx_ref)
         self.f, self.phi0, self.alpha0 = self.controller.controls.tolist()
         if self.controller.last_half != sampled:
             # renewed at the half-wingbeat sampling instants and held between, like the

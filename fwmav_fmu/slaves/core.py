@@ -7,9 +7,44 @@ import copy
 import json
 import math
 import operator
+import os
 from pathlib import Path
+from stat import S_ISREG
 
 from ..diagnostics import collecting
+
+
+_TEXTS = {}
+"""(path, size, mtime) -> text of a small file every slave reads when it is made (its
+configuration): a slave is made again at every fmi2Reset."""
+
+
+def _file_text(path):
+    """The text of the file ``path`` as ``Path.read_text`` reads it (read once per process
+    while its size and modification time are unchanged), or None if there is none."""
+    try:
+        stat = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    if not S_ISREG(stat.st_mode):
+        return Path(path).read_text()   # what it raises
+    key = (path, stat.st_size, stat.st_mtime_ns)
+    text = _TEXTS.get(key)
+    if text is None:
+        text = Path(path).read_text()
+        if len(_TEXTS) > 256:
+            _TEXTS.clear()
+        _TEXTS[key] = text
+    return text
+
+
+_GETTERS = {}
+"""tuple of attribute names -> its attrgetter (SlaveCore.values_of)."""
+
+
+def _own(cls, names, method):
+    """True if each of the methods ``names`` of ``cls`` that it has is ``method``."""
+    return all(getattr(cls, name, method) is method for name in names)
 
 
 class SlaveError(Exception):
@@ -36,12 +71,12 @@ class SlaveCore:
     def __init__(self, table, **kwargs):
         super().__init__(**kwargs)
         self.resources_dir = Path(self.resources) if self.resources else Path(__file__).parent
-        if self.resources and not self.resources_dir.is_dir():
+        if self.resources and not os.path.isdir(self.resources_dir):
             self.fail(f"the FMU's resources folder {self.resources_dir} does not exist (the "
                       "folder the FMU was extracted to was deleted or moved since: extract the "
                       "FMU again)")
-        config_file = self.resources_dir / "fwmav_config.json"
-        self.config = json.loads(config_file.read_text()) if config_file.exists() else {}
+        text = _file_text(os.path.join(self.resources_dir, "fwmav_config.json"))
+        self.config = json.loads(text) if text is not None else {}
         starts = self.config.get("start", {})
         self._table = table
         self._real_cache = {}
@@ -86,6 +121,33 @@ class SlaveCore:
             self._real_cache[key] = names = (names, getter)
         return names
 
+    def real_reader(self, vrs):
+        """A callable of a slave of this class giving the values behind the Reals ``vrs``
+        as a tuple, unconverted (the export layer packs them as doubles after every call;
+        :meth:`get_real` converts each with ``float``, which packing does alike). None if
+        the class answers Reals otherwise (its own ``get_real`` / ``get_float64``)."""
+        if not _own(type(self), ("get_real", "get_float64"), SlaveCore.get_real):
+            return None
+        names, getter = self._real_names(vrs)
+        if getter is not None:
+            return getter
+        name = names[0] if names else None
+        return (lambda slave: (getattr(slave, name),)) if names else (lambda slave: ())
+
+    def real_writer(self, vrs):
+        """A callable ``writer(slave, values)`` of a slave of this class that sets the Reals
+        ``vrs`` to ``values``, as :meth:`set_real` does (the export layer hands over the
+        values the host set before every call). None if the class sets Reals otherwise."""
+        if not _own(type(self), ("set_real", "set_float64"), SlaveCore.set_real):
+            return None
+        names, _ = self._real_names(vrs)
+        pairs = tuple(names)
+
+        def writer(slave, values):
+            for name, value in zip(pairs, values):
+                setattr(slave, name, value)
+        return writer
+
     def get_real(self, vrs):
         names, getter = self._real_names(vrs)
         if getter is None:
@@ -97,13 +159,25 @@ class SlaveCore:
         for name, value in zip(names, values):
             setattr(self, name, value)
 
+    def values_of(self, names):
+        """The attributes ``names`` of the slave, as a tuple (one attrgetter per tuple of
+        names, made once per process: the controller reads its inputs at every step)."""
+        try:
+            getter = _GETTERS.get(names)
+        except TypeError:               # not a tuple: no getter kept
+            return tuple(getattr(self, name) for name in names)
+        if getter is None:
+            getter = _GETTERS[names] = (operator.attrgetter(*names) if len(names) > 1 else
+                                        (lambda slave: tuple(getattr(slave, n) for n in names)))
+        return getter(self)
+
     # ---- checks and messages
     def fail(self, message):
         self.log(f"{self.instance_name}: {message}", status=self.FAMILY.ERROR, category="logStatusError")
         raise SlaveError(message)
 
     def require_finite(self, names):
-        values = [getattr(self, name) for name in names]
+        values = self.values_of(names)
         try:
             if math.isfinite(sum(values)):
                 return                          # the common case, in one test

@@ -178,6 +178,8 @@ class Instance:
         n = len(real_vrs) // 4
         self._real_vrs = list(struct.unpack(f"={n}I", real_vrs))
         self._reals = struct.Struct(f"={n}d")
+        self._reader = None             # (slave, its reader of all Reals or None): get_reals
+        self._writes = {}               # value-reference bytes -> (refs, unpacker, slave, writer)
         try:
             resources = fs_path(resources)
             self._class = load_slave_class(resources, fmi_version)
@@ -257,7 +259,22 @@ class Instance:
 
     # ---- Reals: every one, packed in real_vrs order
     def get_reals(self):
-        """All Reals as packed doubles, or None (the reason queued)."""
+        """All Reals as packed doubles, or None (the reason queued).
+
+        A slave with ``real_reader`` (the fwmav slaves, :class:`~fwmav_fmu.slaves.core.SlaveCore`)
+        gives a reader of the attributes behind all its Reals, made once per slave, whose
+        values are packed as they are (struct converts them as ``float()`` does); if that
+        fails, ``get_real`` answers (or says why)."""
+        slave = self.slave
+        reader = self._reader
+        if reader is None or reader[0] is not slave:
+            make = getattr(slave, "real_reader", None)
+            reader = self._reader = (slave, make(tuple(self._real_vrs)) if make else None)
+        if reader[1] is not None:
+            try:
+                return self._reals.pack(*reader[1](slave))
+            except BaseException:       # noqa: BLE001 - get_real says what is wrong
+                pass
         try:
             return self._reals.pack(*self._method("get_real")(self._real_vrs))
         except BaseException as exc:    # noqa: BLE001
@@ -265,9 +282,22 @@ class Instance:
             return None
 
     def _apply(self, vr_bytes, value_bytes):
-        n = len(vr_bytes) // 4
-        self._method("set_real")(list(struct.unpack(f"={n}I", vr_bytes)),
-                                 list(struct.unpack(f"={n}d", value_bytes)))
+        """The Reals the host set: with the slave's ``real_writer`` for these value
+        references where it has one (made once per slave and request), else ``set_real``."""
+        slave = self.slave
+        entry = self._writes.get(vr_bytes)
+        if entry is None or entry[2] is not slave:
+            n = len(vr_bytes) // 4
+            if len(self._writes) > 64:
+                self._writes.clear()
+            refs = struct.unpack(f"={n}I", vr_bytes)
+            make = getattr(slave, "real_writer", None)
+            entry = self._writes[vr_bytes] = (refs, struct.Struct(f"={n}d"), slave,
+                                              make(refs) if make is not None else None)
+        if entry[3] is not None:
+            entry[3](slave, entry[1].unpack(value_bytes))
+        else:
+            self._method("set_real")(list(entry[0]), list(entry[1].unpack(value_bytes)))
 
     def set_reals(self, vr_bytes, value_bytes):
         """The Reals the host set since the last call (fmi2SetReal)."""
@@ -287,14 +317,16 @@ class Instance:
             return None
         if slave.log_queue:
             self._drain()
+        if not self.fmi3:
+            return None if done is False else self.get_reals()  # False: the slave logged why
         event = bool(getattr(slave, "event_passed", False))
-        if self.fmi3 and isinstance(done, tuple) and hasattr(done, "status"):
+        if isinstance(done, tuple) and hasattr(done, "status"):
             event = event or bool(done.eventHandlingNeeded)
             done = int(done.status) < ERROR
         if done is False:               # the slave logged why
             return None
         reals = self.get_reals()
-        if reals is None or not self.fmi3:
+        if reals is None:
             return reals
         end = getattr(slave, "event_end", None)
         return reals + _TAIL.pack(t + h if end is None else float(end), 1.0 if event else 0.0)
@@ -339,6 +371,7 @@ class Instance:
             self.slave = None
             return ERROR
         self._requests.clear()
+        self._writes.clear()
         self._drain()
         _dispose(old)
         return OK
@@ -348,6 +381,8 @@ class Instance:
             self._drain()
         _dispose(self.slave)
         self.slave = None
+        self._reader = None
+        self._writes.clear()
         self._requests.clear()
         return OK
 
