@@ -155,3 +155,50 @@ def test_what_remains_in_a_python_host_after_the_last_unload_is_what_the_docs_li
     assert not any(".slaves.native" in m or "bridge" in m or "boot" in m for m in ours), ours
     assert left["attrs"] == ["_fwmav_cosim_entry_queue_v2"]
     assert left["path"] == []
+
+
+NO_GC = """if True:
+    import gc, sys
+    from ctypes import byref
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \\
+        fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, calloc, free
+    from pathlib import Path
+    path = sys.argv[1]
+    md = read_model_description(path)
+    folder = extract(path)
+    s = FMU2Slave(guid=md.guid, unzipDirectory=folder, instanceName="kept",
+                  modelIdentifier=md.coSimulation.modelIdentifier)
+    s.instantiate()                     # one instance alive: the binary and bridge stay
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda *a: None)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    uri = (Path(folder) / "resources").as_uri().encode()
+    def cycle():
+        c = s.fmi2Instantiate(b"cycle", 1, md.guid.encode(), uri, byref(cb), 0, 0)
+        assert c, "instantiate failed"
+        s.fmi2FreeInstance(c)
+    for _ in range(5):
+        cycle()                         # warm: caches made
+    gc.collect()
+    gc.disable()
+    before = len(gc.get_objects())
+    for _ in range(100):
+        cycle()
+    print((len(gc.get_objects()) - before) / 100)
+"""
+
+
+@pytest.mark.parametrize("model", ["FwmavPlant", "FwmavController"])
+def test_a_freed_slave_goes_at_once_without_the_gc(model):
+    """100 instances made and freed beside one kept alive, the host's gc off: the objects
+    the gc tracks do not grow (a few per cycle at most). Before, every freed slave was a
+    reference cycle (pythonfmu's getter and setter lambdas hold the slave: about 650
+    objects a plant) that only a full collection frees, which a C host's interpreter may not
+    run for thousands of instances (docs/performance.md, "Memory per load and free cycle")."""
+    run = subprocess.run([sys.executable, "-c", NO_GC, str(FMU_DIR / f"{model}.fmu")],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    per_cycle = float(run.stdout.strip().splitlines()[-1])
+    assert per_cycle < 5, per_cycle
