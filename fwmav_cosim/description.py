@@ -29,17 +29,28 @@ def read_description(path):
 
     Read once per process while the file is unchanged (its path, size and modification
     time): the object returned is shared by every caller, read-only."""
-    import os
     from fmpy import read_model_description
-    stat = os.stat(path)
-    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
-    md = _CACHE.get(key)
-    if md is None:
+
+    def read():
         md = read_model_description(str(path))
         if fmi_major(md) == 3:
             for var in md.modelVariables:
                 var.type = _FMI3_TYPES.get(var.type, var.type)
-        if len(_CACHE) > 256:
-            _CACHE.clear()
-        _CACHE[key] = md
-    return md
+        return md
+    return by_file(_CACHE, path, read)
+
+
+def by_file(cache, path, make, limit=256):
+    """``make()``, kept in ``cache`` while the file ``path`` is unchanged (its real path,
+    size and modification time); ``os.stat``'s error if there is no such file, and
+    ``make``'s own (not kept)."""
+    import os
+    stat = os.stat(path)
+    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+    value = cache.get(key)
+    if value is None:
+        value = make()
+        if len(cache) >= limit:
+            cache.clear()
+        cache[key] = value
+    return value

@@ -117,90 +117,104 @@ class Exchange:
 
     def __init__(self, instances, connections, recorded, also_read=None, actuation=None):
         self.instances = instances
-        real = lambda role, var: instances[role].vars[var].type == "Real"  # noqa: E731
-        is_input = lambda role, var: instances[role].vars[var].causality == "input"  # noqa: E731
-        reads = {role: [] for role in instances}
+        reads, recorded_inputs = self._plan_columns(connections, recorded, also_read)
+        self._make_read_ports(reads, recorded_inputs)
+        direct = self._make_write_ports(connections, actuation)
+        self._actuate_ports(actuation)
+        # push(): per role, its write ports and what each needs
+        self._pushes = {role: [(port, index, id(port) in direct, self._actuated.get(id(port)))
+                               for port, index in ports] for role, ports in self.writes.items()}
+        self._other_from = {role: [c for c in self.other_connections if c.src_role == role]
+                            for role in instances}
+
+    def _is_real(self, role, var):
+        return self.instances[role].vars[var].type == "Real"
+
+    def _plan_columns(self, connections, recorded, also_read):
+        """The outputs to read per role (connected sources, ``also_read``, recorded outputs),
+        the recorded inputs per role, and ``_columns``: (kind, role, index) per recorded
+        column, kind "output" or "input" (index: position in that role's list) or "other"
+        (a non-Real, read by name)."""
+        reads = {role: [] for role in self.instances}
 
         def read(role, var):
             if var not in reads[role]:
                 reads[role].append(var)
         for c in connections:
-            if real(c.src_role, c.src_var):
+            if self._is_real(c.src_role, c.src_var):
                 read(c.src_role, c.src_var)
         for role, names in (also_read or {}).items():
             for var in names:
                 read(role, var)
-        recorded_inputs = {role: [] for role in instances}
-        self._columns = []              # (kind, role, index) per recorded column
+        recorded_inputs = {role: [] for role in self.instances}
+        self._columns = []
         for ref in recorded:
             role, var = ref.split(".")
-            if not real(role, var):
+            if not self._is_real(role, var):
                 self._columns.append(("other", role, var))
-            elif is_input(role, var):
+            elif self.instances[role].vars[var].causality == "input":
                 recorded_inputs[role].append(var)
                 self._columns.append(("input", role, len(recorded_inputs[role]) - 1))
             else:
                 read(role, var)
                 self._columns.append(("output", role, reads[role].index(var)))
-        # every port read here fills a slice of one buffer, so that row() gathers the
-        # recorded columns with one index
+        return reads, recorded_inputs
+
+    def _make_read_ports(self, reads, recorded_inputs):
+        """The read ports, each filling a slice of one buffer, so that :meth:`row` gathers
+        the recorded Real columns with one index."""
         layout = [("output", role, names) for role, names in reads.items()] + \
             [("input", role, names) for role, names in recorded_inputs.items() if names]
         self._all = (c_double * max(1, sum(len(names) for *_, names in layout)))()
-        ports, offset = {}, 0
+        ports, offsets, offset = {}, {}, 0
         for kind, role, names in layout:
             view = (c_double * len(names)).from_buffer(self._all, offset * sizeof(c_double))
-            ports[(kind, role)] = (RealPort(instances[role], names, buffer=view), offset)
+            ports[(kind, role)] = RealPort(self.instances[role], names, buffer=view)
+            offsets[(kind, role)] = offset
             offset += len(names)
-        self.read = {role: ports[("output", role)][0] for role in reads}
-        self.inputs_read = {role: ports[("input", role)][0]
+        self.read = {role: ports[("output", role)] for role in reads}
+        self.inputs_read = {role: ports[("input", role)]
                             for role, names in recorded_inputs.items() if names}
-        self._offsets = {key[0] + "." + key[1]: offset for key, (_, offset) in ports.items()}
-        self._index = {}                # (role, output) -> position in its read port
-        for role, port in self.read.items():
-            for k, var in enumerate(port.names):
-                self._index[(role, var)] = k
-        self.writes = {role: [] for role in instances}
+        self._index = {(role, var): k for role, port in self.read.items()
+                       for k, var in enumerate(port.names)}   # (role, output) -> position
+        self._all_values = np.ctypeslib.as_array(self._all)
+        self._real_columns = np.array([i for i, (k, _, _) in enumerate(self._columns)
+                                       if k != "other"], dtype=np.intp)
+        self._positions = np.array([offsets[(k, role)] + j for k, role, j in self._columns
+                                    if k != "other"], dtype=np.intp)
+        self._all_real = len(self._real_columns) == len(self._columns)
+        self._other = [(i, role, var) for i, (k, role, var) in enumerate(self._columns)
+                       if k == "other"]
+
+    def _make_write_ports(self, connections, actuation):
+        """One write port per (source, destination) pair of Real connections (the others
+        are copied by name); returns the ids of the ports whose values are a run of their
+        source's read port (and that no actuation changes): they are written from there,
+        so their push is the call alone."""
+        self.writes = {role: [] for role in self.instances}
         self.other_connections = []
         pairs = {}
         for c in connections:
-            if real(c.src_role, c.src_var) and real(c.dst_role, c.dst_var):
+            if self._is_real(c.src_role, c.src_var) and self._is_real(c.dst_role, c.dst_var):
                 pairs.setdefault((c.src_role, c.dst_role), []).append(c)
             else:
                 self.other_connections.append(c)
         self._written = {}              # (role, input) -> (port, position): its last value
-        # a port whose values are a run of its source's read port (and that no actuation
-        # changes) writes them from there: the push is the call alone (_direct)
-        self._direct = set()
+        direct = set()
         for (src, dst), conns in pairs.items():
             index = np.array([self.read[src].names.index(c.src_var) for c in conns])
             first = int(index[0])
-            direct = (list(index) == list(range(first, first + len(index)))
+            is_run = (list(index) == list(range(first, first + len(index)))
                       and not (actuation is not None and (src, dst) == ("controller", "plant")))
             view = (c_double * len(index)).from_buffer(self.read[src].buffer,
-                                                       first * sizeof(c_double)) if direct else None
-            port = RealPort(instances[dst], [c.dst_var for c in conns], write=True, buffer=view)
-            if direct:
-                self._direct.add(id(port))
+                                                       first * sizeof(c_double)) if is_run else None
+            port = RealPort(self.instances[dst], [c.dst_var for c in conns], write=True, buffer=view)
+            if is_run:
+                direct.add(id(port))
             self.writes[src].append((port, index))
             for k, c in enumerate(conns):
                 self._written[(dst, c.dst_var)] = (port, k)
-        self._actuate_ports(actuation)
-        # push(): per role, its write ports and what each needs
-        self._pushes = {role: [(port, index, id(port) in self._direct, self._actuated.get(id(port)))
-                               for port, index in ports] for role, ports in self.writes.items()}
-        self._other_from = {role: [c for c in self.other_connections if c.src_role == role]
-                            for role in instances}
-        # row(): the position in the buffer of every recorded Real column
-        self._all_values = np.ctypeslib.as_array(self._all)
-        self._real_columns = np.array([i for i, (k, _, _) in enumerate(self._columns)
-                                       if k != "other"], dtype=np.intp)
-        self._positions = np.array([self._offsets[f"{k}.{role}"] + j
-                                    for k, role, j in self._columns if k != "other"],
-                                   dtype=np.intp)
-        self._all_real = len(self._real_columns) == len(self._columns)
-        self._other = [(i, role, var) for i, (k, role, var) in enumerate(self._columns)
-                       if k == "other"]
+        return direct
 
     def _actuate_ports(self, actuation):
         """The controller -> plant ports the actuation applies to: port id -> u0 vector."""

@@ -32,7 +32,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from .contract import contract_unit
-from .description import fmi_major, read_description  # noqa: F401 - re-exported
+from .description import by_file, fmi_major, read_description  # noqa: F401 - re-exported
 from .errors import FmuStepError, ScenarioError
 from .scenario import effective_start
 
@@ -136,23 +136,13 @@ def _zip_entries(path):
     """The zip entries' (name, size, compressed size) as the central directory declares
     them, read once per process while the file is unchanged; None if it is no readable
     zip (left to the reader of the modelDescription)."""
+    def read():
+        with zipfile.ZipFile(path) as archive:
+            return tuple((e.filename, e.file_size, e.compress_size) for e in archive.infolist())
     try:
-        stat = os.stat(path)
-    except OSError:
+        return by_file(_ZIP_ENTRIES, path, read)
+    except (OSError, zipfile.BadZipFile):
         return None
-    key = (os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
-    entries = _ZIP_ENTRIES.get(key)
-    if entries is None:
-        try:
-            with zipfile.ZipFile(path) as archive:
-                entries = tuple((e.filename, e.file_size, e.compress_size)
-                                for e in archive.infolist())
-        except (OSError, zipfile.BadZipFile):
-            return None
-        if len(_ZIP_ENTRIES) > 256:
-            _ZIP_ENTRIES.clear()
-        _ZIP_ENTRIES[key] = entries
-    return entries
 
 
 def extracted(path):

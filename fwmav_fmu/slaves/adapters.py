@@ -5,35 +5,16 @@ Each adapter is mixed with a family in the slave script that the packaging write
 FMU (:mod:`.scripts`): ``class FwmavPlant(PlantAdapter, ThinSlave)`` for FMI 2.0,
 ``class FwmavPlant(PlantAdapter, ThinSlave3)`` for FMI 3.0.
 """
-from .interface import (CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS, PLANT,
-                                        PLANT_INPUTS, PLANT_START, PLANT_STEPS_PER_BEAT,
-                                        PLANT_VEHICLE, REFERENCE, REFERENCE_PROFILE, WIND,
-                                        WIND_SHAPE)
+from .core import by_files
+from .interface import (CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS, PLANT, PLANT_INPUTS,
+                        PLANT_START, PLANT_STEPS_PER_BEAT, PLANT_VEHICLE, REFERENCE,
+                        REFERENCE_PROFILE, WIND, WIND_SHAPE)
 
 
 _MODELS = {}
-"""(vehicle file, coefficient file (real path, size, mtime each), aero_scale) -> Model
-(PlantAdapter.initialize): a slave is made again at every fmi2Reset (each run of a Monte
-Carlo worker), and reading the vehicle TOML and the coefficient table took 3 ms of a 4 s
-hover run. A Model is frozen; the plant copies what it integrates."""
-
-
-def _model(load_model, vehicle, coefficients, aero_scale):
-    """``load_model(vehicle, coefficients, aero_scale=aero_scale)``, read once per process
-    while the files are unchanged (errors are not kept: each call raises its own)."""
-    import os
-    try:
-        key = tuple((os.path.realpath(p), st.st_size, st.st_mtime_ns)
-                    for p in (vehicle, coefficients) for st in (os.stat(p),)) + (aero_scale,)
-    except (OSError, TypeError):
-        return load_model(vehicle, coefficients, aero_scale=aero_scale)
-    model = _MODELS.get(key)
-    if model is None:
-        model = load_model(vehicle, coefficients, aero_scale=aero_scale)
-        if len(_MODELS) > 64:
-            _MODELS.clear()
-        _MODELS[key] = model
-    return model
+"""by_files cache of PlantAdapter.initialize: the vehicle model of (vehicle file, K(J) table,
+aero_scale); reading the vehicle TOML and the table took 3 ms of a 4 s hover run. A Model is
+frozen; the plant copies what it integrates."""
 
 
 class PlantAdapter:
@@ -65,8 +46,11 @@ class PlantAdapter:
         if not self.aero_scale > 0:
             self.fail(f"aero_scale = {self.aero_scale!r}: must be > 0")
         try:
-            model = _model(load_model, self.resources_dir / self.config["vehicle"],
-                           self.resources_dir / self.config["coefficients"], self.aero_scale)
+            files = (self.resources_dir / self.config["vehicle"],
+                     self.resources_dir / self.config["coefficients"])
+            model = by_files(_MODELS, files,
+                             lambda: load_model(*files, aero_scale=self.aero_scale),
+                             self.aero_scale, limit=64)
             model = model.with_(**{name: getattr(self, name) for name in PLANT_VEHICLE})
             self.plant = Plant(model, self.steps_per_beat)
         except FwmavError as exc:
@@ -116,7 +100,7 @@ class PlantAdapter:
 
 
 _SCHEDULES = {}
-"""(load_schedule, real path, size, mtime) -> schedule (ControllerAdapter._schedule)."""
+"""by_files cache of ControllerAdapter._schedule: the schedule of (file, load_schedule)."""
 
 
 class ControllerAdapter:
@@ -145,18 +129,8 @@ class ControllerAdapter:
         slave is made again at every fmi2Reset (each run of a Monte Carlo worker), and the
         schedule's JSON took 5 ms of a 4 s hover run to parse."""
         import copy
-        import os
-        try:
-            stat = os.stat(path)
-        except OSError:
-            return self.load_schedule(path)     # its own message
-        key = (type(self).load_schedule, os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
-        schedule = _SCHEDULES.get(key)
-        if schedule is None:
-            schedule = self.load_schedule(path)
-            if len(_SCHEDULES) > 64:
-                _SCHEDULES.clear()
-            _SCHEDULES[key] = schedule
+        schedule = by_files(_SCHEDULES, (path,), lambda: self.load_schedule(path),
+                            type(self).load_schedule, limit=64)
         # a shallow copy each: the tables are shared (read-only), a schedule's own state
         # (its warned-once flag for a speed outside it) is the instance's
         return copy.copy(schedule)

@@ -9,33 +9,40 @@ import math
 import operator
 import os
 from pathlib import Path
-from stat import S_ISREG
 
 from ..diagnostics import collecting
 
 
+def by_files(cache, paths, make, *extra, limit=256):
+    """``make()``, kept in ``cache`` while the files ``paths`` are unchanged (real path, size,
+    modification time each) and ``extra`` is the same: a slave is made again at every
+    fmi2Reset (each run of a Monte Carlo worker), and what it reads from its resources need
+    not be. Made afresh, raising its own error, when a file cannot be looked at; errors are
+    not kept."""
+    try:
+        key = tuple((os.path.realpath(p), st.st_size, st.st_mtime_ns)
+                    for p in paths for st in (os.stat(p),)) + extra
+    except (OSError, TypeError, ValueError):
+        return make()
+    value = cache.get(key)
+    if value is None:
+        value = make()
+        if len(cache) >= limit:
+            cache.clear()
+        cache[key] = value
+    return value
+
+
 _TEXTS = {}
-"""(path, size, mtime) -> text of a small file every slave reads when it is made (its
-configuration): a slave is made again at every fmi2Reset."""
+"""by_files cache: the slave's configuration file's text."""
 
 
 def _file_text(path):
-    """The text of the file ``path`` as ``Path.read_text`` reads it (read once per process
-    while its size and modification time are unchanged), or None if there is none."""
-    try:
-        stat = os.stat(path)
-    except (OSError, ValueError):
+    """The text of the file ``path`` (read once per process while it is unchanged), or None
+    if there is none."""
+    if not os.path.exists(path):
         return None
-    if not S_ISREG(stat.st_mode):
-        return Path(path).read_text()   # what it raises
-    key = (path, stat.st_size, stat.st_mtime_ns)
-    text = _TEXTS.get(key)
-    if text is None:
-        text = Path(path).read_text()
-        if len(_TEXTS) > 256:
-            _TEXTS.clear()
-        _TEXTS[key] = text
-    return text
+    return by_files(_TEXTS, (path,), Path(path).read_text)
 
 
 _GETTERS = {}
