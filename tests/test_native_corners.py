@@ -15,10 +15,11 @@ through their C API (the raw calls of tests/test_portable_fmus.py's :class:`Sess
 Each test failed before the change it tests (the FMUs of that build:
 ``FWMAV_TEST_FMU_DIR=/tmp/before/fmus``).
 """
-import gc
+import json
 import math
 import os
-import tracemalloc
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -130,30 +131,47 @@ def test_a_step_past_the_stop_time_is_refused(kind, version, model):
     s.close()
 
 
+PEAK_OF_ADVANCE = """
+import gc, json, sys, threading, tracemalloc
+from fwmav_fmu.params import load_model
+from fwmav_fmu.plant import Plant
+model = load_model()
+peaks, crossings = {}, {}
+for length in (2.0, 200.0):
+    plant = Plant(model)
+    plant.advance(1e-3)                                     # compiled, buffers made
+    gc.collect()
+    gc.disable()
+    tracemalloc.start()
+    plant.advance(1e-3 + length)
+    peaks[length] = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    gc.enable()
+    crossings[length] = plant.half_wingbeats()
+json.dump({"peaks": peaks, "crossings": crossings, "threads": threading.active_count()},
+          sys.stdout)
+"""
+
+
 def test_a_plant_steps_memory_does_not_depend_on_its_length():
     """Plant.advance over 2 s and over 200 s: the same peak of traced memory, a few kB (the
     crossing rows were a buffer of 2 f dt rows: 2.7 PiB for fmi2DoStep(0, 1e12)); and the
     crossings, means and state are those of the same flight in short steps' lengths."""
+    # tracemalloc counts every thread's allocations: measured in a fresh interpreter with one
+    # thread, not in this one, where earlier tests' threads (log readers, dask) allocate too
+    # (CI saw a window of 200 s take 1.3 kB more than one of 2 s that way)
+    done = subprocess.run([sys.executable, "-c", PEAK_OF_ADVANCE], capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    measured = json.loads(done.stdout)
+    assert measured["threads"] == 1
+    peaks = {float(k): v for k, v in measured["peaks"].items()}
+    for length, crossings in measured["crossings"].items():
+        assert crossings == pytest.approx(2 * 25.0 * float(length), abs=2)
+    assert peaks[200.0] < 16_000 and peaks[200.0] <= peaks[2.0] + 1024, peaks
     from fwmav_fmu.params import load_model
     from fwmav_fmu.plant import Plant
     model = load_model()
-    peaks = {}
-    for length in (2.0, 200.0):
-        plant = Plant(model)
-        plant.advance(1e-3)                                 # compiled, buffers made
-        # the plant's own allocations only: no collection of earlier tests' garbage (whose
-        # finalizers allocate) inside the window
-        gc.collect()
-        gc.disable()
-        try:
-            tracemalloc.start()
-            plant.advance(1e-3 + length)
-            peaks[length] = tracemalloc.get_traced_memory()[1]
-            tracemalloc.stop()
-        finally:
-            gc.enable()
-        assert plant.half_wingbeats() == pytest.approx(2 * 25.0 * length, abs=2)
-    assert peaks[200.0] < 16_000 and peaks[200.0] <= peaks[2.0] + 1024, peaks
     # one long call against the same flight in calls of 0.3 s: the history of the last
     # three crossings and the means are those the short calls leave
     long_, short = Plant(model), Plant(model)
