@@ -7,6 +7,7 @@ a bad file fails here with a message naming the file and the field.
 from __future__ import annotations
 
 import csv
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -125,6 +126,21 @@ def gauss_jacobi(n: int, alpha: float, beta: float):
     return nodes, mu0 * vectors[0] ** 2
 
 
+@functools.lru_cache(maxsize=16)
+def _unit_nodes_kept(n):
+    x, wx = gauss_jacobi(n, 0.5, 0.0)
+    x.setflags(write=False)
+    wx.setflags(write=False)
+    return x, wx
+
+
+def _unit_nodes(n):
+    """Gauss-Jacobi nodes and weights of (1-x)^(1/2) on [-1, 1], computed once per ``n``
+    (an eigendecomposition: 0.12 ms of every plant a Monte Carlo worker makes), as copies."""
+    x, wx = _unit_nodes_kept(n)
+    return x.copy(), wx.copy()
+
+
 def quadrature_nodes(span: float, mean_chord: float, n: int):
     """Spanwise Gauss-Jacobi nodes for the elliptic chord c(r) = 4 c_bar/pi sqrt(1-(r/R)^2).
 
@@ -141,7 +157,7 @@ def quadrature_nodes(span: float, mean_chord: float, n: int):
     """
     if int(n) != n or n < 1:
         raise DataFileError(f"n_nodes = {n!r}: must be a positive integer")
-    x, wx = gauss_jacobi(int(n), 0.5, 0.0)          # weight (1-x)^(1/2) on [-1, 1]
+    x, wx = _unit_nodes(int(n))                     # weight (1-x)^(1/2) on [-1, 1]
     t = 0.5 * (x + 1.0)                             # t in [0, 1], (1-t) = (1-x)/2
     w_t = wx * 0.5 ** 1.5                           # weight (1-t)^(1/2) dt
     c0 = 4.0 * mean_chord / math.pi

@@ -331,3 +331,109 @@ def test_fmu_states_the_host_did_not_free_go_with_the_instance():
     inst.slave = None
     gc.collect()
     assert sum(type(o).__name__ == "_State" for o in gc.get_objects()) == alive - 3
+
+
+# ---- what the layer does for the fwmav slaves: a reset restarts the slave in place, the
+# outputs are checked on the values read after the step -----------------------------------
+
+NON_FINITE_AFTER = '''
+
+_advance = {name}.advance
+
+
+def _advance_then_break(self, t, h):
+    _advance(self, t, h)
+    if t >= 0.05:
+        self.vx_ref = float("inf")
+
+
+{name}.advance = _advance_then_break
+'''
+
+
+def _with_script_tail(fmu, out, tail):
+    """A copy of ``fmu`` at ``out`` whose slave script ends with ``tail``."""
+    import zipfile
+    name = fmu.stem
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == f"resources/{name}.py":
+                data += tail.format(name=name).encode()
+            zout.writestr(info, data)
+    return out
+
+
+@pytest.mark.parametrize("version", (2, 3))
+def test_a_non_finite_output_after_a_step_is_an_error_naming_it(version, tmp_path):
+    """The layer checks the outputs on the values it reads after the step (the slave's own
+    check only when their sum is not finite): a reference whose vx_ref becomes inf at
+    t = 0.05 s steps until then, and that step is fmiXError with the slave's message."""
+    fmu = (FMU_DIR if version == 2 else FMU_DIR / "fmi3") / "SpeedReference.fmu"
+    broken = _with_script_tail(fmu, tmp_path / "SpeedReference.fmu", NON_FINITE_AFTER)
+    inst = open_fmu(broken)
+    try:
+        inst.call("exitInitializationMode")
+        for k in range(5):
+            inst.do_step(0.01 * k, 0.01)
+        with pytest.raises(Exception, match="status 3"):
+            inst.do_step(0.05, 0.01)
+        assert any("output vx_ref = inf is not finite" in t for t in errors(inst)), errors(inst)
+    finally:
+        inst.close()
+
+
+@pytest.mark.parametrize("name", ("FwmavPlant", "FwmavController", "SpeedReference",
+                                  "GustWind"))
+def test_a_restarted_slave_equals_a_new_one(name):
+    """fmi2Reset restarts a fwmav slave in place (SlaveCore.restart) instead of making it
+    again: after a flight, its attributes equal those of a slave just made with the same
+    arguments (all but the guid), and no container of the flight is one of the restarted
+    slave's; the registry is its own, bound to it."""
+    import json
+    import tempfile
+    import zipfile
+    from fwmav_fmu.slaves import adapters, base
+    laws = {"FwmavController": adapters.ScheduledLaw}
+    adapter = {"FwmavPlant": adapters.PlantAdapter, "SpeedReference": adapters.ReferenceAdapter,
+               "GustWind": adapters.GustAdapter}.get(name, adapters.ControllerAdapter)
+    bases = ((laws[name],) if name in laws else ()) + (adapter, base.ThinSlave)
+    cls = type(name, bases, {})
+    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(FMU_DIR / f"{name}.fmu") as z:
+        z.extractall(tmp)
+        resources = str(Path(tmp) / "resources")
+        kwargs = dict(instance_name="x", resources=resources)
+        slave = cls(**kwargs)
+        made = slave.as_made()
+        slave.setup_experiment(0.0)
+        slave.enter_initialization_mode()
+        slave.exit_initialization_mode()
+        for k in range(30):
+            assert slave.do_step(0.01 * k, 0.01) is not False
+        flown = dict(slave.__dict__)
+        slave.restart(made)
+        fresh = cls(**kwargs)
+        a, b = dict(slave.__dict__), dict(fresh.__dict__)
+        assert a.keys() == b.keys()
+        for key in a:
+            if key in ("guid", "vars"):
+                continue
+            assert type(a[key]) is type(b[key]), key
+            if key == "_output_values":
+                continue            # an attrgetter: equal by what it reads
+            assert json.dumps(a[key], default=str) == json.dumps(b[key], default=str), key
+        assert [v.name for v in a["vars"].values()] == [v.name for v in b["vars"].values()]
+        assert all(v.getter() == getattr(slave, v.name) for v in a["vars"].values()
+                   if v.getter is not None)
+        for key, value in flown.items():
+            if isinstance(value, (list, dict, set)) and key != "vars":
+                assert slave.__dict__.get(key) is not value, key
+        # and it flies as the new one does
+        for s in (slave, fresh):
+            s.setup_experiment(0.0)
+            s.enter_initialization_mode()
+            s.exit_initialization_mode()
+            for k in range(30):
+                s.do_step(0.01 * k, 0.01)
+        outputs = [n for n, c, *_ in slave._table if c == "output"]
+        assert [getattr(slave, n) for n in outputs] == [getattr(fresh, n) for n in outputs]

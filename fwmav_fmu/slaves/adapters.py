@@ -12,9 +12,10 @@ from .interface import (CONTROLLER, CONTROLLER_INPUTS, CONTROLLER_MEANS, PLANT, 
 
 
 _MODELS = {}
-"""by_files cache of PlantAdapter.initialize: the vehicle model of (vehicle file, K(J) table,
-aero_scale); reading the vehicle TOML and the table took 3 ms of a 4 s hover run. A Model is
-frozen; the plant copies what it integrates."""
+"""by_files cache of PlantAdapter.initialize: the vehicle model of (vehicle file, K(J) table),
+unscaled; reading the vehicle TOML and the table took 1.1 ms of every run of a Monte Carlo
+worker (whose aero_scale is sampled: the scale is applied to the kept model, not a key of
+it). A Model is frozen; the plant copies what it integrates."""
 
 
 class PlantAdapter:
@@ -48,10 +49,9 @@ class PlantAdapter:
         try:
             files = (self.resources_dir / self.config["vehicle"],
                      self.resources_dir / self.config["coefficients"])
-            model = by_files(_MODELS, files,
-                             lambda: load_model(*files, aero_scale=self.aero_scale),
-                             self.aero_scale, limit=64)
-            model = model.with_(**{name: getattr(self, name) for name in PLANT_VEHICLE})
+            model = by_files(_MODELS, files, lambda: load_model(*files), limit=64)
+            model = model.with_(aero_scale=float(self.aero_scale),
+                                **{name: getattr(self, name) for name in PLANT_VEHICLE})
             self.plant = Plant(model, self.steps_per_beat)
         except FwmavError as exc:
             self.fail(str(exc))

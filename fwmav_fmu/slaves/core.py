@@ -74,6 +74,10 @@ class SlaveCore:
     license = "MIT"
     FAMILY = None
     stop_at_events = False
+    outputs_checked_by_layer = False
+    """True when the export layer checks the outputs after each step itself (on the values
+    it reads then: the bridge's ``get_reals``), calling :meth:`check_outputs` only if one may
+    not be finite; else :meth:`do_step` checks them."""
 
     def __init__(self, table, **kwargs):
         super().__init__(**kwargs)
@@ -98,6 +102,32 @@ class SlaveCore:
         # all outputs in one C call (check_outputs runs after every step)
         self._output_values = operator.attrgetter(*self._outputs) if len(self._outputs) > 1 else None
         self.register_extra_ports()
+
+    # ---- fmi2Reset / fmi3Reset: the slave as it was made, without making it again (the
+    # export layer's reset; a Monte Carlo worker resets every instance before each run, and
+    # making the four slaves again took 0.9 ms of a 4 s hover run)
+    _REGISTRY = ("vars",)
+    """Attributes shared by the slave and its copies as made: pythonfmu's variable registry,
+    whose getters and setters are bound to this object and never change after ``__init__``."""
+
+    def as_made(self):
+        """What :meth:`restart` needs to make this slave again as it is now (call it right
+        after making the slave, and after any attribute its maker sets)."""
+        return self._copied(self.__dict__)
+
+    def _copied(self, attributes):
+        registry = self._REGISTRY
+        return {name: (copy.deepcopy(value) if isinstance(value, (list, dict, set))
+                       and name not in registry else value)
+                for name, value in attributes.items()}
+
+    def restart(self, made):
+        """Every attribute back to ``made`` (:meth:`as_made`), containers copied (deep: a
+        list, dict or set of the last run is never the next run's): the slave is then
+        equal to a new one made with the same arguments, but for ``guid``, which stays."""
+        state = self.__dict__
+        state.clear()
+        state.update(self._copied(made))
 
     def register_extra_ports(self):
         """The adapter's ports beyond its table (an Integer or String parameter), registered
@@ -255,7 +285,8 @@ class SlaveCore:
         with collecting() as caught:
             try:
                 self.advance(current_time, step_size)
-                self.check_outputs()
+                if not self.outputs_checked_by_layer:
+                    self.check_outputs()
             except SlaveError:
                 return False
             except Exception as exc:

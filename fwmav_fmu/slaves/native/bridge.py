@@ -31,6 +31,7 @@ is passed on to the host's main thread (``_thread.interrupt_main``).
 import importlib.util
 import inspect
 import io
+import math
 import os
 import pickle
 import struct
@@ -180,6 +181,7 @@ class Instance:
         self._reals = struct.Struct(f"={n}d")
         self._reader = None             # (slave, its reader of all Reals or None): get_reals
         self._writes = {}               # value-reference bytes -> (refs, unpacker, slave, writer)
+        self._made = None               # SlaveCore.as_made of the slave: reset restarts it
         try:
             resources = fs_path(resources)
             self._class = load_slave_class(resources, fmi_version)
@@ -202,6 +204,10 @@ class Instance:
         slave = self._class(**self._kwargs)
         if self._stop_at_events:
             slave.stop_at_events = True
+        if self._bind_reader(slave)[1] is not None and hasattr(slave, "check_outputs"):
+            slave.outputs_checked_by_layer = True   # by get_reals(after_step=True)
+        # how it was made, for reset (SlaveCore.as_made; None: reset makes a new one)
+        self._made = slave.as_made() if hasattr(slave, "restart") else None
         return slave
 
     def _method(self, call):
@@ -258,23 +264,43 @@ class Instance:
         return ERROR
 
     # ---- Reals: every one, packed in real_vrs order
-    def get_reals(self):
+    def _bind_reader(self, slave):
+        """(slave, its reader of all Reals or None), kept for get_reals."""
+        make = getattr(slave, "real_reader", None)
+        self._reader = (slave, make(tuple(self._real_vrs)) if make else None)
+        return self._reader
+
+    def get_reals(self, after_step=False):
         """All Reals as packed doubles, or None (the reason queued).
 
         A slave with ``real_reader`` (the fwmav slaves, :class:`~fwmav_fmu.slaves.core.SlaveCore`)
         gives a reader of the attributes behind all its Reals, made once per slave, whose
         values are packed as they are (struct converts them as ``float()`` does); if that
-        fails, ``get_real`` answers (or says why)."""
+        fails, ``get_real`` answers (or says why). ``after_step``: the slave left its check
+        of the outputs to this read (``outputs_checked_by_layer``), done on the values read:
+        one sum, and the slave's own ``check_outputs`` (which names the output) only if that
+        sum is not finite."""
         slave = self.slave
         reader = self._reader
         if reader is None or reader[0] is not slave:
-            make = getattr(slave, "real_reader", None)
-            reader = self._reader = (slave, make(tuple(self._real_vrs)) if make else None)
+            reader = self._bind_reader(slave)
         if reader[1] is not None:
             try:
-                return self._reals.pack(*reader[1](slave))
+                values = reader[1](slave)
+                packed = self._reals.pack(*values)
             except BaseException:       # noqa: BLE001 - get_real says what is wrong
-                pass
+                values = None
+            if values is not None:
+                if after_step and not math.isfinite(sum(values)) and \
+                        getattr(slave, "outputs_checked_by_layer", False):
+                    # every input and parameter is finite (refused at the set): an output
+                    # is not, or the sum overflowed; the slave says which, or nothing
+                    try:
+                        slave.check_outputs()
+                    except BaseException as exc:    # noqa: BLE001
+                        self._report("fmi2DoStep", exc)
+                        return None
+                return packed
         try:
             return self._reals.pack(*self._method("get_real")(self._real_vrs))
         except BaseException as exc:    # noqa: BLE001
@@ -317,15 +343,15 @@ class Instance:
             return None
         if slave.log_queue:
             self._drain()
-        if not self.fmi3:
-            return None if done is False else self.get_reals()  # False: the slave logged why
+        if not self.fmi3:                   # False: the slave logged why
+            return None if done is False else self.get_reals(after_step=True)
         event = bool(getattr(slave, "event_passed", False))
         if isinstance(done, tuple) and hasattr(done, "status"):
             event = event or bool(done.eventHandlingNeeded)
             done = int(done.status) < ERROR
         if done is False:               # the slave logged why
             return None
-        reals = self.get_reals()
+        reals = self.get_reals(after_step=True)
         if reals is None:
             return reals
         end = getattr(slave, "event_end", None)
@@ -360,8 +386,21 @@ class Instance:
         return self._status("fmi2Terminate", self.slave.terminate)
 
     def reset(self):
-        """fmi2Reset: a fresh slave object, as after fmi2Instantiate; none if that fails
-        (the C layer then refuses every call but fmi2Reset and fmi2FreeInstance)."""
+        """fmi2Reset: the slave as after fmi2Instantiate: restarted in place where it can
+        be (``SlaveCore.restart``: equal to a new one), else a new slave object; none if
+        making it fails (the C layer then refuses every call but fmi2Reset and
+        fmi2FreeInstance)."""
+        if self.slave is not None and self._made is not None:
+            self._drain()               # the last run's messages, before they are dropped
+            try:
+                self.slave.restart(self._made)
+            except BaseException as exc:    # noqa: BLE001
+                self._report("fmi2Reset", exc)
+                self.slave = None
+                return ERROR
+            self._requests.clear()
+            self._writes.clear()
+            return OK
         old, self.slave = self.slave, None
         try:
             self.slave = self._make_slave()
