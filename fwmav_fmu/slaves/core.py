@@ -14,14 +14,16 @@ from ..diagnostics import collecting
 
 
 def by_files(cache, paths, make, *extra, limit=256):
-    """``make()``, kept in ``cache`` while the files ``paths`` are unchanged (real path, size,
-    modification time each) and ``extra`` is the same: a slave is made again at every
-    fmi2Reset (each run of a Monte Carlo worker), and what it reads from its resources need
-    not be. Made afresh, raising its own error, when a file cannot be looked at; errors are
-    not kept."""
+    """``make()``, kept in ``cache`` while the files ``paths`` are unchanged (the file itself:
+    device and inode, as ``os.stat`` follows links; size, modification time and status
+    change time, which an extraction that sets the modification time from the zip still
+    renews; one stat a file, where resolving the real path took four) and
+    ``extra`` is the same: a slave is initialised again at every run of a Monte Carlo worker,
+    and what it reads from its resources need not be. Made afresh, raising its own error,
+    when a file cannot be looked at; errors are not kept."""
     try:
-        key = tuple((os.path.realpath(p), st.st_size, st.st_mtime_ns)
-                    for p in paths for st in (os.stat(p),)) + extra
+        key = tuple((st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+                    for st in map(os.stat, paths)) + extra
     except (OSError, TypeError, ValueError):
         return make()
     value = cache.get(key)
@@ -43,6 +45,29 @@ def _file_text(path):
     if not os.path.exists(path):
         return None
     return by_files(_TEXTS, (path,), Path(path).read_text)
+
+
+_SCALARS = frozenset((float, int, str, bool, type(None)))
+
+
+def _fresh(value):
+    """``value`` with every list, dict and set in it (and in its tuples) a new one; anything else
+    is shared (numbers, strings, paths, functions: what a slave holds as made). Cheaper than
+    ``copy.deepcopy``, which took 0.4 ms of a slave's reset."""
+    kind = type(value)
+    if kind is list:
+        return [v if type(v) in _SCALARS else _fresh(v) for v in value]
+    if kind is dict:
+        return {k: v if type(v) in _SCALARS else _fresh(v) for k, v in value.items()}
+    if kind in _SCALARS:
+        return value
+    if kind is set:
+        return set(value)
+    if isinstance(value, (list, dict, set)):       # a subclass (OrderedDict ...): as it is made
+        return copy.deepcopy(value)
+    if kind is tuple and any(isinstance(v, (list, dict, set)) for v in value):
+        return tuple(_fresh(v) for v in value)      # (a tuple's own tuples are shared)
+    return value
 
 
 _GETTERS = {}
@@ -89,7 +114,7 @@ class SlaveCore:
         text = _file_text(os.path.join(self.resources_dir, "fwmav_config.json"))
         self.config = json.loads(text) if text is not None else {}
         starts = self.config.get("start", {})
-        self._table = table
+        self._table = tuple(table)          # as made, shared by restart (_fresh)
         self._real_cache = {}
         self.event_end, self.event_passed = None, False
         self.time = 0.0
@@ -117,13 +142,12 @@ class SlaveCore:
 
     def _copied(self, attributes):
         registry = self._REGISTRY
-        return {name: (copy.deepcopy(value) if isinstance(value, (list, dict, set))
-                       and name not in registry else value)
+        return {name: value if type(value) in _SCALARS or name in registry else _fresh(value)
                 for name, value in attributes.items()}
 
     def restart(self, made):
-        """Every attribute back to ``made`` (:meth:`as_made`), containers copied (deep: a
-        list, dict or set of the last run is never the next run's): the slave is then
+        """Every attribute back to ``made`` (:meth:`as_made`), containers copied (:func:`_fresh`:
+        a list, dict or set of the last run is never the next run's): the slave is then
         equal to a new one made with the same arguments, but for ``guid``, which stays."""
         state = self.__dict__
         state.clear()
