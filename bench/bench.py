@@ -36,6 +36,9 @@ Sections
             With --before DIR (a checkout with its own built fmus/, e.g. `git worktree add
             /tmp/before HEAD && (cd /tmp/before && python build.py)`), the same for DIR, the
             two trees' processes alternated, side by side
+  fmilayers where a step through the Python FMUs goes (bench/fmi_layers.py): per FMU of
+            montecarlo_hover, the master's call, the bridge, the slave's do_step and the
+            adapter, and the master's transfers, row and bounds check
   native    the native layer from C hosts (tests/native_host/): fmi2GetReal of the plant's
             outputs and fmi2SetReal of its inputs from the thread that started Python and
             from another thread (median ns a call), memory per unload/reload cycle (VmRSS,
@@ -606,6 +609,16 @@ def bench_fmicost(repeat):
         row("fmicost", "now / before: Monte Carlo run", now["mc_run"] / before["mc_run"], "x")
 
 
+def bench_fmilayers(repeat):
+    """bench/fmi_layers.py in its own process (its FMUs' bridges are this interpreter's)."""
+    done = subprocess.run([sys.executable, str(ROOT / "bench" / "fmi_layers.py"), "--repeat",
+                           str(max(3, repeat))], capture_output=True, text=True)
+    if done.returncode != 0:
+        sys.exit(f"bench: fmi_layers failed:\n{done.stderr[-3000:]}")
+    for line in done.stdout.splitlines():
+        print("  fmilayers " + line, flush=True)
+
+
 def bench_native(repeat):
     """The native layer from C hosts, for fmus/ and (--baseline) another build."""
     variants = {"ours": ROOT / "fmus"}
@@ -693,7 +706,8 @@ SECTIONS = {"design": bench_design, "wingbeat": bench_wingbeat, "nodes": bench_n
             "inprocess": bench_inprocess, "fmu": bench_fmu, "rk45": bench_rk45,
             "profile": bench_profile, "montecarlo": bench_montecarlo,
             "sensitivity": bench_sensitivity, "export": bench_export,
-            "native": bench_native, "portable": bench_portable, "fmicost": bench_fmicost}
+            "native": bench_native, "portable": bench_portable, "fmicost": bench_fmicost,
+            "fmilayers": bench_fmilayers}
 
 
 def main(argv=None):

@@ -126,8 +126,8 @@ class ControllerAdapter:
 
     def _schedule(self, path):
         """``load_schedule(path)``, parsed once per process while the file is unchanged: a
-        slave is made again at every fmi2Reset (each run of a Monte Carlo worker), and the
-        schedule's JSON took 5 ms of a 4 s hover run to parse."""
+        slave is initialised again after every fmi2Reset (each run of a Monte Carlo worker),
+        and the schedule's JSON took 5 ms of a 4 s hover run to parse."""
         import copy
         schedule = by_files(_SCHEDULES, (path,), lambda: self.load_schedule(path),
                             type(self).load_schedule, limit=64)

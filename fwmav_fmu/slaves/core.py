@@ -325,7 +325,7 @@ class SlaveCore:
 
     # ---- FMU states (FMI 2.0 section 2.1.8, FMI 3.0 section 2.3.6): a state taken in any
     # mode is set again in any mode, also after fmi2Reset / fmi3Reset, which gives the
-    # instance a fresh slave (bridge.py): the state carries the physics objects that
+    # instance its slave as made (restart, bridge.py): the state carries the physics objects that
     # ``initialize`` built (``CORE_OBJECTS``), not only their dynamic state
     CORE_OBJECTS = ()
     """Attributes holding what ``initialize`` builds from the parameters (the plant, the
