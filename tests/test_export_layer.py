@@ -378,14 +378,16 @@ def test_a_non_finite_output_after_a_step_is_an_error_naming_it(version, tmp_pat
             inst.do_step(0.01 * k, 0.01)
         with pytest.raises(Exception, match="status 3"):
             inst.do_step(0.05, 0.01)
-        assert any("output vx_ref = inf is not finite" in t for t in errors(inst)), errors(inst)
+        said = [t for t in errors(inst) if "output vx_ref = inf is not finite" in t]
+        assert len(said) == 1, errors(inst)                 # once: the layer's, not twice
     finally:
         inst.close()
 
 
+@pytest.mark.parametrize("version", (2, 3))
 @pytest.mark.parametrize("name", ("FwmavPlant", "FwmavController", "SpeedReference",
                                   "GustWind"))
-def test_a_restarted_slave_equals_a_new_one(name):
+def test_a_restarted_slave_equals_a_new_one(name, version):
     """fmi2Reset restarts a fwmav slave in place (SlaveCore.restart) instead of making it
     again: after a flight, its attributes equal those of a slave just made with the same
     arguments (all but the guid), and no container of the flight is one of the restarted
@@ -393,13 +395,15 @@ def test_a_restarted_slave_equals_a_new_one(name):
     import json
     import tempfile
     import zipfile
-    from fwmav_fmu.slaves import adapters, base
+    from fwmav_fmu.slaves import adapters, base, fmi3_base
     laws = {"FwmavController": adapters.ScheduledLaw}
     adapter = {"FwmavPlant": adapters.PlantAdapter, "SpeedReference": adapters.ReferenceAdapter,
                "GustWind": adapters.GustAdapter}.get(name, adapters.ControllerAdapter)
-    bases = ((laws[name],) if name in laws else ()) + (adapter, base.ThinSlave)
+    family = base.ThinSlave if version == 2 else fmi3_base.ThinSlave3
+    bases = ((laws[name],) if name in laws else ()) + (adapter, family)
     cls = type(name, bases, {})
-    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(FMU_DIR / f"{name}.fmu") as z:
+    fmu = (FMU_DIR if version == 2 else FMU_DIR / "fmi3") / f"{name}.fmu"
+    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(fmu) as z:
         z.extractall(tmp)
         resources = str(Path(tmp) / "resources")
         kwargs = dict(instance_name="x", resources=resources)
@@ -437,3 +441,19 @@ def test_a_restarted_slave_equals_a_new_one(name):
                 s.do_step(0.01 * k, 0.01)
         outputs = [n for n, c, *_ in slave._table if c == "output"]
         assert [getattr(slave, n) for n in outputs] == [getattr(fresh, n) for n in outputs]
+
+
+def test_a_slave_with_its_own_output_check_keeps_it_in_its_step():
+    """The layer takes over the outputs' check only from a class whose check is SlaveCore's:
+    a class with a check of its own (say a range) keeps running it in do_step."""
+    from fwmav_fmu.slaves import adapters, base
+
+    class OwnCheck(adapters.ReferenceAdapter, base.ThinSlave):
+        def check_outputs(self):
+            super().check_outputs()
+
+    class Plain(adapters.ReferenceAdapter, base.ThinSlave):
+        pass
+    assert Plain.outputs_check_can_move() is True
+    assert OwnCheck.outputs_check_can_move() is False
+    assert Plain.restarts_in_place() is True

@@ -188,7 +188,7 @@ DELETED = """if True:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     from fmpy.fmi3 import FMU3Slave
-    fmu, version, alive = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "alive"
+    fmu, version, mode = sys.argv[1], int(sys.argv[2]), sys.argv[3]
     md = read_model_description(fmu)
     folder = extract(fmu)
     def slave():
@@ -198,26 +198,30 @@ DELETED = """if True:
             return FMU3Slave(guid=md.instantiationToken, **common)
         return FMU2Slave(guid=md.guid, **common)
     first = slave()
-    second = slave() if alive else first     # the binary loaded (the same handle twice)
-    if alive:                                # an instance alive while its folder goes
+    second = slave() if mode == "alive" else first  # the binary loaded (the same handle twice)
+    if mode != "none":                       # an instance alive while its folder goes
         first.instantiate(loggingOn=True)
     shutil.rmtree(folder)
     try:
-        second.instantiate(loggingOn=True)   # fmpy's logger prints the FMU's lines
+        if mode == "reset":                  # the instance's own reset
+            first.reset()
+        else:
+            second.instantiate(loggingOn=True)   # fmpy's logger prints the FMU's lines
         print("INSTANTIATED", flush=True)
     except Exception as exc:
         print("REFUSED", exc, flush=True)
 """
 
 
-@pytest.mark.parametrize("alive", ["none", "alive"])
+@pytest.mark.parametrize("alive", ["none", "alive", "reset"])
 @pytest.mark.parametrize("version", [2, 3])
 def test_a_deleted_extraction_folder_is_named_as_such(version, alive, tmp_path):
     """The folder an FMU was extracted to is deleted, then an instance is made (with none
-    alive: the layer's first read of its table; with one alive: the slave's): no instance,
-    and the message names the folder and says it is gone (before: "not packaged by
-    fwmav-cosim's export layer: repackage it", or with an instance alive an instance made
-    with no start values)."""
+    alive: the layer's first read of its table; with one alive: the slave's) or the alive
+    one is reset (the slave's restart): no instance, or a refused reset, and the message
+    names the folder and says it is gone (before: "not packaged by fwmav-cosim's export
+    layer: repackage it", or with an instance alive an instance made with no start
+    values)."""
     fmu = _fmu("python", version)
     run = subprocess.run([sys.executable, "-c", DELETED, str(fmu), str(version), alive],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path)

@@ -14,16 +14,16 @@ from ..diagnostics import collecting
 
 
 def by_files(cache, paths, make, *extra, limit=256):
-    """``make()``, kept in ``cache`` while the files ``paths`` are unchanged (the file itself:
-    device and inode, as ``os.stat`` follows links; size, modification time and status
-    change time, which an extraction that sets the modification time from the zip still
-    renews; one stat a file, where resolving the real path took four) and
+    """``make()``, kept in ``cache`` while the files ``paths`` are unchanged (the path as given,
+    and the file: device and inode, as ``os.stat`` follows links, size, modification time
+    and status-change time, which an extraction that sets the modification time from the
+    zip still renews on POSIX; one stat a file, where resolving the real path took four) and
     ``extra`` is the same: a slave is initialised again at every run of a Monte Carlo worker,
     and what it reads from its resources need not be. Made afresh, raising its own error,
     when a file cannot be looked at; errors are not kept."""
     try:
-        key = tuple((st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
-                    for st in map(os.stat, paths)) + extra
+        key = tuple((os.fspath(p), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
+                     st.st_ctime_ns) for p in paths for st in (os.stat(p),)) + extra
     except (OSError, TypeError, ValueError):
         return make()
     value = cache.get(key)
@@ -107,10 +107,7 @@ class SlaveCore:
     def __init__(self, table, **kwargs):
         super().__init__(**kwargs)
         self.resources_dir = Path(self.resources) if self.resources else Path(__file__).parent
-        if self.resources and not os.path.isdir(self.resources_dir):
-            self.fail(f"the FMU's resources folder {self.resources_dir} does not exist (the "
-                      "folder the FMU was extracted to was deleted or moved since: extract the "
-                      "FMU again)")
+        self._require_resources()
         text = _file_text(os.path.join(self.resources_dir, "fwmav_config.json"))
         self.config = json.loads(text) if text is not None else {}
         starts = self.config.get("start", {})
@@ -148,10 +145,33 @@ class SlaveCore:
     def restart(self, made):
         """Every attribute back to ``made`` (:meth:`as_made`), containers copied (:func:`_fresh`:
         a list, dict or set of the last run is never the next run's): the slave is then
-        equal to a new one made with the same arguments, but for ``guid``, which stays."""
+        equal to a new one made with the same arguments, but for ``guid``, which stays.
+        Refused, the slave as it was, if its resources folder is gone (as making it is)."""
+        self._require_resources()
+        fresh = self._copied(made)          # first: a failure leaves the slave as it was
         state = self.__dict__
+        last_run = dict(state)              # its objects go after the swap, not during it
         state.clear()
-        state.update(self._copied(made))
+        state.update(fresh)
+        del last_run
+
+    @classmethod
+    def restarts_in_place(cls):
+        """True: the export layer may reset a slave of this class with :meth:`restart`."""
+        return True
+
+    @classmethod
+    def outputs_check_can_move(cls):
+        """True if the outputs' check is this class's :meth:`check_outputs`, which the export
+        layer may then run on the values it reads after a step (``outputs_checked_by_layer``);
+        a class with a check of its own keeps it in :meth:`do_step`."""
+        return _own(cls, ("check_outputs",), SlaveCore.check_outputs)
+
+    def _require_resources(self):
+        if self.resources and not os.path.isdir(self.resources_dir):
+            self.fail(f"the FMU's resources folder {self.resources_dir} does not exist (the "
+                      "folder the FMU was extracted to was deleted or moved since: extract the "
+                      "FMU again)")
 
     def register_extra_ports(self):
         """The adapter's ports beyond its table (an Integer or String parameter), registered

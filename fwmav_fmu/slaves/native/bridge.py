@@ -204,10 +204,10 @@ class Instance:
         slave = self._class(**self._kwargs)
         if self._stop_at_events:
             slave.stop_at_events = True
-        if self._bind_reader(slave)[1] is not None and hasattr(slave, "check_outputs"):
+        if self._bind_reader(slave)[1] is not None and _says(slave, "outputs_check_can_move"):
             slave.outputs_checked_by_layer = True   # by get_reals(after_step=True)
         # how it was made, for reset (SlaveCore.as_made; None: reset makes a new one)
-        self._made = slave.as_made() if hasattr(slave, "restart") else None
+        self._made = slave.as_made() if _says(slave, "restarts_in_place") else None
         return slave
 
     def _method(self, call):
@@ -284,28 +284,35 @@ class Instance:
         reader = self._reader
         if reader is None or reader[0] is not slave:
             reader = self._bind_reader(slave)
+        check = after_step and getattr(slave, "outputs_checked_by_layer", False)
         if reader[1] is not None:
             try:
                 values = reader[1](slave)
                 packed = self._reals.pack(*values)
+                # every input and parameter is finite (refused at the set): a sum that is
+                # not means an output is not, or the sum overflowed; the slave says which
+                check = check and not math.isfinite(sum(values))
             except BaseException:       # noqa: BLE001 - get_real says what is wrong
                 values = None
             if values is not None:
-                if after_step and not math.isfinite(sum(values)) and \
-                        getattr(slave, "outputs_checked_by_layer", False):
-                    # every input and parameter is finite (refused at the set): an output
-                    # is not, or the sum overflowed; the slave says which, or nothing
-                    try:
-                        slave.check_outputs()
-                    except BaseException as exc:    # noqa: BLE001
-                        self._report("fmi2DoStep", exc)
-                        return None
-                return packed
+                return packed if not check or self._outputs_pass(slave) else None
+        if check and not self._outputs_pass(slave):
+            return None
         try:
             return self._reals.pack(*self._method("get_real")(self._real_vrs))
         except BaseException as exc:    # noqa: BLE001
             self._report("fmi2GetReal", exc)
             return None
+
+    def _outputs_pass(self, slave):
+        """The slave's check of its outputs after a step (``check_outputs``), its refusal
+        queued: True if they pass."""
+        try:
+            slave.check_outputs()
+        except BaseException as exc:    # noqa: BLE001
+            self._report("fmi2DoStep", exc)
+            return False
+        return True
 
     def _apply(self, vr_bytes, value_bytes):
         """The Reals the host set: with the slave's ``real_writer`` for these value
@@ -396,7 +403,8 @@ class Instance:
                 self.slave.restart(self._made)
             except BaseException as exc:    # noqa: BLE001
                 self._report("fmi2Reset", exc)
-                self.slave = None
+                _dispose(self.slave)
+                self.slave = self._made = self._reader = None
                 return ERROR
             self._requests.clear()
             self._writes.clear()
@@ -419,8 +427,7 @@ class Instance:
         if self.slave is not None:
             self._drain()
         _dispose(self.slave)
-        self.slave = None
-        self._reader = None
+        self.slave = self._made = self._reader = None
         self._writes.clear()
         self._requests.clear()
         return OK
@@ -527,6 +534,16 @@ class Instance:
             self._refuse(call, "its state is not a slave state of these FMUs")
             return None
         return _State(value)
+
+
+def _says(slave, question):
+    """The slave class's answer to ``question`` (a classmethod of SlaveCore: what the layer
+    may do for it), False for a class that has no such method."""
+    ask = getattr(type(slave), question, None)
+    try:
+        return callable(ask) and ask() is True
+    except Exception:                   # noqa: BLE001 - not ours to ask
+        return False
 
 
 def _dispose(slave):
