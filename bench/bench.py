@@ -578,7 +578,12 @@ def bench_fmicost(repeat):
         m = {"inproc": pick("inproc_all"), "fmu": pick("fmu_all"),
              "mc_run": statistics.median(run["mc_run"] for run in runs),
              "mc_physics": statistics.median(run["mc_physics"] for run in runs),
-             "steps": runs[0]["steps"]}
+             "steps": runs[0]["steps"],
+             # the median of each pair's ratio (an older fmicost.py has none: nan)
+             "fmu_paired": statistics.median([x for run in runs for x in run.get("fmu_paired", [])]
+                                             or [float("nan")]),
+             "mc_paired": statistics.median([x for run in runs for x in run.get("mc_paired", [])]
+                                            or [float("nan")])}
         cluster = [run for run in runs if "cluster_rate" in run]
         if cluster:
             m["cluster_rate"] = cluster[-1]["cluster_rate"]
@@ -591,13 +596,13 @@ def bench_fmicost(repeat):
             f"median of {n}; {m['steps']} communication steps")
         row("fmicost", f"[{label}] FMI cost: FMU run / in-process run", m["fmu"] / m["inproc"], "x",
             f"overhead {(m['fmu'] - m['inproc']) / m['steps'] * 1e6:.0f} us a step (all "
-            "per-run costs included)")
+            f"per-run costs included); median of the pairs' ratios {m['fmu_paired']:.3f}")
         row("fmicost", f"[{label}] montecarlo_hover run, kept FMUs + fmi2Reset", m["mc_run"] * 1e3,
             "ms", f"median of {rounds * per * 12}")
         row("fmicost", f"[{label}] the same 4 s hover in-process (physics alone)",
             m["mc_physics"] * 1e3, "ms", "plant + controller, no FMI, no gust")
         row("fmicost", f"[{label}] Monte Carlo run / physics alone", m["mc_run"] / m["mc_physics"],
-            "x")
+            "x", f"median of the pairs' ratios {m['mc_paired']:.3f}")
         if "cluster_rate" in m:
             row("fmicost", f"[{label}] {FMICOST_CLUSTER}-run campaign, 2-worker LocalCluster",
                 m["cluster_rate"], "runs/s",

@@ -11,7 +11,8 @@ with its own fmus/, side by side). Prints one JSON line.
   instances each run, as ``bench.py --only fmu`` measures it), alternated; medians;
 - montecarlo_hover (4 s): one run as a Monte Carlo worker flies it (campaign.run_one with
   the scenario prepared once and the instances kept and reset), against the physics alone
-  (the same 4 s hover in-process: plant and controller, no FMI, no gust); medians;
+  (the same 4 s hover in-process: plant and controller, no FMI, no gust) right after each
+  run; medians, and the median of each pair's ratio (as for speed_profile's pairs);
 - with ``--cluster-runs N``: a campaign of N runs on a 2-worker LocalCluster (after a
   warm-up campaign): runs/s and the median run wall time the workers recorded.
 Only APIs that the code before this section had too (it measures older checkouts).
@@ -81,7 +82,7 @@ def main(argv=None):
     run_one(0, mc, plan.names, samples[0], prepared=prepared, instances=kept)
     hover = parse_profile("0:0, 4:0")
     run_closed_loop(model, schedule, hover, mc.stop_time, start, mc.step, "events")
-    runs, physics = [], []
+    runs, physics, paired = [], [], []
     for _ in range(args.repeat):
         for i in range(args.mc_runs):
             t0 = time.perf_counter()
@@ -89,12 +90,15 @@ def main(argv=None):
             runs.append(time.perf_counter() - t0)
             if row["status"] != "completed":
                 out.setdefault("mc_not_completed", []).append(row["status"])
-            if i % 4 == 0:
-                t0 = time.perf_counter()
-                run_closed_loop(model, schedule, hover, mc.stop_time, start, mc.step, "events")
-                physics.append(time.perf_counter() - t0)
+            # the physics alone right after each run: the ratio of the pair does not see
+            # the machine's speed drifting between minutes
+            t0 = time.perf_counter()
+            run_closed_loop(model, schedule, hover, mc.stop_time, start, mc.step, "events")
+            physics.append(time.perf_counter() - t0)
+            paired.append(runs[-1] / physics[-1])
     out.update(mc_run=statistics.median(runs), mc_physics=statistics.median(physics),
-               mc_stop=mc.stop_time)
+               mc_stop=mc.stop_time, mc_paired=paired,
+               fmu_paired=[b / a for a, b in zip(inproc, fmu)])
     for inst in kept.values():
         inst.close()
 
