@@ -260,6 +260,34 @@ def _instances(scenario, mds, kept):
     return instances
 
 
+class _Flight:
+    """The communication points a run has recorded: times, rows (:meth:`Exchange.row`) and
+    whether each is a point of the run's own stepping (not a ``record_step`` point cut
+    into an event step); ``t`` and ``n_steps`` where it is."""
+
+    def __init__(self, t0):
+        self.times, self.rows, self.events = [], [], []
+        self.t, self.n_steps = t0, 0
+
+    def record(self, exchange, event):
+        self.rows.append(exchange.row())
+        self.times.append(self.t)
+        self.events.append(event)
+
+    def fly(self, stop_time, policy, order, exchange, bounds, bar):
+        """Step to ``stop_time``, recording each point: None, or the reason a bound was
+        exceeded (at the last point recorded)."""
+        reason = bounds(self.t, self.rows[-1])
+        while reason is None and self.t < stop_time:
+            t_next = policy.step(order, exchange, self.t, self.n_steps)
+            self.n_steps, self.t = self.n_steps + 1, t_next
+            self.record(exchange, not policy.last_was_record_point)
+            if bar is not None:
+                bar.update(self.times[-1] - self.times[-2])
+            reason = bounds(self.t, self.rows[-1])
+        return reason
+
+
 def run_scenario(scenario, progress=False, prepared=None, instances=None, actuation=None):
     """Run a scenario to its stop time (or until an FMU fails or a bound is exceeded).
 
@@ -303,32 +331,21 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
                             "'gauss-seidel' (Jacobi delays every connection by a step already)")
     exchange = Exchange(instances, scenario.connections, recorded, also_read=policy.also_read,
                         actuation=actuation)
-    bounds = _BoundsCheck(scenario.bounds, recorded)
-    times, rows, event_rows = [], [], []
-    status, message, error, n_steps, t = "completed", "", None, 0, scenario.start_time
+    flight = _Flight(scenario.start_time)
+    status, message, error = "completed", "", None
     wall0 = _time.perf_counter()
     bar = None
     try:
         _initialise(scenario, order, exchange)
         exchange.start_delay()
-        rows.append(exchange.row())
-        times.append(t)
-        event_rows.append(True)
+        flight.record(exchange, True)
         bar = _progress_bar(scenario, progress)
-        reason = bounds(t, rows[-1])
-        while reason is None and t < scenario.stop_time:
-            t_next = policy.step(order, exchange, t, n_steps)
-            n_steps, t = n_steps + 1, t_next
-            rows.append(exchange.row())
-            times.append(t)
-            event_rows.append(not policy.last_was_record_point)
-            if bar is not None:
-                bar.update(times[-1] - times[-2])
-            reason = bounds(t, rows[-1])
+        reason = flight.fly(scenario.stop_time, policy, order, exchange,
+                            _BoundsCheck(scenario.bounds, recorded), bar)
         if reason is not None:
             status, message = "diverged", reason
     except FmuCallError as exc:
-        error = exc.instance.step_error(t, exc)
+        error = exc.instance.step_error(flight.t, exc)
         status, message = "failed", str(error)
     finally:
         if bar is not None:
@@ -336,17 +353,18 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
         for role, inst in instances.items():
             if inst.close(keep=kept is not None):
                 kept[role] = inst
+    rows, times = flight.rows, flight.times
     data = np.array(rows) if rows else np.zeros((0, len(recorded)))
     return RunResult(scenario=scenario, columns=list(recorded),
                      units=[variable_unit(instances[r].vars, r, v)
                             for r, v in (c.split(".") for c in recorded)],
                      time=np.array(times), data=data, status=status, message=message,
-                     n_steps=n_steps, wall_time=_time.perf_counter() - wall0, error=error,
+                     n_steps=flight.n_steps, wall_time=_time.perf_counter() - wall0, error=error,
                      warnings=warnings, fmu_guids={r: md.guid for r, md in mds.items()},
                      fmu_needs_tool={r: bool(md.coSimulation and md.coSimulation.needsExecutionTool)
                                      for r, md in mds.items()},
                      data_notes=stand_in_notes(scenario, mds),
-                     events=np.array(event_rows[:len(times)], dtype=bool))
+                     events=np.array(flight.events[:len(times)], dtype=bool))
 
 
 def stand_in_notes(scenario, model_descriptions):
