@@ -30,8 +30,9 @@ Sections
             whole `fwmav-cosim run` commands; bench/hosts.py and bench/montecarlo_scale.py
             (--kinds-only) set them side by side in other hosts and in Monte Carlo
   fmicost   the FMI cost of the Python FMUs (bench/fmicost.py, each tree in its own process):
-            warm speed_profile in-process and through the Python FMUs, their ratio; one
-            montecarlo_hover run as a worker flies it against the physics alone, and (with
+            warm speed_profile in-process and through the Python FMUs (fresh instances, and
+            kept and reset), their ratio; one montecarlo_hover run as a worker flies it
+            against the physics alone; both also with the default kind's (portable) FMUs; (with
             --fmicost-cluster N) runs/s of an N-run campaign on a 2-worker LocalCluster.
             With --before DIR (a checkout with its own built fmus/, e.g. `git worktree add
             /tmp/before HEAD && (cd /tmp/before && python build.py)`), the same for DIR, the
@@ -584,6 +585,12 @@ def bench_fmicost(repeat):
                                              or [float("nan")]),
              "mc_paired": statistics.median([x for run in runs for x in run.get("mc_paired", [])]
                                             or [float("nan")])}
+        for key in ("fmu_kept", "fmu_default"):
+            m[key] = pick(f"{key}_all")
+            m[f"{key}_paired"] = statistics.median(x for run in runs for x in run[f"{key}_paired"])
+        m["mc_default_run"] = statistics.median(run["mc_default_run"] for run in runs)
+        m["mc_default_paired"] = statistics.median(x for run in runs
+                                                   for x in run["mc_default_paired"])
         cluster = [run for run in runs if "cluster_rate" in run]
         if cluster:
             m["cluster_rate"] = cluster[-1]["cluster_rate"]
@@ -597,12 +604,21 @@ def bench_fmicost(repeat):
         row("fmicost", f"[{label}] FMI cost: FMU run / in-process run", m["fmu"] / m["inproc"], "x",
             f"overhead {(m['fmu'] - m['inproc']) / m['steps'] * 1e6:.0f} us a step (all "
             f"per-run costs included); median of the pairs' ratios {m['fmu_paired']:.3f}")
+        row("fmicost", f"[{label}] speed_profile warm, Python FMUs kept and reset",
+            m["fmu_kept"], "s", f"median of {n}; FMU run / in-process run, pairs' median "
+            f"{m['fmu_kept_paired']:.3f}")
+        row("fmicost", f"[{label}] speed_profile warm, default kind (portable FMUs)",
+            m["fmu_default"], "s", f"median of {n}; FMU run / in-process run, pairs' median "
+            f"{m['fmu_default_paired']:.3f} (C physics: not the FMI cost alone)")
         row("fmicost", f"[{label}] montecarlo_hover run, kept FMUs + fmi2Reset", m["mc_run"] * 1e3,
             "ms", f"median of {rounds * per * 12}")
         row("fmicost", f"[{label}] the same 4 s hover in-process (physics alone)",
             m["mc_physics"] * 1e3, "ms", "plant + controller, no FMI, no gust")
         row("fmicost", f"[{label}] Monte Carlo run / physics alone", m["mc_run"] / m["mc_physics"],
             "x", f"median of the pairs' ratios {m['mc_paired']:.3f}")
+        row("fmicost", f"[{label}] montecarlo_hover run, default kind (portable FMUs)",
+            m["mc_default_run"] * 1e3, "ms", f"run / physics alone, pairs' median "
+            f"{m['mc_default_paired']:.3f} (C physics: not the FMI cost alone)")
         if "cluster_rate" in m:
             row("fmicost", f"[{label}] {FMICOST_CLUSTER}-run campaign, 2-worker LocalCluster",
                 m["cluster_rate"], "runs/s",
