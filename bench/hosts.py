@@ -18,7 +18,7 @@ Hosts (every one runs the same exported SSP or the same scenario; every run must
   libcosim, do-nothing FMUs   libcosim on the same SSP whose FMUs carry bench/null_fmu.c
                   instead of our binaries: what libcosim costs by itself for 18 000 steps
   ours            python -m fwmav_cosim run speed_profile --stepping fixed --step 1e-3
-                  --algorithm jacobi (figures included, as the README's command; --out a
+                  --algorithm jacobi (figures included, as docs/orchestrator.md's command; --out a
                   temporary folder); "ours, --no-plots" is printed for information
   fmi2 C host     tests/native_host/cosim_host.c (FMI 2.0, Jacobi, fixed 1 ms) from a bare
                   environment, recording plant.vx_mean and plant.psi at every point

@@ -1,7 +1,8 @@
 """The FMI 3.0 family of the slaves: :class:`~.core.SlaveCore` over pythonfmu3's ``Fmi3Slave``
 (Float64, Int32 and String ports, the independent variable ``time``). The export layer's FMI
 3.0 API (``fmi3_functions.c``) calls these slaves through the same bridge as the FMI 2.0
-ones; pythonfmu3's own native library is not used (README, "FMI 3.0")."""
+ones; pythonfmu3's own native library is not used (docs/fmus.md, "FMI 3.0: the wingbeat as
+an event any host can see")."""
 from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64, Int32, String
 from pythonfmu3.enums import Fmi3Status
 
