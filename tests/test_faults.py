@@ -361,9 +361,10 @@ def _rss_bytes():
 def test_200_instantiate_free_cycles_do_not_grow():
     """The master's instance lifecycle (load, instantiate with logging, initialise, step,
     terminate, free and unload), 200 times under one instance name, as Monte Carlo runs do:
-    the process's memory, its Python objects (after a full collection) and its modules do
-    not grow with the cycles (what would make later cycles slower, without a clock in the
-    test; 0 objects measured over the last 150 cycles)."""
+    the process's memory, its gc-tracked Python objects (after a full collection) and its
+    modules do not grow with the cycles (what would make later cycles slower, without a
+    clock in the test; 0 objects measured over the last 150 cycles, and one list kept per
+    cycle fails it)."""
     rss, held = [], {}
     for cycle in range(200):
         plant = open_fmu(FMU_DIR / "FwmavPlant.fmu", "cycle", unique=False)
