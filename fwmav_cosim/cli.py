@@ -4,9 +4,10 @@ metrics,evaluate,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
-still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130 a
-Monte Carlo or sensitivity campaign interrupted (Ctrl-C; what finished is on disk,
-``--resume`` continues).
+still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130
+interrupted (Ctrl-C): a run writes what it flew up to there, a Monte Carlo or sensitivity
+campaign keeps what finished on disk (``--resume`` continues), any other command stops.
+The code is the command's own also when the reader of its output has gone (``| head``).
 ``package-controller`` and ``build`` are build tools: they use the project's packaging
 (``fwmav_fmu.slaves.packaging``, ``fwmav_fmu.builder``); the master itself knows only the
 contract.
@@ -19,7 +20,7 @@ from pathlib import Path
 from . import metrics as _metrics
 from . import results as _results
 from .contract import ROLES, check_fmu, contract_problems, unit_fix
-from .errors import ContractError, OrchestratorError
+from .errors import ContractError, OrchestratorError, RunInterrupted
 from .master import prepare, run_scenario
 from .campaign.plans import PLANS
 from .campaign.sensitivity import METHODS
@@ -167,7 +168,8 @@ def _add_run(sub):
                     "the files of an earlier run there are removed first. "
                     "Exit code 0 if the run completed or diverged (a run status), 1 if an "
                     "FMU failed (results up to the failure are written), 2 for a bad "
-                    "scenario or FMU (nothing is written).")
+                    "scenario or FMU (nothing is written), 130 on Ctrl-C (what was flown "
+                    "up to there is written, status 'interrupted').")
     run.add_argument("scenario", help="scenario file, or the name of a shipped scenario "
                                       f"({SCENARIO_DIR}/<name>.toml; see 'list')")
     run.add_argument("--out", default="results", type=Path,
@@ -332,7 +334,8 @@ def _add_check(sub):
                     "contract of a role (docs/interface.md): a missing variable (with close "
                     "matches among the FMU's names), wrong causality or type, a missing or "
                     "different unit are errors for the required variables, warnings for the "
-                    "optional ones. Exit code 0 if it honours the contract, 1 if not.")
+                    "optional ones. Exit code 0 if it honours the contract, 1 if not, 2 if "
+                    "the file is no readable FMU.")
     chk.add_argument("fmu", type=Path, help="the .fmu file")
     chk.add_argument("--role", required=True, choices=ROLES, help="the role it should play")
     chk.set_defaults(func=_cmd_check)
@@ -578,13 +581,21 @@ def _cmd_run(args):
     from .figures import FigureProcess
     figures = None if args.no_plots else FigureProcess()   # imports matplotlib meanwhile
     try:
-        result = run_scenario(scenario, progress=False if args.quiet else None,
-                              prepared=prepared)
+        try:
+            result = run_scenario(scenario, progress=False if args.quiet else None,
+                                  prepared=prepared)
+        except RunInterrupted as stop:      # Ctrl-C: what was flown is written all the same
+            result = stop.result
         target = _results.write_results(result, args.out, plots=not args.no_plots,
                                         figures=figures)
     finally:
         if figures is not None:
             figures.close()
+    if result.status == "interrupted":
+        print(f"{scenario.name}: {result.message} after {result.n_steps} steps; what was "
+              "flown up to there is written", file=sys.stderr)
+        print(f"results written to {target}")
+        return EXIT_INTERRUPTED
     if not args.quiet:
         print(f"{scenario.name}: {result.status} at t = {result.end_time:.6g} s, "
               f"{result.n_steps} steps, {result.wall_time:.3g} s wall; "
@@ -1010,11 +1021,52 @@ def entry():
     otherwise: the FMUs were freed by the run, and exit handlers and module teardown run.
     """
     import gc
-    import os
+    sys.stdout = _Stdout(sys.stdout)
     try:
         code = main()
-    except BrokenPipeError:     # the reader closed stdout (`... | head`): nothing more to say
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        code = EXIT_OK
+    except KeyboardInterrupt:   # a run and the campaigns say more themselves (above)
+        print("interrupted", file=sys.stderr)
+        code = EXIT_INTERRUPTED
+    sys.stdout.flush()
+    if sys.stdout.failure is not None:
+        print(f"error: cannot write to the standard output: {sys.stdout.failure}",
+              file=sys.stderr)
+        code = max(code, EXIT_FAILED)
     gc.freeze()
     sys.exit(code)
+
+
+class _Stdout:
+    """The standard output of a command, which does not end the command when it cannot be
+    written: a reader that has gone (``| head``: the rest is dropped, the exit code stays
+    the command's) or another error (a full disk: the rest is dropped, and :func:`entry`
+    says so at the end and exits 1 or worse)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.failure = None             # the OSError, other than a closed pipe, if any
+
+    def _failed(self, exc):
+        import os
+        if not isinstance(exc, BrokenPipeError) and self.failure is None:
+            self.failure = exc
+        try:            # what is still buffered, and any later write, goes nowhere
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+        except (OSError, ValueError):
+            pass
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError as exc:
+            self._failed(exc)
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            self._failed(exc)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)

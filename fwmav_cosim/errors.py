@@ -4,7 +4,8 @@ Every error the orchestrator raises on purpose derives from :class:`Orchestrator
 the command line can turn it into a one-line message and an exit code instead of a traceback.
 """
 
-__all__ = ["OrchestratorError", "ScenarioError", "ContractError", "FmuStepError", "SspError"]
+__all__ = ["OrchestratorError", "ScenarioError", "ContractError", "FmuStepError", "SspError",
+           "RunInterrupted"]
 
 
 class OrchestratorError(Exception):
@@ -59,3 +60,21 @@ class FmuStepError(OrchestratorError):
 
 class SspError(OrchestratorError):
     """An SSP archive cannot be written for a scenario."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C (``KeyboardInterrupt``), with what it recorded up to there.
+
+    A :class:`KeyboardInterrupt` still, so that whoever does not look for it stops as for
+    any Ctrl-C (a campaign run in-process); ``run`` writes :attr:`result` and exits 130.
+
+    Parameters
+    ----------
+    result : fwmav_cosim.master.RunResult
+        Status ``interrupted``: the data up to the last communication point reached, the
+        FMUs terminated and freed.
+    """
+
+    def __init__(self, result):
+        super().__init__(result.message)
+        self.result = result

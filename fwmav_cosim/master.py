@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from .contract import CONTRACT, check_fmu
-from .errors import FmuStepError, ScenarioError
+from .errors import FmuStepError, RunInterrupted, ScenarioError
 from .exchange import Exchange
 from .fmu import (FmuCallError, FmuInstance, check_archive, fmi_major, read_description,
                   release_process_resources, variable_unit)
@@ -64,9 +64,10 @@ class RunResult:
     data : numpy.ndarray
         Recorded values, shape (n, len(columns)).
     status : str
-        ``completed``, ``diverged`` or ``failed``.
+        ``completed``, ``diverged``, ``failed`` or ``interrupted`` (Ctrl-C: carried by
+        :class:`~fwmav_cosim.errors.RunInterrupted`).
     message : str
-        Why the run ended (for ``diverged`` and ``failed``), else "".
+        Why the run ended (for ``diverged``, ``failed`` and ``interrupted``), else "".
     n_steps : int
         Number of communication steps taken.
     wall_time : float
@@ -320,6 +321,8 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
     ------
     ContractError, ScenarioError
         From :func:`prepare`, before anything is instantiated.
+    RunInterrupted
+        On Ctrl-C during the run, with the result up to there (status ``interrupted``).
     """
     mds, recorded, warnings = prepared if prepared is not None else prepare(scenario)
     kept = instances
@@ -336,17 +339,23 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
     wall0 = _time.perf_counter()
     bar = None
     try:
-        _initialise(scenario, order, exchange)
-        exchange.start_delay()
-        flight.record(exchange, True)
-        bar = _progress_bar(scenario, progress)
-        reason = flight.fly(scenario.stop_time, policy, order, exchange,
-                            _BoundsCheck(scenario.bounds, recorded), bar)
-        if reason is not None:
-            status, message = "diverged", reason
-    except FmuCallError as exc:
-        error = exc.instance.step_error(flight.t, exc)
-        status, message = "failed", str(error)
+        try:
+            _initialise(scenario, order, exchange)
+            exchange.start_delay()
+            flight.record(exchange, True)
+            bar = _progress_bar(scenario, progress)
+            reason = flight.fly(scenario.stop_time, policy, order, exchange,
+                                _BoundsCheck(scenario.bounds, recorded), bar)
+            if reason is not None:
+                status, message = "diverged", reason
+        except FmuCallError as exc:
+            error = exc.instance.step_error(flight.t, exc)
+            status, message = "failed", str(error)
+    except KeyboardInterrupt:
+        # also when it reaches us just after an FMU's step that it cut short (a Python FMU
+        # passes the host's Ctrl-C on and answers fmi2Error): the run was interrupted
+        status, error = "interrupted", None
+        message = f"interrupted (Ctrl-C) at t = {flight.t:.6g} s"
     finally:
         if bar is not None:
             bar.close()
@@ -355,7 +364,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
                 kept[role] = inst
     rows, times = flight.rows, flight.times
     data = np.array(rows) if rows else np.zeros((0, len(recorded)))
-    return RunResult(scenario=scenario, columns=list(recorded),
+    result = RunResult(scenario=scenario, columns=list(recorded),
                      units=[variable_unit(instances[r].vars, r, v)
                             for r, v in (c.split(".") for c in recorded)],
                      time=np.array(times), data=data, status=status, message=message,
@@ -365,6 +374,9 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
                                      for r, md in mds.items()},
                      data_notes=stand_in_notes(scenario, mds),
                      events=np.array(flight.events[:len(times)], dtype=bool))
+    if status == "interrupted":
+        raise RunInterrupted(result)
+    return result
 
 
 def stand_in_notes(scenario, model_descriptions):

@@ -5,10 +5,10 @@ Shipped in every FMU's resources as ``fwmav_bridge.py`` and loaded by the C laye
 a module name of its own binary (never put into ``sys.modules``). One :class:`Instance` per
 ``fmi2Instantiate``: it creates the pythonfmu slave (the deepest ``Fmi2Slave`` subclass of the
 script named in ``resources/slavemodule.txt``), forwards each FMI call to it and turns the
-outcome into an FMI status. Nothing here raises into C: a Python exception becomes
-``fmi2Error`` and a message naming the call and the exception, queued in
-:attr:`Instance.messages` as ``(status, category, text)`` tuples that the C layer hands to
-the host's logger after each call.
+outcome into an FMI status. Nothing here raises into C but a KeyboardInterrupt (below): a
+Python exception becomes ``fmi2Error`` and a message naming the call and the exception,
+queued in :attr:`Instance.messages` as ``(status, category, text)`` tuples that the C layer
+hands to the host's logger after each call.
 
 An exception with a true ``fmi_logged`` attribute has been logged by the slave itself (the
 fwmav slaves' ``fail`` names the variable and the value); it is not logged twice. Messages
@@ -25,8 +25,10 @@ The interpreter stays clean. The slave script's folder (the FMU's resources) goe
 *end* of ``sys.path`` while the FMU is loaded, so the host's own packages win over copies the
 FMU ships (pythonfmu's builder bundles ``pythonfmu``); :func:`release`, called by the C layer
 when the binary's last instance is freed, removes that entry and the modules the load imported
-from the resources folder. A KeyboardInterrupt in a slave call is an fmi2Error for the call and
-is passed on to the host's main thread (``_thread.interrupt_main``).
+from the resources folder. A KeyboardInterrupt (a Python host's Ctrl-C, raised wherever its
+main thread is when it comes, in here too) is the one exception that goes through to C: the
+C layer answers fmi2Error for the call, logs "interrupted", and raises it again in the host
+once the call's log lines are out (``fw_pass_interrupt``), so the host stops as on any Ctrl-C.
 """
 import importlib.util
 import inspect
@@ -230,9 +232,8 @@ class Instance:
             queue.clear()
 
     def _report(self, where, exc, hint=""):
-        if isinstance(exc, KeyboardInterrupt):   # Ctrl-C in a Python host: the host gets it
-            import _thread
-            _thread.interrupt_main()
+        if isinstance(exc, KeyboardInterrupt):   # Ctrl-C in a Python host: through to C
+            raise exc
         self._drain()
         if getattr(exc, "fmi_logged", False):
             return
@@ -292,6 +293,8 @@ class Instance:
                 # every input and parameter is finite (refused at the set): a sum that is
                 # not means an output is not, or the sum overflowed; the slave says which
                 check = check and not math.isfinite(sum(values))
+            except KeyboardInterrupt:   # the host's Ctrl-C: through (module docstring)
+                raise
             except BaseException:       # noqa: BLE001 - get_real says what is wrong
                 values = None
             if values is not None:

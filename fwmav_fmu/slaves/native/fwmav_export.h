@@ -91,6 +91,7 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
     X(PyObject *, PyCapsule_New, (void *, const char *, void (*)(PyObject *)))               \
     X(void *, PyCapsule_GetPointer, (PyObject *, const char *))                              \
     X(void, PyErr_Fetch, (PyObject **, PyObject **, PyObject **))                            \
+    X(void, PyErr_SetInterrupt, (void))                                                      \
     X(void, PyErr_Clear, (void))
 
 #define FW_DECLARE(ret, name, args) ret(*name) args;
@@ -117,8 +118,18 @@ typedef struct {
 Gil fw_gil_take(void);
 void fw_gil_give(Gil);
 
-/* The text of the pending Python exception (cleared). GIL held. */
-void fw_fetch_error(char *out, size_t n);
+/* The text of the pending Python exception (cleared); 1 if it is a KeyboardInterrupt: the
+ * host's Ctrl-C, which the bridge lets through, is noted for fw_pass_interrupt. GIL held. */
+int fw_fetch_error(char *out, size_t n);
+
+/* Clear the pending Python exception, if any, noting a KeyboardInterrupt. GIL held. */
+void fw_clear_error(void);
+
+/* At the end of a call, once its log lines have reached the host: a KeyboardInterrupt the
+ * call met is raised again in the host (PyErr_SetInterrupt: a Python host's main thread
+ * gets it at its next bytecode; a host without a SIGINT handler ignores it). Not earlier:
+ * the host's logger callback would get it, and ctypes drops an exception raised there. */
+void fw_pass_interrupt(void);
 
 /* ---- the variable table -------------------------------------------------------------- */
 

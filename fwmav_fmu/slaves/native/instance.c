@@ -258,10 +258,10 @@ static void release_bridge(const char *resources)
     PyObject *r = where ? py.PyObject_CallMethodObjArgs(module, method.release, where, NULL) : NULL;
     if (r) py.Py_DecRef(r);
     if (where) py.Py_DecRef(where);
-    py.PyErr_Clear();
+    fw_clear_error();
     r = py.PyObject_CallMethodObjArgs(module, method.discard, NULL);
     if (r) py.Py_DecRef(r);
-    py.PyErr_Clear();
+    fw_clear_error();
     PyObject *namespace = py.PyModule_GetDict(module); /* borrowed */
     if (namespace) py.PyDict_Clear(namespace);
     py.PyErr_Clear();
@@ -294,9 +294,10 @@ static void drain(Instance *inst)
 static int internal_error(Instance *inst, const char *where)
 {
     char text[1500];
-    fw_fetch_error(text, sizeof text);
+    int interrupt = fw_fetch_error(text, sizeof text);
     drain(inst);
-    fw_log(inst, ERROR, "%s: internal error in the FMU's Python bridge: %s", where, text);
+    fw_log(inst, ERROR, interrupt ? "%s: interrupted: %s"
+                                  : "%s: internal error in the FMU's Python bridge: %s", where, text);
     return ERROR;
 }
 
@@ -420,10 +421,11 @@ static int call(Instance *inst, PyObject *name, PyObject *a, PyObject *b, PyObje
         (inst)->in_call++;                                                                   \
         Gil gil_ = fw_gil_take();                                                            \
         __VA_ARGS__;                                                                         \
-        py.PyErr_Clear();                                                                    \
+        fw_clear_error();                                                                    \
         fw_gil_give(gil_);                                                                   \
         (inst)->in_call--;                                                                   \
         emit_pending(inst);                                                                  \
+        fw_pass_interrupt();                                                                 \
     } while (0)
 #define WITH_GIL(inst, where, ...)                                                           \
     WITH_GIL_OR(inst, where, fw_log(inst, ERROR, "%s: the host's Python is shutting down", where); \

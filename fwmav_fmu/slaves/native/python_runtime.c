@@ -506,16 +506,55 @@ __attribute__((destructor)) static void unloaded(void)
 
 /* ---- errors ----------------------------------------------------------------------------- */
 
-void fw_fetch_error(char *out, size_t n)
+/* A KeyboardInterrupt met by this thread's call, for fw_pass_interrupt. */
+static __thread int interrupt_pending;
+
+static int is_interrupt(PyObject *type)
+{
+    PyObject *name = type ? py.PyObject_GetAttrString(type, "__name__") : NULL;
+    const char *text = name ? py.PyUnicode_AsUTF8(name) : NULL;
+    int interrupt = text && strcmp(text, "KeyboardInterrupt") == 0;
+    if (name) py.Py_DecRef(name);
+    return interrupt;
+}
+
+int fw_fetch_error(char *out, size_t n)
 {
     PyObject *type = NULL, *value = NULL, *tb = NULL;
     py.PyErr_Fetch(&type, &value, &tb);
-    PyObject *text = value ? py.PyObject_Str(value) : NULL;
+    int interrupt = is_interrupt(type);
+    py.PyErr_Clear();
+    PyObject *text = value && !interrupt ? py.PyObject_Str(value) : NULL;
     const char *s = text ? py.PyUnicode_AsUTF8(text) : NULL;
-    snprintf(out, n, "%s", s ? s : "unknown Python error");
+    if (interrupt) {
+        interrupt_pending = 1;
+        snprintf(out, n, "KeyboardInterrupt (the host's Ctrl-C), passed on to the host");
+    } else {
+        snprintf(out, n, "%s", s ? s : "unknown Python error");
+    }
     py.PyErr_Clear();
     if (text) py.Py_DecRef(text);
     if (type) py.Py_DecRef(type);
     if (value) py.Py_DecRef(value);
     if (tb) py.Py_DecRef(tb);
+    return interrupt;
+}
+
+void fw_clear_error(void)
+{
+    if (!py.PyErr_Occurred()) return;
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.PyErr_Fetch(&type, &value, &tb);
+    if (is_interrupt(type)) interrupt_pending = 1;
+    py.PyErr_Clear();
+    if (type) py.Py_DecRef(type);
+    if (value) py.Py_DecRef(value);
+    if (tb) py.Py_DecRef(tb);
+}
+
+void fw_pass_interrupt(void)
+{
+    if (!interrupt_pending) return;
+    interrupt_pending = 0;
+    py.PyErr_SetInterrupt(); /* as if SIGINT came again; needs no GIL */
 }

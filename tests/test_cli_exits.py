@@ -1,0 +1,119 @@
+"""How a command ends when it is stopped or cannot write: Ctrl-C in the middle of a run
+writes what was flown and exits 130, with the Python FMUs too (the host's interrupt lands in
+their Python, which the export layer passes back to the host once the call's log lines are
+out); a reader that has gone (``| head``) leaves the command's own exit code; a standard
+output that cannot be written is said and is exit 1."""
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fwmav_cosim import master
+from fwmav_cosim.errors import RunInterrupted
+from fwmav_cosim.scenario import load_scenario, with_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+FMU_DIR = ROOT / "fmus"
+
+pytestmark = pytest.mark.skipif(not (FMU_DIR / "FwmavPlant.fmu").is_file()
+                                or not (FMU_DIR / "portable" / "FwmavPlant.fmu").is_file(),
+                                reason="FMUs not built (python build.py)")
+
+# the run, with SIGINT sent to the process DELAY s after its flight has started
+INTERRUPTED_RUN = """
+import os, signal, sys, threading
+from fwmav_cosim import master
+from fwmav_cosim.cli import entry
+fly = master._Flight.fly
+def fly_then_ctrl_c(self, *args, **kwargs):
+    threading.Timer(float(os.environ["DELAY"]), os.kill, (os.getpid(), signal.SIGINT)).start()
+    return fly(self, *args, **kwargs)
+master._Flight.fly = fly_then_ctrl_c
+sys.argv = ["fwmav-cosim"] + sys.argv[1:]
+entry()
+"""
+
+
+def _cli(args, env=None, **kwargs):
+    return subprocess.run([sys.executable, "-c", INTERRUPTED_RUN, *args], cwd=ROOT, text=True,
+                          env={**os.environ, **(env or {})}, **kwargs)
+
+
+@pytest.mark.parametrize("kind,version", [("python", 2), ("python", 3), ("portable", 2)])
+def test_ctrl_c_in_a_run_writes_what_was_flown_and_exits_130(kind, version, tmp_path):
+    done = _cli(["run", "speed_profile", "--stepping", "fixed", "--step", "1e-4",
+                 "--fmu-kind", kind, "--fmi-version", str(version), "--out", str(tmp_path),
+                 "--no-plots"], env={"DELAY": "1.5"}, capture_output=True, timeout=600)
+    assert done.returncode == 130, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert "interrupted (Ctrl-C) at t = " in done.stderr
+    assert f"results written to {tmp_path / 'speed_profile'}" in done.stdout
+    summary = json.loads((tmp_path / "speed_profile" / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    with open(tmp_path / "speed_profile" / "results.csv") as fh:
+        rows = list(csv.reader(fh))[1:]
+    times = [float(r[0]) for r in rows]
+    # flown for a while, not to the end (18 s at 1e-4 s takes far longer than 1.5 s)
+    assert len(times) > 10 and 0.0 < times[-1] < 18.0
+    assert times == sorted(times)
+
+
+def test_ctrl_c_inside_a_python_fmu_stops_the_run_not_fails_it(monkeypatch):
+    """The interrupt raised inside the plant's own Python (where a Ctrl-C mostly lands):
+    the run ends as ``interrupted`` with its rows, not as the plant's failure (the layer
+    used to drop it there, or the host's logger callback swallowed it)."""
+    scenario = with_overrides(load_scenario("speed_profile", fmu_dir=FMU_DIR, fmu_kind="python"),
+                              stop_time=2.0)
+    master.run_scenario(with_overrides(scenario, stop_time=0.1))
+    # the plant's adapter class in the fwmav_fmu its FMU runs: the host's import if the
+    # build has its content, else the build's own, loaded by the run above (and kept)
+    calls = []
+    for name, module in list(sys.modules.items()):
+        top = name.split(".")[0]
+        if name.endswith(".slaves.adapters") and (top == "fwmav_fmu"
+                                                  or top.startswith("_fwmav_fmu_")):
+            def advance_then_ctrl_c(self, t, h, advance=module.PlantAdapter.advance):
+                calls.append(t)
+                if len(calls) == 40:
+                    raise KeyboardInterrupt
+                return advance(self, t, h)
+            monkeypatch.setattr(module.PlantAdapter, "advance", advance_then_ctrl_c)
+    with pytest.raises(RunInterrupted) as stop:
+        master.run_scenario(scenario)
+    result = stop.value.result
+    assert len(calls) == 40
+    assert result.status == "interrupted" and result.error is None
+    assert 30 < len(result.time) < 45 and result.time[-1] < 2.0
+    assert "interrupted (Ctrl-C) at t = " in result.message
+    # one interrupt, handed back once: nothing more is pending
+    total = 0
+    for i in range(100000):
+        total += i
+
+
+def test_a_reader_that_has_gone_leaves_the_exit_code(tmp_path):
+    """`run ... | head -0` of a run that fails: exit 1 (the run's), not 0."""
+    proc = subprocess.Popen([sys.executable, "-c", INTERRUPTED_RUN, "run", "speed_profile",
+                             "--stop-time", "0.3", "--out", str(tmp_path), "--no-plots",
+                             "--set", "reference.profile=garbage"], cwd=ROOT,
+                            env={**os.environ, "DELAY": "1000"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()                 # the reader is gone before the command writes
+    err = proc.stderr.read()
+    assert proc.wait(timeout=300) == 1, err[-3000:]
+    assert "Traceback" not in err and "failed" in err
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full")
+def test_a_standard_output_that_cannot_be_written_is_said_and_exit_1():
+    with open("/dev/full", "w") as full:
+        done = subprocess.run([sys.executable, "-c", INTERRUPTED_RUN, "list"], cwd=ROOT,
+                              env={**os.environ, "DELAY": "1000"}, stdout=full,
+                              stderr=subprocess.PIPE, text=True, timeout=300)
+    assert done.returncode == 1, done.stderr[-3000:]
+    assert "error: cannot write to the standard output: [Errno 28]" in done.stderr
+    assert "Traceback" not in done.stderr
