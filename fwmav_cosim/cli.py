@@ -22,6 +22,7 @@ from . import results as _results
 from .contract import ROLES, check_fmu, contract_problems, unit_fix
 from .errors import ContractError, OrchestratorError, RunInterrupted
 from .master import prepare, run_scenario
+from .outputs import output_file, output_folder
 from .campaign.plans import PLANS
 from .campaign.sensitivity import METHODS
 from .scenario import (ALGORITHMS, FMU_KINDS, STEPPINGS, SCENARIO_DIR, last_build_record,
@@ -575,6 +576,7 @@ def _cmd_run(args):
                           event_margin=args.event_margin, event_slack=args.event_slack,
                           record_step=args.record_step, fmi_version=args.fmi_version)
     prepared = prepare(scenario)
+    output_folder(args.out, "--out")
     if not args.quiet:
         for w in prepared[2]:
             print(f"warning: {w}", file=sys.stderr)
@@ -639,6 +641,8 @@ def _cmd_metrics(args):
     from .host_results import read_host_results
     scenario = load_scenario(args.scenario, fmu_dir=args.fmu_dir,
                              fmu_kind=getattr(args, "fmu_kind", "auto"))
+    if args.out is not None:
+        output_file(args.out, "--out", "metrics.json")
     result, notes = read_host_results(args.results, scenario)
     for note in notes:
         print(f"note: {note}")
@@ -696,6 +700,7 @@ def _campaign_scenario(args, table, hint):
             f"{scenario.label}: no [{table}] table, so every run would fly the same "
             f"flight; declare the uncertain parameters in [{table}.parameters] ({hint})")
     prepared = prepare(scenario)
+    output_folder(args.out, "--out")
     if not args.quiet:
         for w in prepared[2]:
             print(f"warning: {w}", file=sys.stderr)
@@ -785,6 +790,11 @@ def _cmd_montecarlo(args):
     return _campaign_exit(mc, args, target)
 
 
+def _figure(value, spec=".3g"):
+    """A sensitivity figure, ``-`` where the analysis gives none."""
+    return "-" if value is None else format(value, spec)
+
+
 def _print_indices(analysis):
     """Per metric, the parameters ranked by ST (Sobol') or mu* (Morris)."""
     key = "ST" if analysis["method"] == "sobol" else "mu_star"
@@ -800,9 +810,10 @@ def _print_indices(analysis):
             continue
         ranked = sorted(ix, key=lambda n: -(ix[n][key] or 0.0))
         if analysis["method"] == "sobol":
-            cells = [f"{n} S1 {ix[n]['S1']:.2f} ST {ix[n]['ST']:.2f}" for n in ranked[:3]]
+            cells = [f"{n} S1 {_figure(ix[n]['S1'], '.2f')} ST {_figure(ix[n]['ST'], '.2f')}"
+                     for n in ranked[:3]]
         else:
-            cells = [f"{n} mu* {ix[n]['mu_star']:.3g} sigma {ix[n]['sigma']:.3g}"
+            cells = [f"{n} mu* {_figure(ix[n]['mu_star'])} sigma {_figure(ix[n]['sigma'])}"
                      for n in ranked[:3]]
         unit = f" [{entry['unit']}]" if entry["unit"] else ""
         print(f"  {metric}{unit}: " + "; ".join(cells))
@@ -858,6 +869,7 @@ def _cmd_package(args):
     import tempfile
 
     from fwmav_fmu.slaves.packaging import PackagingError, package_script
+    output_folder(args.dest, "--dest")
     with tempfile.TemporaryDirectory(prefix="fwmav-package-") as scratch:
         try:
             built = package_script(args.script, scratch, role=args.role,
@@ -891,6 +903,7 @@ def _cmd_export(args):
     if args.fmi_version is not None:
         scenario = _overrides(scenario, fmi_version=args.fmi_version)
     prepare(scenario)
+    output_file(args.out, "OUT", f"{scenario.name}.ssp")
     path = export_ssp(scenario, args.out)
     print(f"SSP written to {path} (fixed step {scenario.step:g} s)")
     return EXIT_OK
@@ -902,6 +915,7 @@ def _cmd_cross_check(args):
         if args.model_dir is not None:
             raise OrchestratorError("--model-dir goes with --compare RESULT.csv")
         versions = tuple(sorted(set(args.fmi_version))) if args.fmi_version else (2, 3)
+        output_folder(args.dest, "--dest")
         folders = cross_check.write_cross_check(
             args.dest, args.fmu_dir, fmi_versions=versions, models=args.model,
             progress=lambda folder: print(f"wrote {folder}"))
@@ -948,6 +962,7 @@ def _cmd_evaluate(args):
                                 "tcp:// scheduler or the local cluster")
     if args.alone and args.against:
         raise OrchestratorError("evaluate: --alone and --against exclude each other")
+    output_folder(args.out, "--out")
     try:
         evaluation, target, code = evaluate(
             args.controller, against=[] if args.alone else args.against, out_dir=args.out,
@@ -1009,6 +1024,10 @@ def main(argv=None):
         return args.func(args)
     except OrchestratorError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:      # a file or folder the command could not use (most are checked
+        where = f"{exc.filename}: " if exc.filename else ""     # before the work: outputs.py)
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from .contract import closest
 from .errors import OrchestratorError
+from .outputs import output_file
 
 __all__ = ["read_header", "plot_results"]
 
@@ -28,10 +29,13 @@ _COLUMN = re.compile(r"^(?P<name>[^\[]+?)(?: \[(?P<unit>[^\]]*)\])?$")
 def read_header(path):
     """The columns of a results file: list of (name, unit or "")."""
     try:
-        with open(path) as fh:
+        with open(path, encoding="utf-8") as fh:
             first = fh.readline().strip()
     except OSError as exc:
         raise OrchestratorError(f"{path}: cannot read it ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise OrchestratorError(f"{path}: not UTF-8 text (byte {exc.start}): a results.csv "
+                                "of 'run' is expected") from None
     columns = []
     for text in first.split(","):
         m = _COLUMN.match(text.strip())
@@ -84,10 +88,12 @@ def plot_results(path, variables, out=None):
             hint = f" (did you mean {', '.join(repr(m) for m in matches)}?)" if matches else ""
             raise OrchestratorError(f"{path}: no column {var!r}{hint}; columns: "
                                     f"{', '.join(names[1:])}")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    data = _read_rows(path, len(names))
+    out = Path(out) if out is not None else path.with_name(f"{path.stem}_plot.png")
     events = event_rows(path)
     from matplotlib.figure import Figure
     fig = Figure(figsize=(6.4, 1.2 + 1.8 * len(variables) + (0.3 if events else 0)))
+    _require_output(out, fig)
     axes = fig.subplots(len(variables), 1, sharex=True, squeeze=False)[:, 0]
     for ax, var in zip(axes, variables):
         i = names.index(var)
@@ -102,6 +108,42 @@ def plot_results(path, variables, out=None):
         fig.tight_layout(rect=(0, 0.04, 1, 1))
     else:
         fig.tight_layout()
-    out = Path(out) if out is not None else path.with_name(f"{path.stem}_plot.png")
-    fig.savefig(out, dpi=110)
+    try:
+        fig.savefig(out, dpi=110)
+    except OSError as exc:
+        raise OrchestratorError(f"--out {out}: cannot write it ({exc.strerror})") from None
     return out
+
+
+def _read_rows(path, width):
+    """The rows of a results file as floats, (n, width); a file with no rows, a row of
+    another width or a cell that is not a number is refused, naming it."""
+    with open(path, encoding="utf-8") as fh:
+        lines = fh.read().splitlines()[1:]
+    rows = [ln.split(",") for ln in lines if ln.strip()]
+    if not rows:
+        raise OrchestratorError(f"{path}: a header and no rows: nothing to plot (a run that "
+                                "failed at its start writes no row)")
+    data = np.empty((len(rows), width))
+    for i, row in enumerate(rows):
+        if len(row) != width:
+            raise OrchestratorError(f"{path}: row {i + 2} has {len(row)} fields where the "
+                                    f"header has {width}")
+        for j, cell in enumerate(row):
+            try:
+                data[i, j] = float(cell)
+            except ValueError:
+                raise OrchestratorError(f"{path}: row {i + 2}, column {j + 1}: {cell!r} is "
+                                        "not a number") from None
+    return data
+
+
+def _require_output(out, fig):
+    """``out`` can take the figure: a file (its folder made) in a format matplotlib writes."""
+    formats = fig.canvas.get_supported_filetypes()
+    suffix = out.suffix.lower().lstrip(".")
+    if not out.is_dir() and suffix not in formats:
+        raise OrchestratorError(f"--out {out}: format {suffix or '(none)'!r} is not one "
+                                "matplotlib writes; give a file name ending in one of "
+                                f"{', '.join('.' + f for f in sorted(formats))}, e.g. plot.png")
+    output_file(out, "--out", "plot.png")

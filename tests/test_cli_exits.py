@@ -117,3 +117,64 @@ def test_a_standard_output_that_cannot_be_written_is_said_and_exit_1():
     assert done.returncode == 1, done.stderr[-3000:]
     assert "error: cannot write to the standard output: [Errno 28]" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+# ---- outputs that cannot take the results: refused before the work, exit 2 --------------
+
+def _refused(capsys, argv, expected):
+    from fwmav_cosim.cli import main
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err, err
+
+
+@pytest.fixture
+def a_file(tmp_path):
+    path = tmp_path / "afile"
+    path.write_text("hi\n")
+    return path
+
+
+def test_a_run_or_campaign_whose_out_is_a_file_is_refused_before_it_flies(capsys, a_file):
+    # before: NotADirectoryError after the flight, its results lost
+    _refused(capsys, ["run", "speed_profile", "--stop-time", "0.3", "--no-plots", "--out",
+                      str(a_file)], f"--out {a_file}: it is a file, not a folder")
+    _refused(capsys, ["run", "speed_profile", "--stop-time", "0.3", "--no-plots", "--out",
+                      str(a_file / "sub")], f"--out {a_file / 'sub'}: {a_file} is a file")
+    _refused(capsys, ["montecarlo", "montecarlo_hover", "--runs", "2", "--workers", "1",
+                      "--no-plots", "--out", str(a_file)], "it is a file, not a folder")
+    _refused(capsys, ["cross-check", "--dest", str(a_file), "--fmu-dir", str(FMU_DIR),
+                      "--model", "FwmavPlant", "--fmi-version", "2"],
+             f"--dest {a_file}: it is a file, not a folder")
+
+
+def test_an_output_file_in_a_folder_or_in_a_file_is_refused(capsys, a_file, tmp_path):
+    _refused(capsys, ["export-ssp", "speed_profile", str(tmp_path)],
+             "a folder; give a file name, e.g. speed_profile.ssp")
+    _refused(capsys, ["export-ssp", "speed_profile", str(a_file / "x.ssp")],
+             f"its folder {a_file}: it is a file, not a folder")
+    results = tmp_path / "ok.csv"
+    results.write_text("time [s],plant.vx [m/s]\n0,1\n1,2\n")
+    _refused(capsys, ["plot", str(results), "plant.vx", "--out", str(a_file / "x.png")],
+             "it is a file, not a folder")
+    _refused(capsys, ["plot", str(results), "plant.vx", "--out", str(tmp_path / "p.txt")],
+             "format 'txt' is not one matplotlib writes")
+    _refused(capsys, ["metrics", str(results), "--scenario", "speed_profile", "--out",
+                      str(a_file / "m.json")], "it is a file, not a folder")
+    from fwmav_cosim.cli import main
+    assert main(["plot", str(results), "plant.vx", "--out", str(tmp_path / "new" / "p.png")]) == 0
+    assert (tmp_path / "new" / "p.png").is_file()          # its folder made, as metrics does
+
+
+@pytest.mark.parametrize("content,expected", [
+    (b"time [s],plant.vx [m/s]\n", "a header and no rows: nothing to plot"),
+    (b"time [s],plant.vx [m/s]\n0,abc\n1,2\n", "row 2, column 2: 'abc' is not a number"),
+    (b"\xff\xfe\n", "not UTF-8 text (byte 0)"),
+    (b"time [s],plant.vx [m/s]\n0,1,2\n", "row 2 has 3 fields where the header has 2"),
+])
+def test_plot_refuses_a_results_file_it_cannot_read_naming_why(capsys, tmp_path, content,
+                                                               expected):
+    """A run that fails at its start writes a header and no rows: plot said IndexError."""
+    path = tmp_path / "results.csv"
+    path.write_bytes(content)
+    _refused(capsys, ["plot", str(path), "plant.vx"], expected)

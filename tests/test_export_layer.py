@@ -6,6 +6,7 @@ tests/test_native_layer.py. The tests that take ``kind`` run on the Python FMUs 
 on the portable ones (fmus/portable/: the same API file over the C back end); the others are
 about the Python bridge.
 """
+import math
 import subprocess
 import sys
 import textwrap
@@ -380,6 +381,26 @@ def test_a_non_finite_output_after_a_step_is_an_error_naming_it(version, tmp_pat
             inst.do_step(0.05, 0.01)
         said = [t for t in errors(inst) if "output vx_ref = inf is not finite" in t]
         assert len(said) == 1, errors(inst)                 # once: the layer's, not twice
+    finally:
+        inst.close()
+
+
+@pytest.mark.parametrize("version", (2, 3))
+@pytest.mark.parametrize("kind", ("python", "portable"))
+def test_after_a_refused_step_the_outputs_read_as_the_model_has_them(kind, version):
+    """A step refused for a non-finite output: fmiXGetReal then answers the value the log
+    line names, in both kinds (the error state allows it, for debugging). The Python FMU
+    answered the value before the step, the portable one the step's."""
+    folder = FMU_DIR if kind == "python" else FMU_DIR / "portable"
+    fmu = (folder if version == 2 else folder / "fmi3") / "SpeedReference.fmu"
+    inst = open_fmu(fmu, start={"profile": "0:1e308, 1:-1e308"})
+    try:
+        inst.call("exitInitializationMode")
+        assert inst.get("vx_ref") == 1e308
+        with pytest.raises(Exception, match="status 3"):
+            inst.do_step(0.0, 0.25)          # 1e308 - 0.25 * 2e308 overflows to -inf
+        assert any("output vx_ref = -inf is not finite" in t for t in errors(inst)), errors(inst)
+        assert inst.get("vx_ref") == -math.inf
     finally:
         inst.close()
 

@@ -210,6 +210,11 @@ DELETED = """if True:
         print("INSTANTIATED", flush=True)
     except Exception as exc:
         print("REFUSED", exc, flush=True)
+    if mode == "reset":                      # the reset the refusals then ask for
+        try:
+            first.reset()
+        except Exception as exc:
+            print("REFUSED AGAIN", exc, flush=True)
 """
 
 
@@ -218,10 +223,10 @@ DELETED = """if True:
 def test_a_deleted_extraction_folder_is_named_as_such(version, alive, tmp_path):
     """The folder an FMU was extracted to is deleted, then an instance is made (with none
     alive: the layer's first read of its table; with one alive: the slave's) or the alive
-    one is reset (the slave's restart): no instance, or a refused reset, and the message
-    names the folder and says it is gone (before: "not packaged by fwmav-cosim's export
-    layer: repackage it", or with an instance alive an instance made with no start
-    values)."""
+    one is reset (the slave's restart), twice: no instance, or a refused reset, and the
+    message names the folder and says it is gone (before: "not packaged by fwmav-cosim's
+    export layer: repackage it", or with an instance alive an instance made with no start
+    values; the second reset said nothing)."""
     fmu = _fmu("python", version)
     run = subprocess.run([sys.executable, "-c", DELETED, str(fmu), str(version), alive],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
@@ -229,3 +234,6 @@ def test_a_deleted_extraction_folder_is_named_as_such(version, alive, tmp_path):
     assert "REFUSED" in run.stdout and "INSTANTIATED" not in run.stdout, run.stdout[-3000:]
     assert "resources folder" in run.stdout and "does not exist" in run.stdout, run.stdout[-3000:]
     assert "extract the FMU again" in run.stdout and "repackage" not in run.stdout, run.stdout[-3000:]
+    if alive == "reset":    # a second reset is refused saying why too (it said nothing)
+        assert "REFUSED AGAIN" in run.stdout, run.stdout[-3000:]
+        assert run.stdout.count("does not exist") == 2, run.stdout[-3000:]

@@ -150,6 +150,10 @@ def test_a_bad_samples_option_is_named_as_the_option(tmp_path, closed_form_fmu):
     with pytest.raises(ScenarioError, match="--samples = 100: Sobol' base samples must be a "
                                             "power of 2"):
         parse_sensitivity(scenario, prepare(scenario)[0], samples=100)
+    # one Morris trajectory has no sigma (the campaign ran, then the report broke on it)
+    with pytest.raises(ScenarioError, match="--samples = 1: Morris needs at least 2 "
+                                            "trajectories"):
+        parse_sensitivity(scenario, prepare(scenario)[0], method="morris", samples=1)
 
 
 def test_morris_refuses_unbounded_and_a_single_parameter(tmp_path, closed_form_fmu):

@@ -123,6 +123,9 @@ def _check_design(check, method, n, levels, confidence, parameters,
         check.fail(f"{samples_name} = {n!r}: Sobol' base samples must be a power of 2 "
                    f"(the Sobol' sequence's balance), e.g. {below} or {2 * below}")
     if method == "morris":
+        if n < 2:
+            check.fail(f"{samples_name} = {n!r}: Morris needs at least 2 trajectories (sigma, "
+                       "the spread of the elementary effects, takes two), e.g. 20")
         if levels % 2:
             check.fail(f"sensitivity.levels = {levels!r}: Morris levels must be even "
                        "(e.g. 4), so that every step is of the same size")

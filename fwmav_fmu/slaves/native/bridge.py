@@ -194,13 +194,18 @@ class Instance:
             self.slave = self._make_slave()
             self.failed = False
         except BaseException as exc:    # noqa: BLE001 - reported to the host, never raised
-            if getattr(exc, "fmi_logged", False):
-                # the slave's own message (SlaveCore.fail) went to the log queue of a slave
-                # that was never made: say it here
-                self._queue(ERROR, "logStatusError", f"{instance_name}: {exc}")
-            else:
-                self._report("fmi2Instantiate", exc, hint=_environment_hint(exc, fmi_version))
+            self._report_unmade("fmi2Instantiate", exc, _environment_hint(exc, fmi_version))
         self._drain()
+
+    def _report_unmade(self, where, exc, hint=""):
+        """Making the slave failed: as :meth:`_report`, but a slave's own message
+        (``SlaveCore.fail``, ``fmi_logged``) went to the log queue of a slave that never
+        was, so it is said here."""
+        if getattr(exc, "fmi_logged", False):
+            self._drain()
+            self._queue(ERROR, "logStatusError", f"{self.name}: {exc}")
+        else:
+            self._report(where, exc, hint=hint)
 
     def _make_slave(self):
         slave = self._class(**self._kwargs)
@@ -417,7 +422,7 @@ class Instance:
             self.slave = self._make_slave()
         except BaseException as exc:    # noqa: BLE001
             self.slave = old            # for its log queue only
-            self._report("fmi2Reset", exc)
+            self._report_unmade("fmi2Reset", exc)
             self.slave = None
             return ERROR
         self._requests.clear()

@@ -695,6 +695,9 @@ static int step(Instance *inst, double t, double h, double *tail)
                                           N("fmi2DoStep"), tail, tail ? 2 : 0)
                          : internal_error(inst, N("fmi2DoStep"));
             release2(start, size);
+            /* refused (an output not finite, the physics failed): the values as the slave
+             * has them, for the host's debugging in the error state, as a portable FMU's */
+            if (status >= ERROR) refresh(inst, N("fmi2DoStep"));
         }
         release2(vrs, values);
     });
