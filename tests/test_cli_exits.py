@@ -2,7 +2,9 @@
 writes what was flown and exits 130, with the Python FMUs too (the host's interrupt lands in
 their Python, which the export layer passes back to the host once the call's log lines are
 out); a reader that has gone (``| head``) leaves the command's own exit code; a standard
-output that cannot be written is said and is exit 1."""
+output that cannot be written is said and is exit 1; an output folder or file that cannot
+take the results is refused before the work (exit 2, naming the option), and ``plot``
+refuses a results file it cannot read, naming why."""
 import csv
 import json
 import os
