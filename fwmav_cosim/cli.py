@@ -83,6 +83,15 @@ def _positive_number(text):
     return value
 
 
+def _byte_count(text):
+    """A number of bytes: finite, at least 1 (2e9 is read as 2000000000)."""
+    value = _number(text)
+    if not 1 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number of bytes >= 1, "
+                                         "e.g. 2e9")
+    return int(value)
+
+
 def _nonnegative_int(text):
     try:
         value = int(text)
@@ -141,7 +150,7 @@ def _add_fmu_options(parser, overrides=True):
                              "needed; DIR/portable/ beside each FMU found, as 'build' writes "
                              "them), 'python' (the Python FMUs), or 'auto' (default: portable "
                              "where built, else the FMU as found; docs/portable.md)")
-    parser.add_argument("--max-unpacked-bytes", type=_positive_number, default=None,
+    parser.add_argument("--max-unpacked-bytes", type=_byte_count, default=None,
                         metavar="N",
                         help="refuse an FMU whose zip entries would unpack to more than N "
                              "bytes, before extracting it (default 1 GiB = 1073741824; the "
@@ -1019,7 +1028,7 @@ def main(argv=None):
     if getattr(args, "max_unpacked_bytes", None) is not None:
         import os
         from .fmu import MAX_UNPACKED_ENV
-        os.environ[MAX_UNPACKED_ENV] = str(int(args.max_unpacked_bytes))
+        os.environ[MAX_UNPACKED_ENV] = str(args.max_unpacked_bytes)
     try:
         return args.func(args)
     except OrchestratorError as exc:

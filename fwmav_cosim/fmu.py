@@ -88,7 +88,7 @@ def max_unpacked_bytes():
         return MAX_UNPACKED_BYTES
     try:
         value = int(float(text))
-    except ValueError:
+    except (ValueError, OverflowError):     # not a number, inf
         value = 0
     if value <= 0:
         raise ScenarioError(f"${MAX_UNPACKED_ENV} = {text!r}: must be a positive number of "

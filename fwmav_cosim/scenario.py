@@ -19,7 +19,7 @@ modules (the master, Monte Carlo) check the same rule with the same message::
 
     require_stop_after_start(check, start_time, stop_time)
     require_step_in_window(check, step, start_time, stop_time)
-    require_margin_below_step(check, event_margin, step)
+    require_margin_below_step(check, event_margin, step, stepping="events")
     require_record_step_events(check, record_step, stepping, start_time, stop_time)
     require_event_plant(check, stepping, roles, plant_variables=None)
     require_controller_in_loop(check, roles, default_connections)
@@ -108,7 +108,7 @@ _OUTPUT_KEYS = {"variables"}
 _CONNECTION_KEYS = {"from", "to"}
 _BOUND_KEYS = {"max_speed", "max_chi_error_deg"}
 _DISTURBANCE_KEYS = {"wind_role", "start_time", "end_time", "vx_tolerance"}
-_ROLE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_ROLE_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")   # fullmatch ("$" let a final newline by)
 
 
 @dataclass(frozen=True)
@@ -452,12 +452,15 @@ def require_step_in_window(check, step, start_time, stop_time):
                    f"{stop_time - start_time!r}")
 
 
-def require_margin_below_step(check, event_margin, step):
-    """0 < event_margin < step (the margin passes the psi crossing; the step caps it)."""
+def require_margin_below_step(check, event_margin, step, stepping="events"):
+    """0 < event_margin, and with event stepping (where the margin passes the psi crossing
+    and the step caps it) event_margin < step; fixed stepping does not use the margin."""
     check = Checker.of(check)
-    if not 0 < event_margin < step:
+    if stepping == "events" and not 0 < event_margin < step:
         check.fail(f"{check.name('event_margin')} = {event_margin!r}: must be > 0 and < "
                    f"{check.name('step')}")
+    if not 0 < event_margin:
+        check.fail(f"{check.name('event_margin')} = {event_margin!r}: must be > 0")
 
 
 def require_event_plant(check, stepping, roles, plant_variables=None):
@@ -558,8 +561,8 @@ def _read_settings(check, doc):
     event_margin = check.number(doc, "event_margin", default=1e-9)
     require_stop_after_start(check, start_time, stop_time)
     require_step_in_window(check, step, start_time, stop_time)
-    require_margin_below_step(check, event_margin, step)
     stepping = check.choice(doc, "stepping", STEPPINGS, "fixed")
+    require_margin_below_step(check, event_margin, step, stepping)
     record_step = check.number(doc, "record_step", default=None, unit="seconds", positive=True)
     require_record_step_events(check, record_step, stepping, start_time, stop_time)
     algorithm = check.choice(doc, "algorithm", ALGORITHMS, "gauss-seidel")
@@ -578,8 +581,15 @@ def _read_settings(check, doc):
 
 def _read_name(check, doc, default):
     name = check.string(doc, "name", default=default)
-    if not _ROLE_RE.match(name.replace("-", "_")):
-        check.fail(f"name = {name!r}: must be letters, digits, '_' or '-' (used as a directory)")
+    if not _ROLE_RE.fullmatch(name.replace("-", "_")):
+        if "name" in doc:
+            check.fail(f"name = {name!r}: must be letters, digits, '_' or '-' (used as a "
+                       "directory)")
+        fixed = re.sub(r"[^A-Za-z0-9_-]", "_", name)
+        fixed = fixed if _ROLE_RE.fullmatch(fixed.replace("-", "_")) else f"s_{fixed}"
+        check.fail(f"the scenario has no name = ..., and its file name {name!r} is no name: "
+                   f"a name is letters, digits, '_' or '-' (used as a directory); add e.g. "
+                   f'name = "{fixed}"')
     return name
 
 
@@ -687,7 +697,7 @@ def _read_perturb(check, spec, where, start):
 def _read_fmu(check, role, spec, base, fmu_dir, given=None, used=None):
     """One ``[fmus.<role>]`` table; ``given`` is the ``--fmu`` path for this role."""
     where = f"fmus.{role}"
-    if not _ROLE_RE.match(role):
+    if not _ROLE_RE.fullmatch(role):
         check.fail(f"[{where}]: role names must be identifiers")
     if not isinstance(spec, dict):
         check.fail(f"{where} = {spec!r}: must be a table with 'path'")
@@ -791,18 +801,18 @@ def _read_connection(check, i, conn, fmus):
 
 def _read_connections(check, doc, fmus, default_connections):
     """The contract's closed loop (if enabled, between the roles present), then the extra
-    ``[[connections]]``; an extra connection to an input replaces a default one."""
-    connections = [Connection(*c) for c in CLOSED_LOOP_CONNECTIONS
-                   if default_connections and c[0] in fmus and c[2] in fmus]
+    ``[[connections]]``; an extra connection to an input replaces a default one (two extra
+    ones to the same input are refused)."""
+    defaults = [Connection(*c) for c in CLOSED_LOOP_CONNECTIONS
+                if default_connections and c[0] in fmus and c[2] in fmus]
     extra = doc.get("connections", [])
     if not isinstance(extra, list):
         check.fail("connections must be an array of tables: [[connections]] from = "
                    "'role.var', to = 'role.var'")
-    for i, conn in enumerate(extra):
-        new = _read_connection(check, i, conn, fmus)
-        connections = [c for c in connections
-                       if (c.dst_role, c.dst_var) != (new.dst_role, new.dst_var)]
-        connections.append(new)
+    extra = [_read_connection(check, i, conn, fmus) for i, conn in enumerate(extra)]
+    require_inputs_connected_once(check, extra)
+    replaced = {(c.dst_role, c.dst_var) for c in extra}
+    connections = [c for c in defaults if (c.dst_role, c.dst_var) not in replaced] + extra
     require_inputs_connected_once(check, connections)
     return connections
 

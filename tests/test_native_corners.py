@@ -316,3 +316,15 @@ def test_the_unpacked_limit_is_an_option(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv(fmu.MAX_UNPACKED_ENV, "lots")
     with pytest.raises(Exception, match="FWMAV_MAX_UNPACKED_BYTES = 'lots': must be a positive"):
         fmu.check_archive(bomb)
+    monkeypatch.setenv(fmu.MAX_UNPACKED_ENV, "inf")      # was an OverflowError
+    with pytest.raises(Exception, match="FWMAV_MAX_UNPACKED_BYTES = 'inf': must be a positive"):
+        fmu.check_archive(bomb)
+    monkeypatch.delenv(fmu.MAX_UNPACKED_ENV)
+    # the option itself: not finite, or under a byte, is named as the option (was an
+    # OverflowError traceback, and 0.5 blamed the variable, set to '0')
+    for bad in ("inf", "0.5", "nan"):
+        with pytest.raises(SystemExit) as stop:
+            _main(args + ["--max-unpacked-bytes", bad], capsys)
+        assert stop.value.code == 2
+        assert f"--max-unpacked-bytes: {bad!r}: must be a finite number of bytes >= 1" \
+            in capsys.readouterr().err

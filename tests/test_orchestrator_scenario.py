@@ -37,7 +37,9 @@ def test_valid_toy_scenario(toy_fmus, tmp_path):
                              "'jacobi'"),
     ("stepping = 'adaptive'", "stepping = 'adaptive': must be one of 'fixed', 'events'"),
     ("stpe = 3", "toy.toml: unknown key 'stpe' (did you mean 'step'"),
-    ("event_margin = 0.5", "event_margin = 0.5: must be > 0 and < step"),
+    ("stepping = 'events'\nevent_margin = 0.5", "event_margin = 0.5: must be > 0 and < step"),
+    ("event_margin = 0.0", "event_margin = 0.0: must be > 0"),
+    ("event_margin = 0.5", None),      # fixed stepping does not use the margin
 ])
 def test_top_level_errors(toy_fmus, tmp_path, header, expected):
     path = builder.write_scenario(tmp_path, toy_fmus, stop_time=1.0, header=header)
@@ -129,6 +131,32 @@ def test_extra_connection_replaces_default_to_same_input(toy_fmus, tmp_path):
     sc = load_scenario(builder.write_scenario(tmp_path, toy_fmus, body=body))
     into = [str(c) for c in sc.connections if c.dst_var == "vx_mean"]
     assert into == ["plant.vx -> controller.vx_mean"]
+
+
+def test_two_extra_connections_to_one_input_are_refused(toy_fmus, tmp_path):
+    """The second replaced the first silently (only a default one may be replaced)."""
+    body = ("[[connections]]\nfrom = 'plant.vx'\nto = 'controller.vx_mean'\n"
+            "[[connections]]\nfrom = 'plant.vz'\nto = 'controller.vx_mean'")
+    msg = _error(builder.write_scenario(tmp_path, toy_fmus, body=body))
+    assert "input controller.vx_mean is connected twice (plant.vx -> controller.vx_mean " \
+           "and plant.vz -> controller.vx_mean)" in msg
+
+
+def test_a_name_with_a_final_newline_is_refused(toy_fmus, tmp_path):
+    """It made the folder 'abc\n' ('$' matched before the newline)."""
+    path = builder.write_scenario(tmp_path, toy_fmus)
+    path.write_text(path.read_text().replace('name = "toy"', 'name = "abc\\n"', 1))
+    assert "name = 'abc\\n': must be letters, digits" in _error(path)
+
+
+def test_a_file_name_that_is_no_name_says_where_the_name_came_from(toy_fmus, tmp_path):
+    path = builder.write_scenario(tmp_path, toy_fmus)
+    odd = path.with_name("my scenario.toml")
+    odd.write_text("\n".join(line for line in path.read_text().splitlines()
+                             if not line.startswith("name")) + "\n")
+    msg = _error(odd)
+    assert "no name = ..., and its file name 'my scenario' is no name" in msg
+    assert 'add e.g. name = "my_scenario"' in msg
 
 
 def test_bad_toml(tmp_path):

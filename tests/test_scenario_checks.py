@@ -68,7 +68,9 @@ BAD_OVERRIDES = [
 
 
 @pytest.mark.parametrize("option, value, expected", BAD_OVERRIDES)
-def test_run_refuses_a_bad_override(demo, tmp_path, capsys, option, value, expected):
+def test_run_refuses_a_bad_override(tmp_path, capsys, option, value, expected):
+    # event stepping: the margin's bound by the step is a rule of event stepping only
+    demo = _scenario_file(tmp_path, extra="stepping = 'events'\n")
     code = main(["run", str(demo), "--out", str(tmp_path / "out"), f"{option}={value}"])
     err = capsys.readouterr().err
     assert code == 2
@@ -148,6 +150,15 @@ def test_every_precondition_is_exported_and_documented():
     for rule in PRECONDITIONS:
         assert rule.__name__ in module.__all__ and rule.__name__ in module.__doc__
         assert rule.__doc__
+
+
+def test_fixed_stepping_does_not_bound_the_event_margin_by_the_step():
+    """A fixed step below the (unused) margin was refused (found by a review)."""
+    assert require_margin_below_step("here.toml", 1e-9, 1e-10, "fixed") is None
+    with pytest.raises(ScenarioError, match="event_margin = 1e-09: must be > 0 and < step"):
+        require_margin_below_step("here.toml", 1e-9, 1e-10, "events")
+    with pytest.raises(ScenarioError, match="event_margin = 0.0: must be > 0"):
+        require_margin_below_step("here.toml", 0.0, 1e-3, "fixed")
 
 
 @pytest.mark.parametrize("call, message", [

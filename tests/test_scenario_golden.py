@@ -30,6 +30,10 @@ CHANGED = {
     ("overrides", '{"stepping": "adaptive"}'): {
         "error": "base.toml (with overrides): stepping = 'adaptive': must be one of "
                  "'fixed', 'events'"},
+    # a review: two [[connections]] to one input, the last one won silently
+    ("cases", "connection twice"): {
+        "error": "base.toml: input plant.wind_x is connected twice (wind.wind_x -> "
+                 "plant.wind_x and wind.wind_z -> plant.wind_x)"},
 }
 
 
