@@ -964,11 +964,6 @@ def _cmd_info(args):
 
 def _cmd_evaluate(args):
     from .evaluate import _problems, evaluate
-    tls = {k: getattr(args, k) for k in ("tls_ca_file", "tls_cert", "tls_key")
-           if getattr(args, k, None)}
-    if tls:
-        raise OrchestratorError("evaluate: --tls-* options are not supported yet; use a "
-                                "tcp:// scheduler or the local cluster")
     if args.alone and args.against:
         raise OrchestratorError("evaluate: --alone and --against exclude each other")
     output_folder(args.out, "--out")
@@ -977,7 +972,9 @@ def _cmd_evaluate(args):
             args.controller, against=[] if args.alone else args.against, out_dir=args.out,
             quick=args.quick, workers=args.workers, scheduler=args.scheduler,
             fmu_dir=args.fmu_dir, fmu_kind=args.fmu_kind, resolution=args.resolution,
-            progress=False if args.quiet else None)
+            progress=False if args.quiet else None, connect_timeout=args.scheduler_timeout,
+            tls=dict(tls_ca_file=args.tls_ca_file, tls_cert=args.tls_cert,
+                     tls_key=args.tls_key))
     except KeyboardInterrupt:
         print("evaluate: interrupted; nothing written (run it again)", file=sys.stderr)
         return EXIT_INTERRUPTED

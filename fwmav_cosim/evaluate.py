@@ -228,7 +228,8 @@ def _label(path, taken):
 
 
 def evaluate(controller, against=None, out_dir="results", quick=False, workers=2,
-             scheduler=None, fmu_dir=None, fmu_kind="auto", resolution=None, progress=None):
+             scheduler=None, fmu_dir=None, fmu_kind="auto", resolution=None, progress=None,
+             tls=None, connect_timeout=None):
     """Evaluate a controller FMU beside others.
 
     Parameters
@@ -243,8 +244,9 @@ def evaluate(controller, against=None, out_dir="results", quick=False, workers=2
     quick : bool
         A shorter suite (:data:`QUICK_SUITE`, :data:`QUICK_MONTE_CARLO_RUNS` runs, margins at
         hover only, resolution :data:`QUICK_RESOLUTION`).
-    workers, scheduler :
-        The dask cluster (as ``montecarlo``).
+    workers, scheduler, tls, connect_timeout :
+        The dask cluster (as ``montecarlo``: ``tls`` the ``tls_ca_file``, ``tls_cert``,
+        ``tls_key`` of a ``tls://`` scheduler, ``connect_timeout`` in s).
     resolution : float, optional
         Relative resolution of the margins; None: :data:`~.margins.DEFAULT_RESOLUTION`
         (quick: :data:`QUICK_RESOLUTION`).
@@ -282,7 +284,8 @@ def evaluate(controller, against=None, out_dir="results", quick=False, workers=2
     speeds = QUICK_MARGIN_SPEEDS if quick else MARGIN_SPEEDS
     runs = QUICK_MONTE_CARLO_RUNS if quick else MONTE_CARLO_RUNS
     from .campaign.cluster import open_client
-    client, cluster = open_client(workers=workers, scheduler=scheduler)
+    client, cluster = open_client(workers=workers, scheduler=scheduler, **(tls or {}),
+                                  connect_timeout=connect_timeout)
     try:
         _run_suite(evaluation, controllers, suite, speeds, runs, resolution, fmu_dir, fmu_kind,
                    fmi_version, target, client, progress)

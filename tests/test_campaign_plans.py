@@ -79,6 +79,19 @@ def test_bad_plan_names_the_field(tmp_path, closed_form_fmu):
         parse_montecarlo(scenario, prepare(scenario)[0])
 
 
+@pytest.mark.parametrize("table", ["[montecarlo]\nruns = 4\n[montecarlo.parameters]\n",
+                                   "[montecarlo]\nruns = 4\n"])
+def test_a_montecarlo_table_without_parameters_is_refused(tmp_path, closed_form_fmu, table):
+    """Every run would fly the same flight: refused as a scenario without the table is (an
+    empty [montecarlo.parameters] flew identical runs to exit 0)."""
+    path = tmp_path / "mc.toml"
+    path.write_text(closed_form_toml(closed_form_fmu, table))
+    scenario = load_scenario(path)
+    with pytest.raises(ScenarioError, match="montecarlo.parameters: none, so every run would "
+                                            "fly the same flight"):
+        parse_montecarlo(scenario, prepare(scenario)[0])
+
+
 def test_plan_option_is_recorded_and_resume_keeps_it(tmp_path, closed_form_fmu,
                                                      capsys):
     path, plan = _plan(tmp_path, closed_form_fmu)

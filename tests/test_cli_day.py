@@ -217,6 +217,21 @@ def test_unreachable_scheduler_fails_within_the_timeout(toy_fmus, tmp_path, caps
     assert "within 1 s (--scheduler-timeout)" in capsys.readouterr().err
 
 
+@real_fmus
+def test_evaluate_takes_the_cluster_options_of_the_campaigns(tmp_path, capsys):
+    """evaluate listed --tls-* and --scheduler-timeout but refused the first ("not supported
+    yet") and ignored the second."""
+    controller = str(FMU_DIR / "FwmavController.fmu")
+    t0 = time.perf_counter()
+    assert main(["evaluate", controller, "--quick", "--scheduler", "tcp://127.0.0.1:9",
+                 "--scheduler-timeout", "1", "--out", str(tmp_path / "ev"), "--quiet"]) == 2
+    assert time.perf_counter() - t0 < 15
+    assert "within 1 s (--scheduler-timeout)" in capsys.readouterr().err
+    assert main(["evaluate", controller, "--quick", "--tls-cert", "x.pem", "--out",
+                 str(tmp_path / "ev"), "--quiet"]) == 2
+    assert "--tls-cert needs --scheduler tls://HOST:PORT" in capsys.readouterr().err
+
+
 # 9 -------------------------------------------------------------------------------------
 
 def test_plot_command_uses_the_header_units(toy_fmus, tmp_path, capsys, monkeypatch):

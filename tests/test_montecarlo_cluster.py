@@ -326,7 +326,7 @@ def test_tls_scheduler_with_dask_security(tmp_path):
         missing = run("--scheduler", c.address, "--tls-ca-file", str(tls["ca"]))
         assert missing.returncode == 2 and "missing --tls-cert, --tls-key" in missing.stderr
         local = run("--tls-cert", str(tls["cert"]))
-        assert local.returncode == 2 and "--tls-cert need --scheduler tls://" in local.stderr
+        assert local.returncode == 2 and "--tls-cert needs --scheduler tls://" in local.stderr
         assert "Traceback" not in bad.stderr + missing.stderr + local.stderr
     finally:
         c.stop()

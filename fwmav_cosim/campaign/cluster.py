@@ -291,8 +291,8 @@ def _local_client(workers, tls_ca_file, tls_cert, tls_key):
     given = [o for o, v in (("--tls-ca-file", tls_ca_file), ("--tls-cert", tls_cert),
                             ("--tls-key", tls_key)) if v]
     if given:
-        raise OrchestratorError(f"{', '.join(given)} need --scheduler tls://HOST:PORT "
-                                "(a local cluster does not use TLS)")
+        raise OrchestratorError(f"{', '.join(given)} {'needs' if len(given) == 1 else 'need'} "
+                                "--scheduler tls://HOST:PORT (a local cluster does not use TLS)")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise OrchestratorError(f"workers = {workers!r}: must be an integer >= 1")
     # no dashboard; the scheduler's small HTTP server on a free port, not 8787

@@ -126,6 +126,10 @@ def parse_montecarlo(scenario, model_descriptions):
     runs = check.integer(doc, "runs", "montecarlo", minimum=1)
     plan = check.choice(doc, "plan", PLANS, where="montecarlo", default="random")
     parameters = parse_parameters(check, scenario, model_descriptions, doc, "montecarlo")
+    if scenario.montecarlo is not None and not parameters:
+        check.fail("montecarlo.parameters: none, so every run would fly the same flight; "
+                   'declare the uncertain ones, e.g. "plant.mass" = { dist = "normal", '
+                   "mean_rel = 1.0, std_rel = 0.05 } (docs/montecarlo.md)")
     outputs = parse_outputs(check, scenario, model_descriptions, doc, "montecarlo")
     return MonteCarloPlan(seed, runs, parameters, plan, outputs)
 
