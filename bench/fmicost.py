@@ -130,8 +130,8 @@ def main(argv=None):
                mc_stop=mc.stop_time, mc_paired=paired,
                fmu_paired=[b / a for a, b in zip(inproc, fmu)])
     runs, physics, paired, _ = montecarlo("auto")
-    out.update(mc_default_run=statistics.median(runs), mc_default_physics=statistics.median(physics),
-               mc_default_paired=paired)
+    out.update(mc_default_run=statistics.median(runs),
+               mc_default_physics=statistics.median(physics), mc_default_paired=paired)
 
     if args.cluster_runs:
         from fwmav_cosim.campaign import run_montecarlo

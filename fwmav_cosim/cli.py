@@ -69,10 +69,10 @@ def _positive_int(text):
     return value
 
 
-def _nonnegative_number(text):
+def _tolerance(text):
     value = _number(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 0")
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be finite and >= 0")
     return value
 
 
@@ -443,10 +443,10 @@ def _add_cross(sub):
                     help="compare this result with --model-dir's reference instead of writing")
     xc.add_argument("--model-dir", type=Path, default=None, metavar="DIR",
                     help="with --compare: a model folder of the layout (.../<Model>/)")
-    xc.add_argument("--rtol", type=_nonnegative_number, default=1e-5,
+    xc.add_argument("--rtol", type=_tolerance, default=1e-5,
                     help="with --compare: a column passes if its largest error is at most "
                          "ATOL + RTOL x its largest |reference| (default: %(default)g)")
-    xc.add_argument("--atol", type=_nonnegative_number, default=1e-8,
+    xc.add_argument("--atol", type=_tolerance, default=1e-8,
                     help="with --compare: see --rtol (default: %(default)g)")
     xc.add_argument("--column", action="append", default=None, metavar="NAME",
                     help="with --compare: compare only this column (repeatable; default: "

@@ -524,15 +524,24 @@ def read_table(path):
     ``[unit]``, the first column is time whatever its name."""
     path = Path(path)
     try:
-        with open(path, newline="") as fh:
-            header = next(csv.reader(fh))
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, StopIteration, ValueError) as exc:
+        with open(path, newline="", encoding="utf-8") as fh:
+            header = next(csv.reader(fh), None)
+            rows = [line for line in fh if line.strip()]
+        if header is None or not rows:
+            what = "empty" if header is None else "a header and no rows"
+            raise CompareUsageError(f"{path}: {what}: a CSV with a header and rows is expected")
+        data = np.loadtxt(rows, delimiter=",", ndmin=2)
+    except (OSError, ValueError) as exc:    # UnicodeDecodeError is a ValueError
         raise CompareUsageError(f"cannot read {path}: {exc}") from None
     names = [_plain_name(n) for n in header]
     if data.shape[1] != len(names):
         raise CompareUsageError(f"{path}: {len(names)} names in the header but "
                                 f"{data.shape[1]} values a row")
+    back = np.flatnonzero(np.diff(data[:, 0]) < 0)
+    if len(back) or not np.isfinite(data[:, 0]).all():
+        where = (f"row {back[0] + 3} goes back in time ({data[back[0] + 1, 0]:g} s after "
+                 f"{data[back[0], 0]:g} s)") if len(back) else "a time is not finite"
+        raise CompareUsageError(f"{path}: {where}: its rows must be in time order")
     return names, data
 
 

@@ -9,6 +9,7 @@ repeated stamp, after which fmpy takes the second value), and both CSVs are writ
 every digit. Any difference would mean the two hosts drive the FMU differently.
 """
 
+import warnings
 from pathlib import Path
 
 import fmpy
@@ -167,6 +168,35 @@ def test_compare_with_a_missing_column_is_a_usage_error(layout, tmp_path, capsys
                comments="", fmt="%.17g")
     assert _compare(path, folder) == 2
     assert "no column 'phi0'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("make,expected", [
+    (lambda names, data: (names, data[::-1]), "goes back in time"),
+    (lambda names, data: (names, data[:0]), "a header and no rows"),
+    (lambda names, data: ([], data[:0]), "empty: a CSV with a header and rows is expected"),
+])
+def test_compare_refuses_a_result_it_cannot_compare_naming_why(layout, tmp_path, capsys,
+                                                                make, expected):
+    """Rows out of time order were interpolated into a FAIL; an empty file said "cannot
+    read it: " and nothing more; a header alone leaked numpy's warning."""
+    folder = _folder(layout, 2, "FwmavPlant")
+    names, data = make(*cross_check.read_table(folder / "FwmavPlant_ref.csv"))
+    path = tmp_path / "result.csv"
+    path.write_text((",".join(names) + "\n" if names else "")
+                    + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in data))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _compare(path, folder) == 2
+    assert expected in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--rtol", "--atol"])
+def test_an_infinite_tolerance_is_refused(layout, option, capsys):
+    """It let every comparison pass."""
+    folder = _folder(layout, 2, "FwmavPlant")
+    with pytest.raises(SystemExit) as stop:
+        _compare(folder / "FwmavPlant_ref.csv", folder, option, "inf")
+    assert stop.value.code == 2 and "'inf': must be finite and >= 0" in capsys.readouterr().err
 
 
 def test_compare_accepts_our_master_results_csv(layout, tmp_path):

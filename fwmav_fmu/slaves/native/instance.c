@@ -296,8 +296,9 @@ static int internal_error(Instance *inst, const char *where)
     char text[1500];
     int interrupt = fw_fetch_error(text, sizeof text);
     drain(inst);
-    fw_log(inst, ERROR, interrupt ? "%s: interrupted: %s"
-                                  : "%s: internal error in the FMU's Python bridge: %s", where, text);
+    fw_log(inst, ERROR,
+           interrupt ? "%s: interrupted: %s" : "%s: internal error in the FMU's Python bridge: %s",
+           where, text);
     return ERROR;
 }
 
