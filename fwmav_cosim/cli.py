@@ -659,7 +659,7 @@ def _cmd_metrics(args):
     print(f"{scenario.name}: {len(result.time)} rows, t = {result.time[0]:.6g} to "
           f"{result.end_time:.6g} s, {len(result.columns)} columns of {', '.join(roles)}")
     figures = _print_metrics(result)
-    if figures["metrics"].get("max_abs_vx_error") is None:
+    if figures["metrics"].get("max_abs_vx_error") is None and not figures["metrics"]["warning"]:
         print(f"no tracking metrics: {figures['metrics']['source']}", file=sys.stderr)
     if args.out is not None:
         doc = dict(scenario=scenario.name, files=[str(f) for f in args.results],
@@ -751,12 +751,14 @@ def _interruptible(run, resume):
 
 def _campaign_exit(mc, args, target):
     """Warnings on single-sample metrics and lost runs; the results path; the exit code."""
-    single = [r["index"] for r in mc.rows if "single wingbeat-mean sample" in
-              (r.get("message") or "")]
-    if single and not args.quiet:
-        print(f"warning: the tracking metrics of {len(single)} run(s) come from a single "
-              f"wingbeat-mean sample (they count from {_metrics.METRICS_FROM_TIME:g} s after "
-              "the start): a longer --stop-time gives meaningful figures", file=sys.stderr)
+    for words, what in (("single wingbeat-mean sample", "come from a single wingbeat-mean "
+                                                        "sample"),
+                        ("no wingbeat-mean sample", "are missing: no wingbeat-mean sample")):
+        short = [r["index"] for r in mc.rows if words in (r.get("message") or "")]
+        if short and not args.quiet:
+            print(f"warning: the tracking metrics of {len(short)} run(s) {what} (they count "
+                  f"from {_metrics.METRICS_FROM_TIME:g} s after the start): a longer "
+                  "--stop-time gives meaningful figures", file=sys.stderr)
     lost = [r for r in mc.rows if r["status"] == "lost"]
     if lost:
         print(f"{len(lost)} run(s) lost with their workers (not written as done); run them "
@@ -809,7 +811,9 @@ def _print_indices(analysis):
     key = "ST" if analysis["method"] == "sobol" else "mu_star"
     absent = [m for m, e in analysis["metrics"].items() if e["note"].startswith("no run has")]
     if absent:
-        print(f"  not given by this scenario: {', '.join(absent)}")
+        print(f"  no run gave {', '.join(absent)}: runs too short for them (the tracking "
+              f"metrics count from {_metrics.METRICS_FROM_TIME:g} s after the start), or for "
+              "a recovery time no run recovered before its end")
     for metric, entry in analysis["metrics"].items():
         ix = entry["indices"]
         if metric in absent:

@@ -169,8 +169,9 @@ def tracking_metrics(result, from_time=None):
         ``max_abs_chi_error_deg``, ``rms_chi_error_deg`` (deg), ``from_time``, ``source``,
         ``n_samples`` (the wingbeat-mean samples they come from: the run's own communication
         points at t >= from_time, never the extra ``record_step`` points) and ``warning``
-        (None, or why the figures mean little: a single sample); the metric values are
-        None when there are no samples after ``from_time``.
+        (None, or why the figures mean little or are missing: a single sample, or none
+        after ``from_time``); the metric values are None when there are no samples after
+        ``from_time``.
     """
     if from_time is None:
         from_time = result.scenario.start_time + METRICS_FROM_TIME
@@ -187,6 +188,10 @@ def tracking_metrics(result, from_time=None):
     sel = (t >= from_time) & np.isfinite(ev) & np.isfinite(ez) & np.isfinite(ec)
     metrics["n_samples"] = int(np.count_nonzero(sel))
     if not np.any(sel):
+        last = f"; its last is at t = {float(t[-1]):.6g} s" if len(t) else ""
+        metrics["warning"] = (f"no tracking metrics: the run has no wingbeat-mean sample at "
+                              f"t >= {from_time:g} s (they count from {METRICS_FROM_TIME:g} s "
+                              f"after the start{last}): a longer run gives them")
         return metrics
     if metrics["n_samples"] == 1:
         metrics["warning"] = (f"the tracking metrics come from a single wingbeat-mean sample "

@@ -204,6 +204,19 @@ def test_metrics_from_a_single_sample_warn(toy_fmus, tmp_path, capsys):
     assert "warning: the tracking metrics come from a single" in capsys.readouterr().err
 
 
+def test_a_run_too_short_for_the_metrics_says_so(toy_fmus, tmp_path, capsys):
+    """Before: no metrics and no word from run; metrics blamed the columns, which are in the
+    file ("no tracking metrics: plant wingbeat means (...)")."""
+    path = _toy(tmp_path, toy_fmus, stop_time=0.5, step=1e-2)
+    m = tracking_metrics(run_scenario(load_scenario(path)))
+    assert m["n_samples"] == 0 and m["max_abs_vx_error"] is None
+    assert "no wingbeat-mean sample at t >= 1 s" in m["warning"]
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--no-plots"]) == 0
+    assert "warning: no tracking metrics: the run has no wingbeat-mean sample at t >= 1 s " \
+           "(they count from 1 s after the start; its last is at t = 0.5 s)" \
+        in capsys.readouterr().err
+
+
 # 8 -------------------------------------------------------------------------------------
 
 def test_unreachable_scheduler_fails_within_the_timeout(toy_fmus, tmp_path, capsys):
