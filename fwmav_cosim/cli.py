@@ -856,6 +856,8 @@ def _cmd_sensitivity(args):
 def _cmd_check(args):
     from .description import read_description
     try:
+        if Path(args.fmu).is_dir():
+            raise OrchestratorError("a folder, not an FMU file (give the .fmu archive)")
         md = read_description(args.fmu)
     except Exception as exc:
         print(f"error: cannot read {args.fmu}: {exc}", file=sys.stderr)

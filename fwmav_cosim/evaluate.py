@@ -204,12 +204,18 @@ def run_task(kind, scenario, digests, blobs, args):
 
 
 # ---------------------------------------------------------------- the evaluation
+def _not_a_file(path):
+    """Why ``path`` is no FMU file: a folder (an extracted FMU?) or nothing there."""
+    return ("a folder, not an FMU file (give the .fmu archive)" if path.is_dir()
+            else "no such FMU file")
+
+
 def _check_controller(path):
     """(FMI version, warnings) of a controller FMU; ContractError if it breaks the contract,
     OrchestratorError (exit 2) if it is no FMU that can be read."""
     path = Path(path)
     if not path.is_file():
-        raise OrchestratorError(f"{path}: no such FMU file")
+        raise OrchestratorError(f"{path}: {_not_a_file(path)}")
     try:
         md = read_description(path)
     except Exception as exc:        # noqa: BLE001 - fmpy raises plain exceptions
@@ -261,7 +267,7 @@ def evaluate(controller, against=None, out_dir="results", quick=False, workers=2
     started = _time.perf_counter()
     controller = Path(controller)
     if not controller.is_file():
-        raise OrchestratorError(f"{controller}: no such FMU file")
+        raise OrchestratorError(f"{controller}: {_not_a_file(controller)}")
     resolution = resolution or (QUICK_RESOLUTION if quick else DEFAULT_RESOLUTION)
     if not (0 < resolution < 0.5):
         raise OrchestratorError(f"--resolution {resolution!r}: must be in (0, 0.5), a "

@@ -68,10 +68,15 @@ def parse_column(text):
 
 
 def _split_role(path_text, roles):
-    """(role or None, path) of a ``ROLE=FILE`` argument."""
+    """(role or None, path) of a ``ROLE=FILE`` argument; a ``WORD=FILE`` whose WORD is no
+    role and whose whole text names no file is refused, naming the roles."""
     role, sep, rest = str(path_text).partition("=")
     if sep and role in roles and rest:
         return role, Path(rest)
+    if sep and rest and role.isidentifier() and not Path(path_text).exists():
+        raise HostResultError(f"{path_text}: {role!r} is no role of the scenario (its roles: "
+                              f"{', '.join(roles)}); ROLE=FILE names the role of a file's "
+                              "bare column names")
     return None, Path(path_text)
 
 

@@ -273,6 +273,10 @@ def resolve_scenario_path(name_or_path):
     path = Path(name_or_path)
     if path.is_file():
         return path.resolve()
+    if path.is_dir():
+        raise ScenarioError(f"scenario {str(name_or_path)!r} is a folder; give a scenario "
+                            "file (.toml) or the name of a shipped one "
+                            f"({', '.join(list_scenarios())})")
     if path.parent == Path(".") and path.suffix in ("", ".toml"):
         shipped = SCENARIO_DIR / f"{path.stem}.toml"
         if shipped.is_file():
@@ -763,6 +767,9 @@ def _apply_set(check, fmus, assignments):
         value = parse_value(raw)
         if not isinstance(value, (bool, int, float, str)):
             check.fail(f"--set {ref} = {raw!r}: must be a number, true/false or a string")
+        if isinstance(value, float) and math.isinf(value) and "inf" not in raw.lower():
+            check.fail(f"--set {ref} = {raw}: beyond a double's range (about 1.8e308), "
+                       "it would be inf; must be finite")
         values[f"{role}.{var}"] = value
     for ref, value in values.items():
         role, var = ref.split(".")
@@ -878,9 +885,12 @@ def _read_sensitivity(check, doc):
 
 
 def _read_toml(path):
+    """The document of a scenario file; a UTF-8 byte-order mark (some Windows editors write
+    one) is skipped, as TOML readers do not."""
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read()
+        return tomllib.loads(data.removeprefix(b"\xef\xbb\xbf").decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path.name}: invalid TOML: {exc}") from exc
     except UnicodeDecodeError as exc:   # TOML is UTF-8 (toml.io, "Spec")

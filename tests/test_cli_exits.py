@@ -180,3 +180,39 @@ def test_plot_refuses_a_results_file_it_cannot_read_naming_why(capsys, tmp_path,
     path = tmp_path / "results.csv"
     path.write_bytes(content)
     _refused(capsys, ["plot", str(path), "plant.vx"], expected)
+
+
+# ---- inputs that are the wrong kind of thing: named as what they are ---------------------
+
+def test_a_folder_where_a_file_goes_is_named_a_folder(capsys, tmp_path):
+    folder = tmp_path / "dir.fmu"
+    folder.mkdir()
+    # before: "not found", "no such FMU file", fmpy's "failed to load .../modelDescription.xml"
+    _refused(capsys, ["run", str(tmp_path)], "is a folder; give a scenario file (.toml)")
+    _refused(capsys, ["check-fmu", str(folder), "--role", "controller"],
+             "a folder, not an FMU file (give the .fmu archive)")
+    _refused(capsys, ["evaluate", str(folder), "--quick"],
+             "a folder, not an FMU file (give the .fmu archive)")
+    _refused(capsys, ["package-controller", str(tmp_path)], "a folder; give a .py file")
+
+
+def test_metrics_names_an_unknown_role_as_such(capsys, tmp_path):
+    results = tmp_path / "ok.csv"
+    results.write_text("time [s],plant.vx [m/s]\n0,1\n1,2\n")
+    # before: "foo=...: cannot read it (No such file or directory)"
+    _refused(capsys, ["metrics", f"foo={results}", "--scenario", "speed_profile"],
+             "'foo' is no role of the scenario (its roles: plant, controller, reference)")
+
+
+def test_a_set_value_beyond_a_double_is_named_as_typed(capsys, tmp_path):
+    _refused(capsys, ["run", "speed_profile", "--set", "plant.mass=1e400", "--out",
+                      str(tmp_path)], "--set plant.mass = 1e400: beyond a double's range")
+
+
+def test_a_scenario_with_a_utf8_byte_order_mark_is_read(tmp_path):
+    """Some Windows editors write one; it was 'invalid TOML: Invalid statement (at line 1,
+    column 1)'."""
+    source = (ROOT / "fwmav_cosim" / "scenarios" / "speed_profile.toml").read_text()
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + source.replace("../../fmus/", f"{FMU_DIR}/").encode())
+    assert load_scenario(path).name == "speed_profile"

@@ -448,8 +448,10 @@ def package_script(script, dest=".", role="controller", project_files=()):
     """
     script = Path(script)
     if not script.is_file() or script.suffix != ".py":
-        raise PackagingError(f"{script}: no such Python script (a .py file with one "
-                             "pythonfmu Fmi2Slave or pythonfmu3 Fmi3Slave subclass)")
+        what = ("a folder" if script.is_dir() else "not a .py file" if script.is_file()
+                else "no such Python script")
+        raise PackagingError(f"{script}: {what}; give a .py file with one pythonfmu "
+                             "Fmi2Slave or pythonfmu3 Fmi3Slave subclass")
     text = script.read_text()
     version = script_fmi_version(text)
     if version == 3:
