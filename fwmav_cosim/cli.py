@@ -1052,14 +1052,16 @@ def entry():
     otherwise: the FMUs were freed by the run, and exit handlers and module teardown run.
     """
     import gc
-    sys.stdout = _Stdout(sys.stdout)
+    if sys.stdout is not None:          # None: started with stdout closed, print drops it
+        sys.stdout = _Stdout(sys.stdout)
     try:
         code = main()
     except KeyboardInterrupt:   # a run and the campaigns say more themselves (above)
         print("interrupted", file=sys.stderr)
         code = EXIT_INTERRUPTED
-    sys.stdout.flush()
-    if sys.stdout.failure is not None:
+    if sys.stdout is not None:
+        sys.stdout.flush()
+    if getattr(sys.stdout, "failure", None) is not None:
         print(f"error: cannot write to the standard output: {sys.stdout.failure}",
               file=sys.stderr)
         code = max(code, EXIT_FAILED)
