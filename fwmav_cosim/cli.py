@@ -4,7 +4,8 @@ metrics,evaluate,plot,build}``.
 
 Exit codes: 0 the run completed (or ended as ``diverged``, a run status, not an error) /
 the FMU honours the contract; 1 an FMU failed during the run (results up to the failure are
-still written) / the FMU breaks the contract; 2 a bad scenario, option or FMU file; 130
+still written) / the FMU breaks the contract / a file could not be written after the work
+(a full disk); 2 a bad scenario, option or FMU file; 130
 interrupted (Ctrl-C): a run writes what it flew up to there, a Monte Carlo or sensitivity
 campaign keeps what finished on disk (``--resume`` continues), any other command stops.
 The code is the command's own also when the reader of its output has gone (``| head``).
@@ -586,6 +587,7 @@ def _cmd_run(args):
                           record_step=args.record_step, fmi_version=args.fmi_version)
     prepared = prepare(scenario)
     output_folder(args.out, "--out")
+    output_folder(args.out / scenario.name, "--out")    # where write_results writes
     if not args.quiet:
         for w in prepared[2]:
             print(f"warning: {w}", file=sys.stderr)
@@ -1037,10 +1039,10 @@ def main(argv=None):
     except OrchestratorError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as exc:      # a file or folder the command could not use (most are checked
-        where = f"{exc.filename}: " if exc.filename else ""     # before the work: outputs.py)
+    except OSError as exc:      # a file or folder that failed the work (where it writes is
+        where = f"{exc.filename}: " if exc.filename else ""     # checked before: outputs.py)
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return EXIT_FAILED
 
 
 def entry():
@@ -1066,6 +1068,11 @@ def entry():
               file=sys.stderr)
         code = max(code, EXIT_FAILED)
     gc.freeze()
+    # a KeyboardInterrupt that went through an exec() of a string (scipy's imports do one)
+    # leaves CPython's "unhandled interrupt" flag set, caught or not, and at exit under -m the
+    # interpreter then kills itself with SIGINT instead of exiting with our code: the next
+    # exec() that completes clears the flag
+    exec("")
     sys.exit(code)
 
 

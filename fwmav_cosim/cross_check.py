@@ -526,7 +526,8 @@ def read_table(path):
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             header = next(csv.reader(fh), None)
-            rows = [line for line in fh if line.strip()]
+            numbered = [(n, line) for n, line in enumerate(fh, start=2) if line.strip()]
+        rows = [line for _, line in numbered]
         if header is None or not rows:
             what = "empty" if header is None else "a header and no rows"
             raise CompareUsageError(f"{path}: {what}: a CSV with a header and rows is expected")
@@ -539,8 +540,8 @@ def read_table(path):
                                 f"{data.shape[1]} values a row")
     back = np.flatnonzero(np.diff(data[:, 0]) < 0)
     if len(back) or not np.isfinite(data[:, 0]).all():
-        where = (f"row {back[0] + 3} goes back in time ({data[back[0] + 1, 0]:g} s after "
-                 f"{data[back[0], 0]:g} s)") if len(back) else "a time is not finite"
+        where = (f"line {numbered[back[0] + 1][0]} goes back in time ({data[back[0] + 1, 0]:g} "
+                 f"s after {data[back[0], 0]:g} s)") if len(back) else "a time is not finite"
         raise CompareUsageError(f"{path}: {where}: its rows must be in time order")
     return names, data
 

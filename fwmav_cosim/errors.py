@@ -78,3 +78,6 @@ class RunInterrupted(KeyboardInterrupt):
     def __init__(self, result):
         super().__init__(result.message)
         self.result = result
+
+    def __reduce__(self):           # pickled and copied with its result, not its message
+        return type(self), (self.result,)

@@ -362,7 +362,9 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
         for role, inst in instances.items():
             if inst.close(keep=kept is not None):
                 kept[role] = inst
-    rows, times = flight.rows, flight.times
+    # as many of each as of the others (a Ctrl-C may land between a record's appends)
+    n = min(len(flight.rows), len(flight.times), len(flight.events))
+    rows, times = flight.rows[:n], flight.times[:n]
     data = np.array(rows) if rows else np.zeros((0, len(recorded)))
     result = RunResult(scenario=scenario, columns=list(recorded),
                      units=[variable_unit(instances[r].vars, r, v)
@@ -373,7 +375,7 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
                      fmu_needs_tool={r: bool(md.coSimulation and md.coSimulation.needsExecutionTool)
                                      for r, md in mds.items()},
                      data_notes=stand_in_notes(scenario, mds),
-                     events=np.array(flight.events[:len(times)], dtype=bool))
+                     events=np.array(flight.events[:n], dtype=bool))
     if status == "interrupted":
         raise RunInterrupted(result)
     return result

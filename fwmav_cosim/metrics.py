@@ -188,10 +188,15 @@ def tracking_metrics(result, from_time=None):
     sel = (t >= from_time) & np.isfinite(ev) & np.isfinite(ez) & np.isfinite(ec)
     metrics["n_samples"] = int(np.count_nonzero(sel))
     if not np.any(sel):
-        last = f"; its last is at t = {float(t[-1]):.6g} s" if len(t) else ""
-        metrics["warning"] = (f"no tracking metrics: the run has no wingbeat-mean sample at "
-                              f"t >= {from_time:g} s (they count from {METRICS_FROM_TIME:g} s "
-                              f"after the start{last}): a longer run gives them")
+        if np.any(t >= from_time):
+            metrics["warning"] = (f"no tracking metrics: no wingbeat-mean sample at t >= "
+                                  f"{from_time:g} s is finite")
+        else:
+            last = f"; its last is at t = {float(t[-1]):.6g} s" if len(t) else ""
+            metrics["warning"] = (f"no tracking metrics: the run has no wingbeat-mean sample "
+                                  f"at t >= {from_time:g} s (they count from "
+                                  f"{METRICS_FROM_TIME:g} s after the start{last}): a longer "
+                                  "run gives them")
         return metrics
     if metrics["n_samples"] == 1:
         metrics["warning"] = (f"the tracking metrics come from a single wingbeat-mean sample "

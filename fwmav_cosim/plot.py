@@ -117,25 +117,34 @@ def plot_results(path, variables, out=None):
 
 def _read_rows(path, width):
     """The rows of a results file as floats, (n, width); a file with no rows, a row of
-    another width or a cell that is not a number is refused, naming it."""
+    another width or a cell that is not a number is refused, naming its line."""
+    import warnings
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")         # "input contained no data": below
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8")
+        if data.shape[0] and data.shape[1] == width:
+            return data
+    except ValueError:
+        pass
+    # what is wrong, by line (only for a file loadtxt refused: it is the fast path)
     with open(path, encoding="utf-8") as fh:
-        lines = fh.read().splitlines()[1:]
-    rows = [ln.split(",") for ln in lines if ln.strip()]
+        lines = list(enumerate(fh.read().splitlines(), start=1))[1:]
+    rows = [(number, text.split(",")) for number, text in lines if text.strip()]
     if not rows:
         raise OrchestratorError(f"{path}: a header and no rows: nothing to plot (a run that "
                                 "failed at its start writes no row)")
-    data = np.empty((len(rows), width))
-    for i, row in enumerate(rows):
+    for number, row in rows:
         if len(row) != width:
-            raise OrchestratorError(f"{path}: row {i + 2} has {len(row)} fields where the "
+            raise OrchestratorError(f"{path}: line {number} has {len(row)} fields where the "
                                     f"header has {width}")
         for j, cell in enumerate(row):
             try:
-                data[i, j] = float(cell)
+                float(cell)
             except ValueError:
-                raise OrchestratorError(f"{path}: row {i + 2}, column {j + 1}: {cell!r} is "
+                raise OrchestratorError(f"{path}: line {number}, column {j + 1}: {cell!r} is "
                                         "not a number") from None
-    return data
+    raise OrchestratorError(f"{path}: not a results table numpy reads")
 
 
 def _require_output(out, fig):

@@ -25,9 +25,12 @@ pytestmark = pytest.mark.skipif(not (FMU_DIR / "FwmavPlant.fmu").is_file()
                                 or not (FMU_DIR / "portable" / "FwmavPlant.fmu").is_file(),
                                 reason="FMUs not built (python build.py)")
 
-# the run, with SIGINT sent to the process DELAY s after its flight has started
+# the run, with SIGINT sent to the process DELAY s after its flight has started (Python's
+# own SIGINT handler installed: a job a shell starts in the background inherits SIGINT
+# ignored, and then neither the signal nor the layer's hand-back would reach the run)
 INTERRUPTED_RUN = """
 import os, signal, sys, threading
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from fwmav_cosim import master
 from fwmav_cosim.cli import entry
 fly = master._Flight.fly
@@ -64,7 +67,21 @@ def test_ctrl_c_in_a_run_writes_what_was_flown_and_exits_130(kind, version, tmp_
     assert times == sorted(times)
 
 
-def test_ctrl_c_inside_a_python_fmu_stops_the_run_not_fails_it(monkeypatch):
+@pytest.fixture
+def ctrl_c_handled():
+    """Python's SIGINT handler for the test (whatever the suite inherited), and a stray
+    KeyboardInterrupt a failure of the test, not the end of the test session."""
+    import signal
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    except KeyboardInterrupt:
+        pytest.fail("a KeyboardInterrupt got out of the run")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_inside_a_python_fmu_stops_the_run_not_fails_it(monkeypatch, ctrl_c_handled):
     """The interrupt raised inside the plant's own Python (where a Ctrl-C mostly lands):
     the run ends as ``interrupted`` with its rows, not as the plant's failure (the layer
     used to drop it there, or the host's logger callback swallowed it)."""
@@ -84,17 +101,27 @@ def test_ctrl_c_inside_a_python_fmu_stops_the_run_not_fails_it(monkeypatch):
                     raise KeyboardInterrupt
                 return advance(self, t, h)
             monkeypatch.setattr(module.PlantAdapter, "advance", advance_then_ctrl_c)
-    with pytest.raises(RunInterrupted) as stop:
-        master.run_scenario(scenario)
+    try:
+        with pytest.raises(RunInterrupted) as stop:
+            master.run_scenario(scenario)
+    except KeyboardInterrupt as exc:            # not RunInterrupted: a failure of the test
+        pytest.fail(f"{type(exc).__name__} instead of RunInterrupted")
     result = stop.value.result
     assert len(calls) == 40
     assert result.status == "interrupted" and result.error is None
     assert 30 < len(result.time) < 45 and result.time[-1] < 2.0
     assert "interrupted (Ctrl-C) at t = " in result.message
     # one interrupt, handed back once: nothing more is pending
-    total = 0
-    for i in range(100000):
-        total += i
+    try:
+        total = 0
+        for i in range(100000):
+            total += i
+    except KeyboardInterrupt:
+        pytest.fail("a second interrupt was pending after the run")
+    import copy
+    import pickle
+    assert copy.copy(stop.value).result is result         # it carries the run, not text
+    assert pickle.loads(pickle.dumps(stop.value)).result.status == "interrupted"
 
 
 def test_a_reader_that_has_gone_leaves_the_exit_code(tmp_path):
@@ -143,6 +170,11 @@ def test_a_run_or_campaign_whose_out_is_a_file_is_refused_before_it_flies(capsys
                       str(a_file)], f"--out {a_file}: it is a file, not a folder")
     _refused(capsys, ["run", "speed_profile", "--stop-time", "0.3", "--no-plots", "--out",
                       str(a_file / "sub")], f"--out {a_file / 'sub'}: {a_file} is a file")
+    taken = a_file.parent / "taken"
+    (taken).mkdir()
+    (taken / "speed_profile").write_text("")       # the run's own folder is a file: it flew
+    _refused(capsys, ["run", "speed_profile", "--stop-time", "0.3", "--no-plots", "--out",
+                      str(taken)], f"--out {taken / 'speed_profile'}: it is a file")
     _refused(capsys, ["montecarlo", "montecarlo_hover", "--runs", "2", "--workers", "1",
                       "--no-plots", "--out", str(a_file)], "it is a file, not a folder")
     _refused(capsys, ["cross-check", "--dest", str(a_file), "--fmu-dir", str(FMU_DIR),
@@ -170,9 +202,10 @@ def test_an_output_file_in_a_folder_or_in_a_file_is_refused(capsys, a_file, tmp_
 
 @pytest.mark.parametrize("content,expected", [
     (b"time [s],plant.vx [m/s]\n", "a header and no rows: nothing to plot"),
-    (b"time [s],plant.vx [m/s]\n0,abc\n1,2\n", "row 2, column 2: 'abc' is not a number"),
+    (b"time [s],plant.vx [m/s]\n0,abc\n1,2\n", "line 2, column 2: 'abc' is not a number"),
+    (b"time [s],plant.vx [m/s]\n0,1\n\n1,x\n", "line 4, column 2: 'x' is not a number"),
     (b"\xff\xfe\n", "not UTF-8 text (byte 0)"),
-    (b"time [s],plant.vx [m/s]\n0,1,2\n", "row 2 has 3 fields where the header has 2"),
+    (b"time [s],plant.vx [m/s]\n0,1,2\n", "line 2 has 3 fields where the header has 2"),
 ])
 def test_plot_refuses_a_results_file_it_cannot_read_naming_why(capsys, tmp_path, content,
                                                                expected):

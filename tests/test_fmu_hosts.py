@@ -149,6 +149,38 @@ def test_native_host_closed_loop_equals_the_orchestrators_jacobi_run(native_host
     assert 400 < host["plantpsi"][-1] < 500
 
 
+def test_ctrl_c_in_a_c_host_ends_it_as_without_our_fmus(native_host, tmp_path):
+    """SIGINT to a C host flying the Python FMUs, whose interpreter the layer started: the
+    host ends by SIGINT, its own default, as it would without our FMUs. A library imported
+    into that interpreter installs Python's SIGINT handler; before, the layer re-armed
+    Python's flag, so the interrupt cut the next FMU's step short, then the next, and the
+    host flew on or ended as an FMU's failure."""
+    import signal
+    import time
+    from fwmav_cosim.scenario import load_scenario, resolve_scenario_path, with_overrides
+    scenario = with_overrides(load_scenario(resolve_scenario_path("speed_profile"),
+                                            fmu_dir=FMU_DIR, fmu_kind="python"),
+                              algorithm="jacobi", step=1e-3, stop_time=18.0, stepping="fixed")
+    wiring = _wiring(scenario, tmp_path)
+    host = subprocess.Popen([str(native_host), str(wiring)], env=BARE_ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        first = host.stdout.readline()          # the header: the FMUs are instantiated
+        assert first.startswith("time"), host.stderr.read()[-3000:]
+        time.sleep(1.0)
+        caught = re.search(r"SigCgt:\s*([0-9a-f]+)", Path(f"/proc/{host.pid}/status").read_text())
+        host.send_signal(signal.SIGINT)
+        out, err = host.communicate(timeout=120)
+    finally:
+        if host.poll() is None:
+            host.kill()
+    python_caught = caught is not None and int(caught[1], 16) & (1 << (signal.SIGINT - 1))
+    print(f"\nPython's SIGINT handler installed in the C host: {bool(python_caught)}")
+    assert host.returncode == -signal.SIGINT, (host.returncode, err[-3000:])
+    assert err.count("interrupted: KeyboardInterrupt") <= 1, err[-3000:]
+
+
 def _host_instantiate_error(native_host, tmp_path, env, executable=None):
     """Run the host with one plant only; return (exit code, stderr). ``executable``
     replaces the Python recorded in the FMU's resources/fwmav_python.cfg."""

@@ -535,6 +535,8 @@ class Instance:
         try:
             body = io.BytesIO(data[_SERIAL_HEAD.size + _serial_text_size(data):])
             value = _StateUnpickler(body, self._package).load()
+        except KeyboardInterrupt:       # the host's Ctrl-C: through (module docstring)
+            raise
         except BaseException as exc:    # noqa: BLE001
             self._refuse(call, f"its state does not unpickle: {type(exc).__name__}: {exc}")
             return None

@@ -92,6 +92,7 @@ typedef long Py_ssize_t_; /* Py_ssize_t is ssize_t on every 64-bit platform we t
     X(void *, PyCapsule_GetPointer, (PyObject *, const char *))                              \
     X(void, PyErr_Fetch, (PyObject **, PyObject **, PyObject **))                            \
     X(void, PyErr_SetInterrupt, (void))                                                      \
+    X(int, PyErr_GivenExceptionMatches, (PyObject *, PyObject *))                            \
     X(void, PyErr_Clear, (void))
 
 #define FW_DECLARE(ret, name, args) ret(*name) args;
@@ -99,6 +100,7 @@ typedef struct {
     PYAPI(FW_DECLARE)
     PYSTART(FW_DECLARE)
     PyObject *None;
+    PyObject *KeyboardInterrupt; /* PyExc_KeyboardInterrupt */
 } PythonApi;
 #undef FW_DECLARE
 
@@ -126,9 +128,14 @@ int fw_fetch_error(char *out, size_t n);
 void fw_clear_error(void);
 
 /* At the end of a call, once its log lines have reached the host: a KeyboardInterrupt the
- * call met is raised again in the host (PyErr_SetInterrupt: a Python host's main thread
- * gets it at its next bytecode; a host without a SIGINT handler ignores it). Not earlier:
- * the host's logger callback would get it, and ctypes drops an exception raised there. */
+ * call met is handed back to the host. Not earlier: a Python host's logger callback would
+ * get it, and ctypes drops an exception raised there. A Python host gets it again
+ * (PyErr_SetInterrupt: its main thread raises it at its next bytecode). A host whose
+ * interpreter the layer started (a C host) gets the SIGINT as it would without our FMUs:
+ * its own disposition of SIGINT from before the start (which a library imported into the
+ * interpreter may have replaced with Python's handler) is restored and the signal raised,
+ * so the default ends the process, an ignored one is ignored, the host's handler runs;
+ * re-arming Python's flag there would only cut the next FMU's call short, and the next. */
 void fw_pass_interrupt(void);
 
 /* ---- the variable table -------------------------------------------------------------- */

@@ -554,6 +554,7 @@ void fw_free(Instance *inst)
         }
         PyObject *r = py.PyObject_CallMethodObjArgs(inst->bridge, method.free, NULL);
         if (r) py.Py_DecRef(r);
+        else fw_clear_error(); /* a KeyboardInterrupt is handed back, not cleared by drain */
         drain(inst);
         if (inst->strings) py.Py_DecRef(inst->strings);
         release2(inst->messages, inst->bridge);

@@ -34,6 +34,7 @@
 #include <limits.h>
 #include <link.h>
 #include <pthread.h>
+#include <signal.h>
 #include <spawn.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -169,10 +170,13 @@ static int resolve_api(void *lib, char *why, size_t nwhy)
     memcpy(&py.name, &sym, sizeof sym);
     PYAPI(RESOLVE)
     py.None = (PyObject *)dlsym(lib, "_Py_NoneStruct");
-    if (!py.None) {
-        snprintf(why, nwhy, "the Python runtime lacks _Py_NoneStruct");
+    PyObject **keyboard_interrupt = (PyObject **)dlsym(lib, "PyExc_KeyboardInterrupt");
+    if (!py.None || !keyboard_interrupt) {
+        snprintf(why, nwhy, "the Python runtime lacks %s",
+                 py.None ? "PyExc_KeyboardInterrupt" : "_Py_NoneStruct");
         return 0;
     }
+    py.KeyboardInterrupt = *keyboard_interrupt;
     return 1;
 }
 
@@ -214,6 +218,23 @@ static int stdlib_present(const PythonConfig *cfg)
 
 /* Start the interpreter unless it runs (libpython loaded and resolved), holding the
  * process-wide lock on the libpython file (or the executable that has it) meanwhile. */
+/* The host's disposition of SIGINT from before the layer started the interpreter, kept on
+ * sys for every binary of the process (fw_pass_interrupt); absent in a Python host. It and
+ * the capsule's name live as long as the process, as the entry queue does. GIL held. */
+#define HOST_SIGINT_CAPSULE "fwmav_cosim.host_sigint.v1"
+#define HOST_SIGINT_ATTRIBUTE "_fwmav_cosim_host_sigint_v1"
+
+static void note_host_sigint(struct sigaction *host_sigint)
+{
+    char *name = host_sigint ? strdup(HOST_SIGINT_CAPSULE) : NULL;
+    PyObject *capsule = name ? py.PyCapsule_New(host_sigint, name, NULL) : NULL;
+    if (capsule) {
+        py.PySys_SetObject(HOST_SIGINT_ATTRIBUTE, capsule);
+        py.Py_DecRef(capsule);
+    }
+    py.PyErr_Clear();
+}
+
 static int initialize(void *lib, const char *libpath, const char *resources, PythonConfig *cfg,
                       int have_config, char *why, size_t nwhy)
 {
@@ -258,8 +279,11 @@ static int initialize(void *lib, const char *libpath, const char *resources, Pyt
                 py.Py_SetProgramName(program);
                 py.PyMem_RawFree(program);
             }
+            struct sigaction *host_sigint = calloc(1, sizeof *host_sigint);
+            if (host_sigint) sigaction(SIGINT, NULL, host_sigint);
             py.Py_InitializeEx(0); /* 0: leave the host's signal handlers alone */
             if (py.Py_IsInitialized()) {
+                note_host_sigint(host_sigint);
                 py.PyEval_SaveThread(); /* release the GIL: every call takes it */
             } else {
                 snprintf(why, nwhy, "Python %s (%s) failed to start", cfg->executable, cfg->source);
@@ -506,16 +530,19 @@ __attribute__((destructor)) static void unloaded(void)
 
 /* ---- errors ----------------------------------------------------------------------------- */
 
-/* A KeyboardInterrupt met by this thread's call, for fw_pass_interrupt. */
+/* A KeyboardInterrupt met by this thread's call, for fw_pass_interrupt, and the host's
+ * SIGINT disposition if the layer started the interpreter (else NULL). */
 static __thread int interrupt_pending;
+static __thread const struct sigaction *interrupt_host_sigint;
 
 static int is_interrupt(PyObject *type)
 {
-    PyObject *name = type ? py.PyObject_GetAttrString(type, "__name__") : NULL;
-    const char *text = name ? py.PyUnicode_AsUTF8(name) : NULL;
-    int interrupt = text && strcmp(text, "KeyboardInterrupt") == 0;
-    if (name) py.Py_DecRef(name);
-    return interrupt;
+    if (!type || !py.PyErr_GivenExceptionMatches(type, py.KeyboardInterrupt)) return 0;
+    PyObject *capsule = py.PySys_GetObject(HOST_SIGINT_ATTRIBUTE); /* borrowed */
+    interrupt_host_sigint = capsule ? py.PyCapsule_GetPointer(capsule, HOST_SIGINT_CAPSULE)
+                                    : NULL;
+    py.PyErr_Clear();
+    return 1;
 }
 
 int fw_fetch_error(char *out, size_t n)
@@ -556,5 +583,10 @@ void fw_pass_interrupt(void)
 {
     if (!interrupt_pending) return;
     interrupt_pending = 0;
-    py.PyErr_SetInterrupt(); /* as if SIGINT came again; needs no GIL */
+    if (!interrupt_host_sigint) {
+        py.PyErr_SetInterrupt(); /* a Python host: as if SIGINT came again; needs no GIL */
+        return;
+    }
+    sigaction(SIGINT, interrupt_host_sigint, NULL); /* a C host: its own Ctrl-C */
+    raise(SIGINT);
 }
