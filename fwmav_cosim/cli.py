@@ -1091,7 +1091,9 @@ class _Stdout:
         if not isinstance(exc, BrokenPipeError) and self.failure is None:
             self.failure = exc
         try:            # what is still buffered, and any later write, goes nowhere
-            os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self._stream.fileno())
+            os.close(null)
         except (OSError, ValueError):
             pass
 
