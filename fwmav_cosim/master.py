@@ -275,6 +275,14 @@ class _Flight:
         self.times.append(self.t)
         self.events.append(event)
 
+    def arrays(self, width):
+        """``time``, ``data`` and ``events`` of the result: as many of each as of the
+        others (a Ctrl-C may land between a record's appends)."""
+        n = min(len(self.rows), len(self.times), len(self.events))
+        return dict(time=np.array(self.times[:n]),
+                    data=np.array(self.rows[:n]) if n else np.zeros((0, width)),
+                    events=np.array(self.events[:n], dtype=bool))
+
     def fly(self, stop_time, policy, order, exchange, bounds, bar):
         """Step to ``stop_time``, recording each point: None, or the reason a bound was
         exceeded (at the last point recorded)."""
@@ -335,8 +343,32 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
     exchange = Exchange(instances, scenario.connections, recorded, also_read=policy.also_read,
                         actuation=actuation)
     flight = _Flight(scenario.start_time)
-    status, message, error = "completed", "", None
     wall0 = _time.perf_counter()
+    try:
+        status, message, error = _fly(scenario, order, exchange, flight, policy, recorded,
+                                      progress)
+    finally:
+        for role, inst in instances.items():
+            if inst.close(keep=kept is not None):
+                kept[role] = inst
+    result = RunResult(scenario=scenario, columns=list(recorded),
+                       units=[variable_unit(instances[r].vars, r, v)
+                              for r, v in (c.split(".") for c in recorded)],
+                       **flight.arrays(len(recorded)), status=status, message=message,
+                       n_steps=flight.n_steps, wall_time=_time.perf_counter() - wall0,
+                       error=error, warnings=warnings,
+                       fmu_guids={r: md.guid for r, md in mds.items()},
+                       fmu_needs_tool={r: bool(md.coSimulation
+                                               and md.coSimulation.needsExecutionTool)
+                                       for r, md in mds.items()},
+                       data_notes=stand_in_notes(scenario, mds))
+    if status == "interrupted":
+        raise RunInterrupted(result)
+    return result
+
+
+def _fly(scenario, order, exchange, flight, policy, recorded, progress):
+    """Initialise and fly the run into ``flight``: (status, message, error)."""
     bar = None
     try:
         try:
@@ -346,39 +378,17 @@ def run_scenario(scenario, progress=False, prepared=None, instances=None, actuat
             bar = _progress_bar(scenario, progress)
             reason = flight.fly(scenario.stop_time, policy, order, exchange,
                                 _BoundsCheck(scenario.bounds, recorded), bar)
-            if reason is not None:
-                status, message = "diverged", reason
-        except FmuCallError as exc:
+            return ("completed", "", None) if reason is None else ("diverged", reason, None)
+        except FmuCallError as exc:     # (an interrupt in here is caught outside)
             error = exc.instance.step_error(flight.t, exc)
-            status, message = "failed", str(error)
+            return "failed", str(error), error
     except KeyboardInterrupt:
         # also when it reaches us just after an FMU's step that it cut short (a Python FMU
         # passes the host's Ctrl-C on and answers fmi2Error): the run was interrupted
-        status, error = "interrupted", None
-        message = f"interrupted (Ctrl-C) at t = {flight.t:.6g} s"
+        return "interrupted", f"interrupted (Ctrl-C) at t = {flight.t:.6g} s", None
     finally:
         if bar is not None:
             bar.close()
-        for role, inst in instances.items():
-            if inst.close(keep=kept is not None):
-                kept[role] = inst
-    # as many of each as of the others (a Ctrl-C may land between a record's appends)
-    n = min(len(flight.rows), len(flight.times), len(flight.events))
-    rows, times = flight.rows[:n], flight.times[:n]
-    data = np.array(rows) if rows else np.zeros((0, len(recorded)))
-    result = RunResult(scenario=scenario, columns=list(recorded),
-                     units=[variable_unit(instances[r].vars, r, v)
-                            for r, v in (c.split(".") for c in recorded)],
-                     time=np.array(times), data=data, status=status, message=message,
-                     n_steps=flight.n_steps, wall_time=_time.perf_counter() - wall0, error=error,
-                     warnings=warnings, fmu_guids={r: md.guid for r, md in mds.items()},
-                     fmu_needs_tool={r: bool(md.coSimulation and md.coSimulation.needsExecutionTool)
-                                     for r, md in mds.items()},
-                     data_notes=stand_in_notes(scenario, mds),
-                     events=np.array(flight.events[:n], dtype=bool))
-    if status == "interrupted":
-        raise RunInterrupted(result)
-    return result
 
 
 def stand_in_notes(scenario, model_descriptions):
